@@ -1,0 +1,408 @@
+"""A built-in pilot: a stabilising cascade controller that acts on delta, so missions fly free without an autopilot.
+
+Loops (docs/replay_missions.md, "Pilot"):
+
+* attitude: PD on roll and pitch angle with body-rate damping, designed on eq. 32 of Kim & Tilbury (2004)
+  section 4.1, Phi/delta_phi = K/(s (s + a)) (roll K = 1241 rad/(m s^2), a = 6.84 1/s with Table III; pitch 770,
+  4.24): delta_phi = delta_phi_trim + kp (phi_ref - phi) - kd p places the poles at wn, zeta
+  (K kp = wn^2, a + K kd = 2 zeta wn);
+* heading: PID on psi; plant M_delta_psi / (I_zz s (s + K_g / I_zz)) (eq. 25 with the section 4.2 gains), with the
+  motor reaction torque of eq. 23 fed forward (delta_psi += K_m / M_delta_psi * (delta_o - delta_o_trim));
+* altitude: climb-rate command from the altitude error, vertical acceleration command with an integrator, turned
+  into collective through the thrust slope dT/d theta_o of eq. 20 (static gain of eq. 19 is K4/K6) and divided by
+  cos(phi) cos(theta);
+* position: velocity command from the position error (clipped to a top speed), acceleration command with an
+  integrator, turned into a tilt reference about the trim attitude: a_forward = -g dtheta, a_right = g dphi
+  (heading frame);
+* waypoints: the position target steps through a list; a waypoint is reached within ``accept_radius_m`` and after
+  ``hold_s`` seconds there.
+
+Human-like extras: a pure delay line on the command (``delay_s``) and coloured stick noise (first-order, time
+constant ``noise_tau_s``, std ``stick_noise`` times each channel's half travel) from a seeded numpy Generator.
+The loop bandwidths shrink with the delay (wn <= 0.6/delay_s for attitude) so a delayed pilot stays stable.
+
+Near the ground (CG within ``ground_margin_m`` of its resting height) and with a target at or below it, the
+pilot lands: integrators freeze, tilt references return to trim and the collective ramps down to
+``collective_min_rad``.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from heli_sitl.state import S
+
+DELTA_NAMES = ("delta_o", "delta_phi", "delta_theta", "delta_psi")
+
+
+@dataclass(frozen=True)
+class PilotGains:
+    """Loop gains (SI: delta in rad or m per rad, m, m/s) and limits. Build one with :func:`design_gains`."""
+
+    roll_kp: float          # m / rad
+    roll_kd: float          # m / (rad/s)
+    pitch_kp: float
+    pitch_kd: float
+    yaw_kp: float           # rad / rad
+    yaw_kd: float           # rad / (rad/s)
+    yaw_ki: float           # rad / (rad s)
+    alt_k1: float           # (m/s) climb command per m of altitude error
+    alt_k2: float           # (m/s^2) per (m/s) of climb-rate error
+    alt_ki: float           # (m/s^2) per m of integrated climb-rate error
+    pos_k1: float           # (m/s) per m
+    pos_k2: float           # (m/s^2) per (m/s)
+    pos_ki: float           # (m/s^2) per m
+    thrust_slope_n_per_rad: float   # dT/d delta_o at hover (eq. 20 x K4/K6)
+    yaw_ff: float           # K_m / M_delta_psi: tail pitch per rad of collective (eq. 23 vs eq. 25)
+    max_tilt_rad: float = 0.35
+    max_speed_m_s: float = 1.5
+    max_climb_m_s: float = 0.8
+    max_accel_m_s2: float = 3.0
+    collective_min_rad: float = -0.02
+    collective_max_rad: float = 0.20
+    cyclic_max_m: float = 0.010
+    tail_max_rad: float = 0.40
+    yaw_rate_max_rad_s: float = 1.5
+    accept_radius_m: float = 0.3
+    ground_margin_m: float = 0.05
+    noise_tau_s: float = 0.15
+
+    @property
+    def half_travel(self) -> np.ndarray:
+        """Each channel's half stick travel in delta units (scale of the stick noise)."""
+        return np.array([0.5 * (self.collective_max_rad - self.collective_min_rad), self.cyclic_max_m,
+                         self.cyclic_max_m, self.tail_max_rad])
+
+
+def eq32_roll_pitch(p, flybar: str = "averaged") -> dict[str, float]:
+    """Eq. 32 (and its pitch twin): Phi/delta_phi = K/(s (s + a)). Returns roll_k, roll_a, pitch_k, pitch_a.
+
+    With the flybar: K = (alpha3 P3 L3 L8/L9 + alpha1 alpha3/alpha2 P2 P3 L2 L4)/I, a = (2 alpha3 P3 L2 L4 Omega /
+    (alpha2 P1) + alpha4 P3 L1 (L2 + L3)/Omega)/I. Without (flybar "none", beta = 0): only the first terms.
+    """
+    om = p.omega_rad_s
+    p3 = p.p3_n_m
+    gain = p.alpha3 * p3 * p.l3_m * p.l8_m / p.l9_m
+    damp = p.alpha4 * p3 * p.l1_m * (p.l2_m + p.l3_m) / om
+    if flybar != "none":
+        if p.alpha2 > 0.0:
+            gain += p.alpha1 * p.alpha3 / p.alpha2 * p.p2_per_m * p3 * p.l2_m * p.l4_m
+            damp += 2.0 * p.alpha3 * p3 * p.l2_m * p.l4_m * om / (p.alpha2 * p.p1_per_s2)
+    return {"roll_k": gain / p.i_xx_kg_m2, "roll_a": damp / p.i_xx_kg_m2,
+            "pitch_k": gain / p.i_yy_kg_m2, "pitch_a": damp / p.i_yy_kg_m2}
+
+
+def thrust_slope(p) -> float:
+    """dT/d delta_o in hover, N/rad: eq. 20 with lambda held (n/2 a c rho pi R^3 Omega^2 B^3/3), times K4/K6."""
+    return p.thrust_coef * p.omega_rad_s ** 2 * p.b_tip_loss ** 3 / 3.0 * (p.k4_per_s2 / p.k6_per_s2)
+
+
+def design_gains(p, options=None, *, att_wn: float = 6.0, att_zeta: float = 0.8, yaw_wn: float = 5.0,
+                 yaw_zeta: float = 0.9, alt_wn: float = 1.5, pos_wn: float = 0.7, delay_s: float = 0.0,
+                 **limits) -> PilotGains:
+    """Gains placing each loop's poles (rad/s, damping) on the reduced plants named in the module docstring.
+
+    ``delay_s`` lowers the bandwidths (attitude wn <= 0.6/delay_s, the others in proportion) so the pilot keeps
+    about 30 deg of phase margin with the delay. ``limits`` override the PilotGains limit fields.
+    """
+    flybar = getattr(options, "flybar", "averaged") if options is not None else "averaged"
+    if delay_s > 0.0:
+        scale = min(1.0, 0.6 / (delay_s * att_wn))
+        att_wn, yaw_wn, alt_wn, pos_wn = att_wn * scale, yaw_wn * scale, alt_wn * scale, pos_wn * scale
+    e = eq32_roll_pitch(p, flybar)
+
+    def pd(k, a, wn, zeta):
+        return wn ** 2 / k, max(0.0, (2.0 * zeta * wn - a) / k)
+
+    roll_kp, roll_kd = pd(e["roll_k"], e["roll_a"], att_wn, att_zeta)
+    pitch_kp, pitch_kd = pd(e["pitch_k"], e["pitch_a"], att_wn, att_zeta)
+    yaw_k = p.m_delta_psi_n_m_per_rad / p.i_zz_kg_m2     # eq. 25: psi'' = (M_dpsi dpsi - K_g r)/I_zz
+    yaw_a = p.k_g_n_m_s_per_rad / p.i_zz_kg_m2
+    yaw_kp, yaw_kd = pd(yaw_k, yaw_a, yaw_wn, yaw_zeta)
+    yaw_ki = 0.2 * yaw_wn * yaw_kp
+    # cascades of two first-order loops: s^2 + k2 s + k1 k2, critically damped at wn
+    alt_k2, alt_k1 = 2.0 * alt_wn, 0.5 * alt_wn
+    pos_k2, pos_k1 = 2.0 * pos_wn, 0.5 * pos_wn
+    fields = dict(roll_kp=roll_kp, roll_kd=roll_kd, pitch_kp=pitch_kp, pitch_kd=pitch_kd, yaw_kp=yaw_kp,
+                  yaw_kd=yaw_kd, yaw_ki=yaw_ki, alt_k1=alt_k1, alt_k2=alt_k2, alt_ki=0.3 * alt_wn * alt_k2,
+                  pos_k1=pos_k1, pos_k2=pos_k2, pos_ki=0.2 * pos_wn * pos_k2,
+                  thrust_slope_n_per_rad=thrust_slope(p),
+                  yaw_ff=p.k_m_n_m_per_rad / p.m_delta_psi_n_m_per_rad)
+    unknown = set(limits) - set(PilotGains.__dataclass_fields__)
+    if unknown:
+        raise TypeError(f"design_gains: unknown limit(s) {', '.join(sorted(unknown))}")
+    fields.update(limits)
+    return PilotGains(**fields)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class Pilot:
+    """Built-in pilot. ``command(t_s, x) -> delta (4,)`` tracks the target set by :meth:`set_target` or
+    :meth:`waypoints`.
+
+    params: HeliParams; options: SimOptions (its flybar picks the eq. 32 variant); gains: PilotGains (default
+    :func:`design_gains`); delay_s: command delay line, s; stick_noise: noise std as a fraction of half stick
+    travel; rng: numpy Generator (required when stick_noise > 0); trim: a Trim (``.delta`` (4,), ``.state``)
+    or None to compute ``heli_sitl.sim.hover_trim(params, options)``.
+
+    Modes (``.mode``): "attitude" (attitude target, collective from the altitude loop if an altitude is set, else
+    trim), "altitude" (level attitude, altitude hold), "position" (position and altitude hold), "waypoint".
+    """
+
+    def __init__(self, params, options=None, gains: PilotGains | None = None, delay_s: float = 0.0,
+                 stick_noise: float = 0.0, rng: np.random.Generator | None = None, trim=None):
+        if delay_s < 0.0 or not math.isfinite(delay_s):
+            raise ValueError(f"Pilot: delay_s must be >= 0, got {delay_s!r}")
+        if stick_noise < 0.0 or not math.isfinite(stick_noise):
+            raise ValueError(f"Pilot: stick_noise must be >= 0, got {stick_noise!r}")
+        if stick_noise > 0.0 and rng is None:
+            raise ValueError("Pilot: stick_noise > 0 needs rng (a seeded numpy Generator)")
+        self.params = params
+        self.options = options
+        self.gains = gains if gains is not None else design_gains(params, options, delay_s=delay_s)
+        self.delay_s = float(delay_s)
+        self.stick_noise = float(stick_noise)
+        self.rng = rng
+        self._ground_alt = params.skid_z_m   # CG height above z = 0 with the skids resting on the ground
+        if trim is None:
+            from heli_sitl.sim import hover_trim  # the core model; imported only when a trim is needed
+            trim = hover_trim(params, options)
+        self.reset(trim)
+
+    # ----------------------------------------------------------------------------------------------------
+    def reset(self, trim=None) -> None:
+        """Clear integrators, delay line, noise and targets; hold the trim's heading, attitude and altitude."""
+        if trim is not None:
+            self.trim = trim
+        ts = np.asarray(self.trim.state, dtype=float)
+        self._delta_trim = np.asarray(self.trim.delta, dtype=float).copy()
+        self._att_trim = (float(ts[S["phi"]]), float(ts[S["theta"]]))
+        self._t_prev: float | None = None
+        self._i_alt = 0.0
+        self._i_pos = np.zeros(2)
+        self._i_yaw = 0.0
+        self._noise = np.zeros(4)
+        self._queue: deque = deque()
+        self._last_out: np.ndarray | None = None   # held output of the delay line
+        self._collective_landed: float | None = None
+        self._pos: np.ndarray | None = None
+        self._alt: float | None = None
+        self._psi: float = float(ts[S["psi"]])
+        self._att: tuple[float, float] | None = None
+        self._wps: list[dict] = []
+        self._wp_index = 0
+        self._wp_since: float | None = None
+        self.landed = False
+
+    def set_target(self, pos_ned=None, alt_m=None, psi=None, attitude=None) -> None:
+        """pos_ned: (n, e) or (n, e, d) m (d sets the altitude -d unless alt_m is given); alt_m: CG altitude above
+        the ground plane z = 0, m; psi: heading, rad; attitude: (phi, theta) rad, or (phi, theta, psi).
+        Giving a position clears an attitude target and vice versa; unspecified targets stay as they were."""
+        if pos_ned is not None:
+            pos = np.asarray(pos_ned, dtype=float).ravel()
+            if pos.size not in (2, 3) or not np.all(np.isfinite(pos)):
+                raise ValueError(f"Pilot.set_target: pos_ned must be 2 or 3 finite numbers, got {pos_ned!r}")
+            self._pos = pos[:2].copy()
+            self._att = None
+            if pos.size == 3 and alt_m is None:
+                alt_m = -pos[2]
+        if attitude is not None:
+            att = [float(a) for a in attitude]
+            if len(att) not in (2, 3):
+                raise ValueError(f"Pilot.set_target: attitude must be (phi, theta) or (phi, theta, psi), got "
+                                 f"{attitude!r}")
+            self._att = (att[0], att[1])
+            self._pos = None
+            if len(att) == 3 and psi is None:
+                psi = att[2]
+        if alt_m is not None:
+            self._alt = float(alt_m)
+        if psi is not None:
+            self._psi = float(psi)
+        self._wps = []
+
+    def waypoints(self, wps) -> None:
+        """Fly a list of waypoints: each (n, e, d) or a dict {"pos_ned": (n, e, d), "psi": rad, "hold_s": s}."""
+        out = []
+        for i, w in enumerate(wps):
+            if isinstance(w, dict):
+                unknown = set(w) - {"pos_ned", "psi", "hold_s"}
+                if unknown:
+                    raise ValueError(f"Pilot.waypoints: waypoint {i}: unknown key(s) {', '.join(sorted(unknown))}")
+                pos = np.asarray(w.get("pos_ned"), dtype=float).ravel()
+                psi, hold = w.get("psi"), float(w.get("hold_s", 0.0))
+            else:
+                pos, psi, hold = np.asarray(w, dtype=float).ravel(), None, 0.0
+            if pos.size != 3 or not np.all(np.isfinite(pos)):
+                raise ValueError(f"Pilot.waypoints: waypoint {i}: pos_ned must be 3 finite numbers")
+            out.append({"pos": pos, "psi": None if psi is None else float(psi), "hold_s": hold})
+        if not out:
+            raise ValueError("Pilot.waypoints: empty list")
+        self._wps = out
+        self._wp_index = 0
+        self._wp_since = None
+        self._apply_waypoint()
+
+    def _apply_waypoint(self) -> None:
+        w = self._wps[self._wp_index]
+        self._pos = w["pos"][:2].copy()
+        self._alt = -float(w["pos"][2])
+        self._att = None
+        if w["psi"] is not None:
+            self._psi = w["psi"]
+
+    @property
+    def mode(self) -> str:
+        if self._wps:
+            return "waypoint"
+        if self._pos is not None:
+            return "position"
+        if self._att is not None:
+            return "attitude"
+        return "altitude" if self._alt is not None else "attitude"
+
+    @property
+    def waypoint_index(self) -> int:
+        return self._wp_index
+
+    @property
+    def done(self) -> bool:
+        """True once the last waypoint has been reached (and held)."""
+        return bool(self._wps) and self._wp_index >= len(self._wps) - 1 and self._wp_since == -1.0
+
+    # ----------------------------------------------------------------------------------------------------
+    def _update_waypoint(self, t: float, x: np.ndarray) -> None:
+        if not self._wps or self._wp_since == -1.0:
+            return
+        w = self._wps[self._wp_index]
+        pos = np.array([x[S["x"]], x[S["y"]], x[S["z"]]])
+        if np.linalg.norm(pos - w["pos"]) > self.gains.accept_radius_m:
+            self._wp_since = None
+            return
+        if self._wp_since is None:
+            self._wp_since = t
+        if t - self._wp_since >= w["hold_s"]:
+            if self._wp_index < len(self._wps) - 1:
+                self._wp_index += 1
+                self._wp_since = None
+                self._apply_waypoint()
+            else:
+                self._wp_since = -1.0   # final waypoint reached: hold it
+
+    def _law(self, t: float, x: np.ndarray, dt: float) -> np.ndarray:
+        g = self.gains
+        grav = self.params.g_m_s2
+        phi, theta, psi = x[S["phi"]], x[S["theta"]], x[S["psi"]]
+        p_rate, q_rate, r_rate = x[S["p"]], x[S["q"]], x[S["r"]]
+        alt = -x[S["z"]]
+        climb = -x[S["vz"]]
+        d0 = self._delta_trim
+        phi0, theta0 = self._att_trim
+        near_ground = alt < self._ground_alt + g.ground_margin_m
+        alt_ref = self._alt
+        landing = near_ground and alt_ref is not None and alt_ref <= self._ground_alt + g.ground_margin_m
+        self.landed = landing
+        integrate = 0.0 if near_ground else dt
+
+        # --- horizontal: position loop -> tilt reference ---------------------------------------------------
+        phi_ref, theta_ref = phi0, theta0
+        if self._att is not None:
+            phi_ref, theta_ref = self._att
+        elif self._pos is not None and not near_ground:
+            c, s = math.cos(psi), math.sin(psi)
+            e_n, e_e = self._pos[0] - x[S["x"]], self._pos[1] - x[S["y"]]
+            v_cmd = g.pos_k1 * np.array([e_n, e_e])
+            sp = float(np.hypot(*v_cmd))
+            if sp > g.max_speed_m_s:
+                v_cmd *= g.max_speed_m_s / sp
+            v_err = v_cmd - np.array([x[S["vx"]], x[S["vy"]]])
+            self._i_pos = np.clip(self._i_pos + v_err * integrate, -1.0, 1.0)
+            a_ne = g.pos_k2 * v_err + g.pos_ki * self._i_pos
+            an = float(np.hypot(*a_ne))
+            if an > g.max_accel_m_s2:
+                a_ne *= g.max_accel_m_s2 / an
+            a_fwd = c * a_ne[0] + s * a_ne[1]
+            a_right = -s * a_ne[0] + c * a_ne[1]
+            theta_ref = theta0 - a_fwd / grav
+            phi_ref = phi0 + a_right / grav
+        phi_ref = float(np.clip(phi_ref, -g.max_tilt_rad, g.max_tilt_rad))
+        theta_ref = float(np.clip(theta_ref, -g.max_tilt_rad, g.max_tilt_rad))
+        if landing:
+            phi_ref, theta_ref = phi0, theta0
+
+        # --- attitude (eq. 32 plants) ---------------------------------------------------------------------
+        d_phi = d0[1] + g.roll_kp * (phi_ref - phi) - g.roll_kd * p_rate
+        d_theta = d0[2] + g.pitch_kp * (theta_ref - theta) - g.pitch_kd * q_rate
+
+        # --- vertical: altitude loop -> collective (eq. 20) ------------------------------------------------
+        if alt_ref is None:
+            d_o = d0[0]
+        else:
+            climb_cmd = float(np.clip(g.alt_k1 * (alt_ref - alt), -g.max_climb_m_s, g.max_climb_m_s))
+            c_err = climb_cmd - climb
+            self._i_alt = float(np.clip(self._i_alt + c_err * integrate, -2.0, 2.0))
+            a_up = float(np.clip(g.alt_k2 * c_err + g.alt_ki * self._i_alt, -g.max_accel_m_s2, g.max_accel_m_s2))
+            m = self.params.m_kg
+            tilt = max(0.5, math.cos(phi) * math.cos(theta))
+            tilt0 = math.cos(phi0) * math.cos(theta0)
+            d_o = d0[0] + (m * (grav + a_up) / tilt - m * grav / tilt0) / g.thrust_slope_n_per_rad
+        if landing:
+            start = d_o if self._collective_landed is None else self._collective_landed
+            self._collective_landed = max(g.collective_min_rad, min(start, d_o) - 0.1 * dt)
+            d_o = self._collective_landed
+        else:
+            self._collective_landed = None
+
+        # --- heading (eq. 25), with the eq. 23 motor torque fed forward ------------------------------------
+        e_psi = _wrap(self._psi - psi)
+        r_cmd = float(np.clip(g.yaw_kp / max(g.yaw_kd, 1e-9) * e_psi, -g.yaw_rate_max_rad_s,
+                              g.yaw_rate_max_rad_s)) if g.yaw_kd > 0 else 0.0
+        self._i_yaw = float(np.clip(self._i_yaw + e_psi * integrate, -1.0, 1.0))  # frozen on the ground
+        if g.yaw_kd > 0:
+            yaw_fb = g.yaw_kd * (r_cmd - r_rate)
+        else:
+            yaw_fb = g.yaw_kp * e_psi
+        d_psi = d0[3] + g.yaw_ff * (d_o - d0[0]) + yaw_fb + g.yaw_ki * self._i_yaw
+        return np.array([d_o, d_phi, d_theta, d_psi])
+
+    def _limit(self, d: np.ndarray) -> np.ndarray:
+        g = self.gains
+        return np.array([min(max(d[0], g.collective_min_rad), g.collective_max_rad),
+                         min(max(d[1], -g.cyclic_max_m), g.cyclic_max_m),
+                         min(max(d[2], -g.cyclic_max_m), g.cyclic_max_m),
+                         min(max(d[3], -g.tail_max_rad), g.tail_max_rad)])
+
+    def command(self, t_s: float, x) -> np.ndarray:
+        """delta (4,) [delta_o rad, delta_phi m, delta_theta m, delta_psi rad] for state x (N_STATE,) at t_s.
+
+        Call with non-decreasing t_s (once per loop step, or at a slower pilot rate: the output is then held by
+        the caller)."""
+        x = np.asarray(x, dtype=float)
+        t = float(t_s)
+        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        if dt < 0.0:
+            raise ValueError(f"Pilot.command: time went backwards ({t!r} after {self._t_prev!r})")
+        self._t_prev = t
+        self._update_waypoint(t, x)
+        d = self._law(t, x, dt)
+        if self.stick_noise > 0.0:
+            a = math.exp(-dt / self.gains.noise_tau_s) if dt > 0 else (0.0 if not self._queue else 1.0)
+            w = self.rng.standard_normal(4)
+            self._noise = a * self._noise + math.sqrt(max(0.0, 1.0 - a * a)) * w
+            d = d + self.stick_noise * self.gains.half_travel * self._noise
+        d = self._limit(d)
+        if self.delay_s <= 0.0:
+            return d
+        if self._last_out is None:
+            self._last_out = d      # before the first delayed command is due, hold the first one
+        self._queue.append((t, d))
+        while self._queue and self._queue[0][0] <= t - self.delay_s + 1e-12:
+            self._last_out = self._queue.popleft()[1]
+        return self._last_out.copy()
+
