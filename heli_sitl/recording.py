@@ -91,7 +91,7 @@ def extra_group(name: str) -> str:
     return name.split("/", 1)[0]
 
 
-def default_blueprint(extra_groups=(), *, collapse_panels: bool = False) -> rrb.Blueprint:
+def default_blueprint(extra_groups=()) -> rrb.Blueprint:
     """The recording's default layout: the 3D helicopter on the left, a grid of time-series views on the right.
 
     One view per entry of CORE_VIEWS, plus one per extra group (rc, sensors, actuators, link, ...)."""
@@ -105,7 +105,7 @@ def default_blueprint(extra_groups=(), *, collapse_panels: bool = False) -> rrb.
     return rrb.Blueprint(
         rrb.Horizontal(view3d, rrb.Grid(*series, grid_columns=2), column_shares=[2, 3]),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed" if collapse_panels else "expanded"),
+        rrb.TimePanel(state="collapsed"),
         auto_views=False, auto_layout=False,
     )
 
