@@ -60,6 +60,7 @@ class PilotGains:
     max_tilt_rad: float = 0.35
     max_speed_m_s: float = 1.5
     max_climb_m_s: float = 0.8
+    max_descent_m_s: float = 0.5
     max_accel_m_s2: float = 3.0
     collective_min_rad: float = -0.02
     collective_max_rad: float = 0.20
@@ -344,7 +345,7 @@ class Pilot:
         if alt_ref is None:
             d_o = d0[0]
         else:
-            climb_cmd = float(np.clip(g.alt_k1 * (alt_ref - alt), -g.max_climb_m_s, g.max_climb_m_s))
+            climb_cmd = float(np.clip(g.alt_k1 * (alt_ref - alt), -g.max_descent_m_s, g.max_climb_m_s))
             c_err = climb_cmd - climb
             self._i_alt = float(np.clip(self._i_alt + c_err * integrate, -2.0, 2.0))
             a_up = float(np.clip(g.alt_k2 * c_err + g.alt_ki * self._i_alt, -g.max_accel_m_s2, g.max_accel_m_s2))

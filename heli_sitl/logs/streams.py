@@ -1,0 +1,62 @@
+"""What every log reader hands to replay: time-stamped input streams, apart from their meaning (pyulog style).
+
+Stream kinds (``InputStream.kind``):
+
+| kind                | values                                     | from                                              |
+|---------------------|--------------------------------------------|---------------------------------------------------|
+| ``rc_us``           | RC pulse widths, us (NaN: channel absent)  | RC_CHANNELS, RCIN, input_rc, CSV rc*_us            |
+| ``rc_override_us``  | override pulse widths, us (NaN: no change) | RC_CHANNELS_OVERRIDE                               |
+| ``actuator_norm``   | actuator outputs, -1..1 (motors 0..1)      | HIL_ACTUATOR_CONTROLS, actuator_outputs (normalised)|
+| ``servo_us``        | servo pulse widths, us                     | SERVO_OUTPUT_RAW, RCOU, actuator_outputs (PWM)      |
+| ``delta``           | (delta_o, delta_phi, delta_theta, delta_psi) | CSV delta columns                                 |
+
+Times are seconds from the log's own origin; replay shifts them so the first input row is t = 0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+KINDS = ("rc_us", "rc_override_us", "actuator_norm", "servo_us", "delta")
+
+
+class LogFormatError(ValueError):
+    """A log that cannot be used; the message names the file and the byte offset, line or message."""
+
+
+@dataclass
+class InputStream:
+    kind: str
+    t_s: np.ndarray            # (N,) strictly increasing after :meth:`cleaned`
+    values: np.ndarray         # (N, k)
+    source: str = ""           # e.g. "RC_CHANNELS", "RCIN"
+    rejected: int = 0          # rows dropped (corrupt, out of order, duplicate time)
+    notes: list[str] = field(default_factory=list)
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"InputStream: unknown kind {self.kind!r}")
+        self.t_s = np.asarray(self.t_s, dtype=float).reshape(-1)
+        self.values = np.asarray(self.values, dtype=float).reshape(len(self.t_s), -1)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def cleaned(self) -> "InputStream":
+        """Drop rows whose time does not strictly increase (counted in ``rejected``); stable, keeps the first."""
+        if len(self.t_s) == 0:
+            return self
+        keep = np.ones(len(self.t_s), dtype=bool)
+        last = self.t_s[0]
+        for i in range(1, len(self.t_s)):
+            if self.t_s[i] > last:
+                last = self.t_s[i]
+            else:
+                keep[i] = False
+        dropped = int((~keep).sum())
+        out = InputStream(self.kind, self.t_s[keep], self.values[keep], self.source, self.rejected + dropped,
+                          list(self.notes))
+        if dropped:
+            out.notes.append(f"{dropped} row(s) with non-increasing time dropped")
+        return out
