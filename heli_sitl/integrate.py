@@ -21,24 +21,42 @@ TWO_PI = 2.0 * math.pi
 
 @njit(cache=True, inline="always")
 def _post_step(x, beta_prev, betad_prev, xi_prev, aux, rotating, dt):
+    """Wrap xi; per-revolution tracker: aux = (held beta_max, held xi_max, peak max, its xi, sample max, its xi).
+    A peak belongs to the revolution that holds its interpolated azimuth, so a peak near xi = 0 is never
+    counted twice or lost at the wrap."""
     xi = x[_XI]
+    wrapped = xi >= TWO_PI
     if rotating:
+        peak = -1e301
+        xi_peak = 0.0
         bd = x[_BETAD]
         if betad_prev > 0.0 and bd <= 0.0:
             f = betad_prev / (betad_prev - bd)              # fraction of the step where beta_dot = 0
             peak = beta_prev + 0.5 * betad_prev * f * dt    # beta_dot linear over the step
-            if peak > aux[2]:
-                aux[2] = peak
-                aux[3] = xi_prev + f * (xi - xi_prev)
-    if xi >= TWO_PI:
-        x[_XI] = xi - TWO_PI * math.floor(xi / TWO_PI)
-        if rotating:
-            if aux[2] > -1e300:
+            xi_peak = xi_prev + f * (xi - xi_prev)
+        if peak > -1e300 and xi_peak < TWO_PI and peak > aux[2]:
+            aux[2] = peak
+            aux[3] = xi_peak
+        b = x[_BETA]
+        if not wrapped and b > aux[4]:
+            aux[4] = b
+            aux[5] = xi
+        if wrapped:
+            # beta_max = max over the revolution (section 3.6): the larger of the interior peaks and the samples
+            # (the samples matter when beta is still falling from a peak of the previous revolution)
+            if aux[2] >= aux[4] and aux[2] > -1e300:
                 aux[0] = aux[2]
-                aux[1] = aux[3] % TWO_PI
+                aux[1] = aux[3]
+            elif aux[4] > -1e300:
+                aux[0] = aux[4]
+                aux[1] = aux[5]
             aux[2] = -1e301
-            aux[3] = 0.0
-    elif xi < 0.0:
+            aux[4] = b
+            aux[5] = xi - TWO_PI
+            if peak > -1e300 and xi_peak >= TWO_PI:
+                aux[2] = peak
+                aux[3] = xi_peak - TWO_PI
+    if wrapped or xi < 0.0:
         x[_XI] = xi - TWO_PI * math.floor(xi / TWO_PI)
 
 
@@ -108,6 +126,7 @@ def n_rows(n_steps: int, every: int) -> int:
 def new_aux() -> np.ndarray:
     aux = np.zeros(N_AUX)
     aux[2] = -1e301
+    aux[4] = -1e301
     return aux
 
 

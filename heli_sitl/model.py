@@ -33,7 +33,7 @@ ROTOR = {"constant": 0, "governor": 1}
 N_OPT = 6
 N_U = 5     # delta_o, delta_phi, delta_theta, delta_psi, throttle
 N_DIST = 6  # body force (3) N, body moment (3) N m
-N_AUX = 4   # per-revolution tracker: held beta_max, held xi_max, running max, its azimuth
+N_AUX = 6   # per-revolution tracker (heli_sitl/integrate.py): held beta_max, xi_max; running peak; running sample max
 
 
 @dataclasses.dataclass(frozen=True)
