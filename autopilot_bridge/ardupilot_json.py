@@ -1,0 +1,257 @@
+"""ArduPilot's JSON external-simulator interface (SIM_JSON): binary servo packets in, compact JSON out.
+
+ArduPilot (``--model JSON``) sends UDP to port 9002 (``127.0.0.1`` by default here):
+    struct <HHI16H>: magic 18458, frame_rate (Hz), frame_count, pwm[16] (us)      (40 bytes)
+    struct <HHI32H>: magic 29569, frame_rate, frame_count, pwm[32]                 (72 bytes)
+and blocks until it gets the reply, sent back to the sender's address:
+    "\\n" + {"timestamp":s,"imu":{"gyro":[p,q,r],"accel_body":[ax,ay,az]},"position":[n,e,d],
+             "velocity":[vn,ve,vd],"quaternion":[w,x,y,z]} + "\\n"
+with no spaces (its parser needs ``"key":value``), timestamp in seconds of sim time, strictly increasing
+(a timestamp going backwards is a reset to ArduPilot). gyro FRD rad/s, accel_body FRD specific force m/s^2,
+position/velocity NED m and m/s, quaternion body-to-NED (w, x, y, z).
+
+Lockstep: each new servo packet lets the loop step one frame; the reply carries the state after it. A
+packet with the same frame_count as the last one is a resend: it is answered again without stepping. A
+smaller frame_count is an ArduPilot restart: accepted, the sim goes on from its current time. Packets of the
+wrong size or magic are counted and dropped. If no packet comes for ``lost_timeout_s`` (injected monotonic
+clock) the bridge lets go of the clock and the loop goes back to real time until ArduPilot returns.
+
+Servos: 1-3 swashplate (ArduPilotSwash kind H3_120 / H3_140 / H1), 4 tail, 8 rotor speed (interlock).
+"""
+from __future__ import annotations
+
+import json
+import math
+import select
+import socket
+import struct
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from autopilot_bridge.link import LinkError, is_loopback
+from heli_sitl.frames import quat_from_euler
+from heli_sitl.loop import Command, Frame
+from heli_sitl.state import S
+
+MAGIC_16 = 18458
+MAGIC_32 = 29569
+PKT_16 = struct.Struct("<HHI16H")
+PKT_32 = struct.Struct("<HHI32H")
+DEFAULT_PORT = 9002
+
+
+@dataclass
+class JsonCounters:
+    rx_packets: int = 0
+    rx_bytes: int = 0
+    rx_bad_size: int = 0
+    rx_bad_magic: int = 0
+    rx_bad_pwm: int = 0        # a packet whose servo values the swashplate refused
+    rx_resends: int = 0
+    rx_restarts: int = 0
+    rx_truncated_polls: int = 0
+    tx_replies: int = 0
+    tx_errors: int = 0
+    lost: int = 0
+
+    @property
+    def rejects(self) -> int:
+        return self.rx_bad_size + self.rx_bad_magic + self.rx_bad_pwm
+
+    def as_dict(self) -> dict:
+        d = dict(self.__dict__)
+        d["rejects"] = self.rejects
+        return d
+
+
+def parse_servo_packet(data: bytes):
+    """bytes -> (frame_rate, frame_count, pwm (16 or 32,) float array) or a reason string."""
+    n = len(data)
+    if n == PKT_16.size:
+        magic, rate, count, *pwm = PKT_16.unpack(data)
+        if magic != MAGIC_16:
+            return "magic"
+    elif n == PKT_32.size:
+        magic, rate, count, *pwm = PKT_32.unpack(data)
+        if magic != MAGIC_32:
+            return "magic"
+    else:
+        return "size"
+    return rate, count, np.asarray(pwm, dtype=float)
+
+
+def _fmt(v: float) -> str:
+    v = float(v)
+    if not math.isfinite(v):
+        v = 0.0
+    return repr(round(v, 9))
+
+
+def encode_state_json(t_s: float, state, accel_frd, gyro_frd) -> bytes:
+    """The reply ArduPilot's SIM_JSON parser reads: compact JSON, no spaces, framed by newlines."""
+    x = np.asarray(state, dtype=float)
+    q = quat_from_euler(float(x[S["phi"]]), float(x[S["theta"]]), float(x[S["psi"]]))
+
+    def vec(v):
+        return "[" + ",".join(_fmt(c) for c in v) + "]"
+
+    body = ('{"timestamp":' + _fmt(t_s)
+            + ',"imu":{"gyro":' + vec(gyro_frd) + ',"accel_body":' + vec(accel_frd) + '}'
+            + ',"position":' + vec((x[S["x"]], x[S["y"]], x[S["z"]]))
+            + ',"velocity":' + vec((x[S["vx"]], x[S["vy"]], x[S["vz"]]))
+            + ',"quaternion":' + vec(q) + '}')
+    return ("\n" + body + "\n").encode("ascii")
+
+
+class ArduPilotJsonBridge:
+    """The ArduPilot participant of the SITL loop (heli_sitl.loop.Participant).
+
+    ``swash``: autopilot_bridge.swashplate.ArduPilotSwash (``pwm_to_delta(pwm (16,)) -> (delta, throttle)``).
+    ``host``/``port``: where to listen (port 0: a free port, see ``.local_port``). Binding beyond loopback
+    needs ``allow_remote=True`` (the JSON protocol has no authentication).
+    """
+
+    name = "ardupilot"
+
+    def __init__(self, swash, *, host: str = "127.0.0.1", port: int = DEFAULT_PORT, allow_remote: bool = False,
+                 lost_timeout_s: float = 1.0, max_packets_per_poll: int = 4096,
+                 clock: Callable[[], float] = time.monotonic):
+        if not is_loopback(host) and not allow_remote:
+            raise LinkError(f"ArduPilot JSON on {host}:{port}: binding beyond loopback needs allow_remote "
+                            "(the JSON interface has no signing)")
+        self.swash = swash
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+        self.lost_timeout_s = float(lost_timeout_s)
+        self.max_packets = int(max_packets_per_poll)
+        self.clock = clock
+        self.counters = JsonCounters()
+        self.peer = None
+        self.frame_rate = 0
+        self._last_count: int | None = None
+        self._pending = False        # a new servo packet waits to be stepped
+        self._resend = False         # the last packet was a resend: answer it again
+        self._pwm: np.ndarray | None = None
+        self._delta = np.zeros(4)
+        self._throttle = 0.0
+        self._lockstep = False
+        self._last_rx_wall: float | None = None
+        self._last_reply: bytes | None = None
+        self._last_t_s = -math.inf
+
+    @property
+    def local_port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    # --------------------------------------------------------------------------------- incoming
+    def poll(self, t_s: float) -> None:
+        c = self.counters
+        for _ in range(self.max_packets):
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            c.rx_bytes += len(data)
+            r = parse_servo_packet(data)
+            if isinstance(r, str):
+                if r == "size":
+                    c.rx_bad_size += 1
+                else:
+                    c.rx_bad_magic += 1
+                continue
+            rate, count, pwm = r
+            try:
+                delta, throttle = self.swash.pwm_to_delta(pwm[:16])
+                delta = np.asarray(delta, dtype=float)
+                throttle = float(throttle)
+                if delta.shape != (4,) or not np.all(np.isfinite(delta)) or not math.isfinite(throttle):
+                    raise ValueError("non-finite")
+            except Exception:  # noqa: BLE001 - a packet the swashplate cannot map is a counted reject
+                c.rx_bad_pwm += 1
+                continue
+            c.rx_packets += 1
+            self.peer = addr
+            self.frame_rate = int(rate)
+            self._last_rx_wall = self.clock()
+            if self._last_count is not None and count == self._last_count:
+                c.rx_resends += 1
+                self._resend = True
+                continue
+            if self._last_count is not None and count < self._last_count:
+                c.rx_restarts += 1
+            self._last_count = count
+            self._pwm = pwm
+            self._delta, self._throttle = delta, min(max(throttle, 0.0), 1.0)
+            self._pending = True
+            self._lockstep = True
+        else:
+            c.rx_truncated_polls += 1
+        if self._resend and self._last_reply is not None and self.peer is not None:
+            self._send(self._last_reply)
+        self._resend = False
+        if self._lockstep and self._last_rx_wall is not None and not self._pending:
+            if self.clock() - self._last_rx_wall > self.lost_timeout_s:
+                self._lockstep = False
+                c.lost += 1
+
+    # --------------------------------------------------------------------------- loop protocol
+    def holds_clock(self) -> bool:
+        return self._lockstep
+
+    def answered(self) -> bool:
+        return self._pending
+
+    def wait(self, timeout_s: float) -> None:
+        try:
+            select.select([self.sock], [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            pass
+
+    def command(self, t_s: float) -> Command | None:
+        if self._pwm is None:
+            return None
+        return Command(self._delta.copy(), self._throttle, "ardupilot", self._throttle > 0)
+
+    def status(self) -> dict:
+        c = self.counters
+        state = "lockstep" if self._lockstep else ("seen" if self.peer else "waiting")
+        return {"link": state, "rx": c.rx_packets, "tx": c.tx_replies, "rejects": c.rejects}
+
+    # -------------------------------------------------------------------------------- outgoing
+    def _send(self, data: bytes) -> None:
+        try:
+            self.sock.sendto(data, self.peer)
+            self.counters.tx_replies += 1
+        except OSError:
+            self.counters.tx_errors += 1
+
+    def publish(self, frame: Frame) -> None:
+        if self.peer is None or not self._pending:
+            return  # only answer servo packets (ArduPilot blocks on its request, not on a stream)
+        self._pending = False
+        self._last_t_s = frame.t_s
+        self._last_reply = encode_state_json(frame.t_s, frame.state, frame.imu.accel_frd, frame.imu.gyro_frd)
+        self._send(self._last_reply)
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+
+
+def parse_reply(data: bytes) -> dict:
+    """Parse a reply the way ArduPilot's SIM_JSON does: strict compact "key":value, no spaces (for tests)."""
+    text = data.decode("ascii")
+    if not (text.startswith("\n") and text.endswith("\n")):
+        raise ValueError("reply must be framed by newlines")
+    body = text.strip("\n")
+    if " " in body:
+        raise ValueError("reply contains a space")
+    return json.loads(body)

@@ -1,0 +1,273 @@
+"""PX4's simulator MAVLink API (HIL over TCP): the simulator listens on 127.0.0.1:4560, PX4 connects.
+
+sim -> PX4, per frame of the loop (PROTOCOLS.md):
+- HIL_SENSOR (107) every frame, id 0, time_usec = sim time (strictly increasing: it drives PX4's clock);
+  accel = specific force FRD m/s^2, gyro rad/s FRD, mag gauss FRD, abs/diff pressure hPa, pressure_alt m,
+  temperature degC; fields_updated 0x1BFF (accel 0x7, gyro 0x38, mag 0x1C0, baro 0x1A00) or 0x1FFF with
+  differential pressure. PX4 clips accel at +-16 g and gyro at +-2000 deg/s: so do we.
+- HIL_GPS (113) on GPS frames (lat/lon degE7, alt mm, eph/epv cm, vel/vn/ve/vd cm/s, cog cdeg,
+  time_usec in Unix microseconds = ``unix_epoch_s`` + sim time: deterministic).
+- HIL_STATE_QUATERNION (115, ground truth) at the interval PX4 asks with SET_MESSAGE_INTERVAL (default 50 Hz).
+- RC_CHANNELS (65, the RC path PX4 reads) at ``rc_hz`` while an RC source gives channels.
+- HEARTBEAT at 1 Hz of sim time.
+
+PX4 -> sim: HIL_ACTUATOR_CONTROLS (93): controls[16] as mapped by PWM_MAIN_FUNCn (motor 0..1, servos -1..1),
+mode bit 128 = armed, flags bit 0 (value 1) = lockstep. The mixer file (params/px4_heli.toml) inverts
+PX4's helicopter mixing into (delta, throttle).
+
+Lockstep exactly as PX4: until the first HIL_ACTUATOR_CONTROLS (with the lockstep flag) the loop sends
+sensors on its own in real time; after it this bridge holds the loop's clock: the loop steps physics only
+when the answer to the last HIL_SENSOR is in. A disconnect (PX4 restart) drops the clock and the loop
+carries on sending sensors until the next PX4 connects; the new one is served from the current sim time
+(time keeps increasing), the simulation is not restarted.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from autopilot_bridge.link import MavLink, RateLimiter, mavlink2
+from heli_sitl.frames import ned_to_geodetic, quat_from_euler
+from heli_sitl.loop import Command, Frame
+from heli_sitl.state import S
+
+DEFAULT_URI = "tcpin:127.0.0.1:4560"
+FIELDS_IMU_BARO_MAG = 0x1BFF
+FIELDS_WITH_DIFF_PRESSURE = 0x1FFF
+ACCEL_CLIP_M_S2 = 16 * 9.80665
+GYRO_CLIP_RAD_S = math.radians(2000.0)
+G0 = 9.80665
+UINT16_MAX = 65535
+MODE_FLAG_ARMED = 128          # MAV_MODE_FLAG_SAFETY_ARMED
+LOCKSTEP_FLAG = 1              # HIL_ACTUATOR_CONTROLS.flags bit 0
+
+
+def _i16(v: float) -> int:
+    return int(max(-32768, min(32767, round(v))))
+
+
+def _u16(v: float) -> int:
+    return int(max(0, min(65534, round(v))))
+
+
+def _i32(v: float) -> int:
+    return int(max(-2147483648, min(2147483647, round(v))))
+
+
+@dataclass
+class Px4Counters:
+    actuator_msgs: int = 0
+    actuator_rejected: int = 0   # wrong length or a non-finite control
+    actuator_unsolicited: int = 0  # an answer with no HIL_SENSOR outstanding (kept as the latest, not counted)
+    sensors_sent: int = 0
+    gps_sent: int = 0
+    state_sent: int = 0
+    rc_sent: int = 0
+    reconnects: int = 0
+    ignored_msgs: int = 0        # valid MAVLink we do not handle
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class HilState:
+    """Per-connection lockstep state (reset when PX4 reconnects)."""
+    generation: int = -1
+    lockstep: bool = False        # PX4 announced lockstep and answered once
+    n_sent: int = 0               # HIL_SENSOR sent on this connection
+    n_answered: int = 0           # HIL_ACTUATOR_CONTROLS that answered one of them
+    controls: np.ndarray | None = None
+    mode: int = 0
+    last_sensor_usec: int = -1
+    heartbeat_seen: bool = False
+    state_interval_us: int = 20000
+    next_state_us: int = 0
+    msgs: list = field(default_factory=list)
+
+
+class Px4HilBridge:
+    """The PX4 HIL participant of the SITL loop (heli_sitl.loop.Participant).
+
+    ``mixer``: has ``actuators_to_delta(controls (16,)) -> (delta (4,), throttle)`` (autopilot_bridge.swashplate
+    .Px4HeliMixer). ``rc_source(t_s) -> pwm (16,) | None`` gives the channels sent as RC_CHANNELS.
+    ``home``: (lat_deg, lon_deg, alt_m) of the NED origin. ``unix_epoch_s``: wall time that sim time 0 maps to
+    in HIL_GPS (injected, so runs are reproducible).
+    """
+
+    name = "px4"
+
+    def __init__(self, link: MavLink, mixer, *, home=(47.397742, 8.545594, 488.0),
+                 rc_source: Callable[[float], np.ndarray | None] | None = None, rc_hz: float = 50.0,
+                 unix_epoch_s: float = 1.7e9, with_diff_pressure: bool = False):
+        self.link = link
+        self.mixer = mixer
+        self.home = tuple(float(v) for v in home)
+        self.rc_source = rc_source
+        self.unix_epoch_us = int(round(unix_epoch_s * 1e6))
+        self.fields_updated = FIELDS_WITH_DIFF_PRESSURE if with_diff_pressure else FIELDS_IMU_BARO_MAG
+        self.counters = Px4Counters()
+        self.hil = HilState()
+        self._hb = RateLimiter(1.0)
+        self._rc = RateLimiter(1.0 / rc_hz)
+        self._mav = link.mav  # encoder; refreshed on reconnect
+
+    # --------------------------------------------------------------------------------- incoming
+    def _check_generation(self) -> None:
+        g = self.link.generation
+        if g != self.hil.generation:
+            if self.link.counters.connects > 1 and self.link.connected:
+                self.counters.reconnects += 1
+            self.hil = HilState(generation=g)
+            self._hb.next_t = -1.0
+
+    def poll(self, t_s: float) -> None:
+        msgs = self.link.poll()
+        self._check_generation()
+        if not self.link.connected:
+            self.hil.lockstep = False
+            return
+        for m in msgs:
+            t = m.get_type()
+            if t == "HIL_ACTUATOR_CONTROLS":
+                self._on_actuators(m)
+            elif t == "HEARTBEAT":
+                self.hil.heartbeat_seen = True
+            elif t == "COMMAND_LONG":
+                self._on_command(m)
+            else:
+                self.counters.ignored_msgs += 1
+
+    def _on_actuators(self, m) -> None:
+        c = np.asarray(m.controls, dtype=float)
+        if c.shape != (16,) or not np.all(np.isfinite(c)):
+            self.counters.actuator_rejected += 1
+            self.link.counters.rx_rejected += 1
+            return
+        self.counters.actuator_msgs += 1
+        h = self.hil
+        if h.n_answered >= h.n_sent:
+            self.counters.actuator_unsolicited += 1
+        else:
+            h.n_answered += 1
+        h.controls = np.clip(c, -1.0, 1.0)
+        h.mode = int(m.mode)
+        if int(m.flags) & LOCKSTEP_FLAG:
+            h.lockstep = True
+
+    def _on_command(self, m) -> None:
+        if int(m.command) == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id = int(m.param1) if math.isfinite(m.param1) else -1
+            interval = m.param2
+            ok = msg_id == mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and math.isfinite(interval)
+            if ok:
+                if interval < 0:
+                    self.hil.state_interval_us = 0  # disabled
+                elif interval == 0:
+                    self.hil.state_interval_us = 20000
+                else:
+                    self.hil.state_interval_us = max(1, int(interval))
+            result = mavlink2.MAV_RESULT_ACCEPTED if ok else mavlink2.MAV_RESULT_UNSUPPORTED
+        else:
+            result = mavlink2.MAV_RESULT_UNSUPPORTED
+        self.link.send(self.link.mav.command_ack_encode(int(m.command) & 0xFFFF, result))
+
+    # --------------------------------------------------------------------------- loop protocol
+    def holds_clock(self) -> bool:
+        return self.link.connected and self.hil.lockstep
+
+    def answered(self) -> bool:
+        return self.hil.n_answered >= self.hil.n_sent
+
+    def wait(self, timeout_s: float) -> None:
+        self.link.wait_readable(timeout_s)
+
+    def command(self, t_s: float) -> Command | None:
+        h = self.hil
+        if not self.link.connected or h.controls is None:
+            return None
+        armed = bool(h.mode & MODE_FLAG_ARMED)
+        delta, throttle = self.mixer.actuators_to_delta(h.controls)
+        throttle = float(throttle) if armed else 0.0
+        return Command(np.asarray(delta, dtype=float), min(max(throttle, 0.0), 1.0), "px4", armed)
+
+    def status(self) -> dict:
+        lc = self.link.counters
+        state = "lockstep" if self.holds_clock() else ("connected" if self.link.connected else "waiting")
+        return {"link": state, "rx": lc.rx_msgs, "tx": lc.tx_msgs, "rejects": lc.rx_rejects
+                + self.counters.actuator_rejected, "reconnects": self.counters.reconnects}
+
+    # -------------------------------------------------------------------------------- outgoing
+    def encode_sensor(self, frame: Frame):
+        imu = frame.imu
+        a = np.clip(np.asarray(imu.accel_frd, dtype=float), -ACCEL_CLIP_M_S2, ACCEL_CLIP_M_S2)
+        g = np.clip(np.asarray(imu.gyro_frd, dtype=float), -GYRO_CLIP_RAD_S, GYRO_CLIP_RAD_S)
+        mg = imu.mag_frd_gauss
+        return self.link.mav.hil_sensor_encode(
+            frame.time_usec, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
+            float(mg[0]), float(mg[1]), float(mg[2]), float(imu.abs_pressure_hpa), float(imu.diff_pressure_hpa),
+            float(imu.pressure_alt_m), float(imu.temperature_c), self.fields_updated, 0)
+
+    def encode_gps(self, frame: Frame):
+        g = frame.gps
+        vn, ve, vd = (float(v) for v in g.v_ned)
+        speed = math.hypot(vn, ve)
+        cog = UINT16_MAX if speed < 0.05 else _u16((math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0)
+        return self.link.mav.hil_gps_encode(
+            self.unix_epoch_us + frame.time_usec, int(g.fix_type), _i32(g.lat_deg * 1e7), _i32(g.lon_deg * 1e7),
+            _i32(g.alt_m * 1000.0), _u16(g.eph_m * 100.0), _u16(g.epv_m * 100.0), _u16(speed * 100.0),
+            _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), cog, int(g.satellites), 0, 0)
+
+    def encode_state(self, frame: Frame):
+        x = frame.state
+        phi, theta, psi = float(x[S["phi"]]), float(x[S["theta"]]), float(x[S["psi"]])
+        q = quat_from_euler(phi, theta, psi)
+        lat, lon, alt = ned_to_geodetic(float(x[S["x"]]), float(x[S["y"]]), float(x[S["z"]]), *self.home)
+        vn, ve, vd = float(x[S["vx"]]), float(x[S["vy"]]), float(x[S["vz"]])
+        sf = frame.step.specific_force_b if hasattr(frame.step, "specific_force_b") else frame.imu.accel_frd
+        spd = math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0
+        return self.link.mav.hil_state_quaternion_encode(
+            frame.time_usec, [float(v) for v in q], float(x[S["p"]]), float(x[S["q"]]), float(x[S["r"]]),
+            _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
+            _u16(spd), _u16(spd), _i16(sf[0] / G0 * 1000), _i16(sf[1] / G0 * 1000), _i16(sf[2] / G0 * 1000))
+
+    def encode_rc(self, t_s: float, pwm) -> object:
+        ch = [UINT16_MAX] * 18
+        n = 0
+        for i, v in enumerate(pwm[:18]):
+            if v is not None and math.isfinite(v):
+                ch[i] = _u16(v)
+                n = i + 1
+        return self.link.mav.rc_channels_encode(int(t_s * 1000) & 0xFFFFFFFF, n, *ch, 255)
+
+    def publish(self, frame: Frame) -> None:
+        self._check_generation()
+        link = self.link
+        if not link.connected:
+            return
+        h = self.hil
+        if self._hb.due(frame.t_s):
+            link.heartbeat(mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_INVALID,
+                           system_status=mavlink2.MAV_STATE_ACTIVE)
+        if frame.time_usec <= h.last_sensor_usec:  # never: the loop's time is strictly increasing
+            raise RuntimeError(f"HIL_SENSOR time_usec {frame.time_usec} not after {h.last_sensor_usec}")
+        if frame.gps is not None and link.send(self.encode_gps(frame)):
+            self.counters.gps_sent += 1
+        if h.state_interval_us > 0 and frame.time_usec >= h.next_state_us:
+            if link.send(self.encode_state(frame)):
+                self.counters.state_sent += 1
+            h.next_state_us = max(h.next_state_us + h.state_interval_us, frame.time_usec)
+        if self.rc_source is not None and self._rc.due(frame.t_s):
+            pwm = self.rc_source(frame.t_s)
+            if pwm is not None and link.send(self.encode_rc(frame.t_s, pwm)):
+                self.counters.rc_sent += 1
+        # HIL_SENSOR last: the autopilot answers it, everything else of this frame is already there
+        if link.send(self.encode_sensor(frame)):
+            self.counters.sensors_sent += 1
+            h.last_sensor_usec = frame.time_usec
+            h.n_sent += 1
+        else:
+            h.lockstep = False

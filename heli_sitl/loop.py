@@ -1,0 +1,375 @@
+"""The SITL loop: the one place where simulated time advances.
+
+One *frame* is one sensor period (HIL_SENSOR, default 250 Hz = 4 ms). Each frame the loop
+
+1. polls every participant (sockets are read there, non-blocking);
+2. in lockstep, waits until every participant that holds the clock has answered the last frame
+   (PX4's rule: one actuator message per sensor message; the sim never skips, it waits);
+3. asks the participants, in order, for the command (the first that has one wins, else the default:
+   disarmed, throttle 0, neutral delta) and steps the model ``substeps`` RK4 steps with it;
+4. samples the sensors (IMU every frame, GPS at ``gps_hz``), and publishes the frame;
+5. paces: real time (absolute deadlines t0 + k T, drift-free, measuring the step-period jitter), or as
+   fast as possible.
+
+Pacings: ``"realtime"`` (wall clock follows sim time x ``speed``), ``"lockstep"`` (wait for the answer;
+paced by ``speed`` too when it is given, else as fast as the autopilot answers), ``"afap"`` (no waiting).
+Before a lockstep participant has sent its first answer (and after it disconnects) the loop runs paced in
+real time, sending sensors on its own, as PX4's simulators do.
+
+No sockets here: participants (autopilot_bridge) own them. Wall time only through the injected ``clock``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+
+PACINGS = ("realtime", "lockstep", "afap")
+
+
+class LoopError(ValueError):
+    """Bad loop configuration (names the offending value)."""
+
+
+# --------------------------------------------------------------------------------------- clocks
+class Clock(Protocol):
+    def now(self) -> float: ...           # monotonic seconds
+    def sleep_until(self, t: float) -> None: ...
+
+
+class MonotonicClock:
+    """The real monotonic clock. ``sleep_until`` sleeps coarse, then spins the last ``spin_s``
+    (kernel sleeps overshoot by 50-100 us; the spin keeps p99 of the period error well under 1 ms)."""
+
+    def __init__(self, spin_s: float = 0.0003):
+        self.spin_s = float(spin_s)
+        self._now = time.perf_counter
+
+    def now(self) -> float:
+        return self._now()
+
+    def sleep_until(self, t: float) -> None:
+        rem = t - self._now()
+        if rem > self.spin_s:
+            time.sleep(rem - self.spin_s)
+        while self._now() < t:
+            pass
+
+
+class ManualClock:
+    """A clock that only moves when slept on or advanced (tests: deterministic pacing)."""
+
+    def __init__(self, t0: float = 0.0):
+        self.t = float(t0)
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t: float) -> None:
+        if t > self.t:
+            self.t = t
+
+    def advance(self, dt: float) -> None:
+        self.t += dt
+
+
+# ------------------------------------------------------------------------------------ data types
+@dataclass(frozen=True)
+class LoopRates:
+    """Rates of the loop. ``sensor_hz`` is the frame rate (IMU / HIL_SENSOR / lockstep step).
+    ``physics_dt_s`` None = the model's own dt; the frame period must be a whole number of them."""
+    sensor_hz: float = 250.0
+    gps_hz: float = 10.0
+    telemetry_hz: float = 20.0
+    physics_dt_s: float | None = None
+
+    def check(self) -> None:
+        for name in ("sensor_hz", "gps_hz", "telemetry_hz"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise LoopError(f"LoopRates.{name} = {v!r}: must be a positive number (Hz)")
+        if self.gps_hz > self.sensor_hz or self.telemetry_hz > self.sensor_hz:
+            raise LoopError(f"LoopRates: gps_hz {self.gps_hz} and telemetry_hz {self.telemetry_hz} "
+                            f"cannot exceed sensor_hz {self.sensor_hz}")
+
+
+@dataclass
+class Command:
+    """What drives the model this frame. delta (4,): delta_o rad, delta_phi m, delta_theta m,
+    delta_psi rad; throttle 0..1 (rotor governor target); source: who gave it."""
+    delta: np.ndarray
+    throttle: float
+    source: str = "default"
+    armed: bool = False
+
+
+@dataclass
+class Frame:
+    """One published frame: sim time at the end of the step and everything measured there."""
+    k: int
+    t_s: float
+    time_usec: int          # round(t_s * 1e6), strictly increasing
+    state: np.ndarray
+    step: Any               # the model's StepOutput (has .out)
+    imu: Any                # sensors.ImuSample
+    gps: Any | None         # sensors.GpsSample on GPS frames, else None
+    telemetry: bool         # True on telemetry frames
+    command: Command
+
+
+class Participant(Protocol):
+    """What the loop needs from a bridge. All methods must return promptly (non-blocking)."""
+    name: str
+
+    def poll(self, t_s: float) -> None: ...
+    def command(self, t_s: float) -> Command | None: ...
+    def publish(self, frame: Frame) -> None: ...
+    def holds_clock(self) -> bool: ...     # lockstep active for this participant (answer expected)
+    def answered(self) -> bool: ...        # the answer for the last published frame has arrived
+    def wait(self, timeout_s: float) -> None: ...  # block until input may be there (select), <= timeout
+    def status(self) -> dict: ...
+
+
+@dataclass
+class LoopStats:
+    frames: int = 0
+    sim_t_s: float = 0.0
+    wall_s: float = 0.0
+    lockstep_frames: int = 0
+    wait_s: float = 0.0            # wall time spent waiting for lockstep answers
+    max_wait_s: float = 0.0
+    overruns: int = 0              # real-time frames more than ``max_lag_s`` late (deadline re-anchored)
+    period_err_s: list = field(default_factory=list)  # |actual - nominal| step period, real-time frames
+    lateness_s: list = field(default_factory=list)    # wake time - deadline, real-time frames
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_t_s / self.wall_s if self.wall_s > 0 else float("nan")
+
+    def jitter(self) -> dict[str, float]:
+        """Step-period jitter: p50 / p99 / max of |period - nominal| in seconds (nan if no data)."""
+        a = np.asarray(self.period_err_s, dtype=float)
+        if a.size == 0:
+            return {"p50_s": float("nan"), "p99_s": float("nan"), "max_s": float("nan"), "n": 0}
+        return {"p50_s": float(np.percentile(a, 50)), "p99_s": float(np.percentile(a, 99)),
+                "max_s": float(a.max()), "n": int(a.size)}
+
+
+def model_step_s(options) -> float:
+    """The model's RK4 step: SimOptions.step_s (dt, or the flybar's default when dt is None)."""
+    step = getattr(options, "step_s", None)
+    if step is None:
+        step = options.dt
+    return float(step)
+
+
+def default_command() -> Command:
+    return Command(np.zeros(4), 0.0, "default", False)
+
+
+# ------------------------------------------------------------------------------------- the loop
+class SitlLoop:
+    """Fixed-rate SITL loop. ``sim`` follows heli_sitl.sim.Simulator (``step(delta, n=, throttle=)``,
+    ``.t``, ``.options.dt``); ``sensors`` follows heli_sitl.sensors.SensorSuite (``imu(t, x, y)``,
+    ``gps(t, x)``); participants follow :class:`Participant`.
+
+    ``speed``: wall seconds per sim second is 1/speed in real-time pacing (and in lockstep if given);
+    ``max_lag_s``: in real time, a frame later than this re-anchors the schedule (counted as overrun)
+    instead of bursting to catch up. ``keep_stats``: keep per-frame jitter samples (bounded list).
+    """
+
+    def __init__(self, sim, sensors, participants: Sequence[Participant] = (), *,
+                 rates: LoopRates = LoopRates(), pacing: str = "realtime", speed: float | None = None,
+                 clock: Clock | None = None, default: Callable[[float], Command] | None = None,
+                 max_lag_s: float = 0.25, wait_slice_s: float = 0.01, keep_stats: int = 1_000_000,
+                 on_frame: Callable[[Frame], None] | None = None):
+        if pacing not in PACINGS:
+            raise LoopError(f"pacing {pacing!r}: expected one of {PACINGS}")
+        rates.check()
+        if speed is not None and not (math.isfinite(speed) and speed > 0):
+            raise LoopError(f"speed {speed!r}: must be a positive real-time factor")
+        self.sim = sim
+        self.sensors = sensors
+        self.participants = list(participants)
+        self.rates = rates
+        self.pacing = pacing
+        self.speed = speed if speed is not None else (1.0 if pacing == "realtime" else None)
+        self.clock = clock or MonotonicClock()
+        self._default = default or (lambda t: default_command())
+        self.max_lag_s = float(max_lag_s)
+        self.wait_slice_s = float(wait_slice_s)
+        self.keep_stats = int(keep_stats)
+        self.on_frame = on_frame
+
+        # integer microsecond timeline: no float drift in schedules
+        self.frame_us = round(1e6 / rates.sensor_hz)
+        if abs(self.frame_us - 1e6 / rates.sensor_hz) > 1e-6:
+            raise LoopError(f"sensor_hz {rates.sensor_hz}: the frame period must be a whole number of us")
+        model_dt = model_step_s(sim.options)
+        dt = rates.physics_dt_s if rates.physics_dt_s is not None else model_dt
+        n = self.frame_us * 1e-6 / dt
+        self.substeps = int(round(n))
+        if self.substeps < 1 or abs(n - self.substeps) > 1e-6:
+            raise LoopError(f"frame period {self.frame_us} us is not a whole number of physics steps "
+                            f"(dt = {dt} s); choose sensor_hz so that 1/sensor_hz = n * dt")
+        if rates.physics_dt_s is not None and abs(rates.physics_dt_s - model_dt) > 1e-12:
+            raise LoopError(f"physics_dt_s {rates.physics_dt_s} differs from the model's dt "
+                            f"{model_dt}: set SimOptions(dt=...) instead")
+        self.gps_us = round(1e6 / rates.gps_hz)
+        self.tel_us = round(1e6 / rates.telemetry_hz)
+        self.t0_us = round(float(sim.t) * 1e6)
+        self.k = 0
+        self._next_gps_us = self.t0_us
+        self._next_tel_us = self.t0_us
+        self.stats = LoopStats()
+        self._stop = False
+        self._anchor: tuple[float, int] | None = None  # (wall time, frame index) of the real-time schedule
+        self._last_wake: float | None = None
+        self.last_command: Command = default_command()
+        self.last_frame: Frame | None = None
+
+    # ---------------------------------------------------------------------------------- control
+    def stop(self) -> None:
+        self._stop = True
+
+    @property
+    def t_us(self) -> int:
+        return self.t0_us + self.k * self.frame_us
+
+    def _lockstep_active(self) -> bool:
+        return self.pacing == "lockstep" and any(p.holds_clock() for p in self.participants)
+
+    def _poll(self) -> None:
+        t = self.t_us * 1e-6
+        for p in self.participants:
+            p.poll(t)
+
+    def _wait_answers(self) -> bool:
+        """Lockstep: wait (never skip) until every clock holder has answered. False if stopped."""
+        w0 = None
+        while not self._stop:
+            holders = [p for p in self.participants if p.holds_clock()]
+            pending = [p for p in holders if not p.answered()]
+            if not pending:
+                break
+            if w0 is None:
+                w0 = self.clock.now()
+            pending[0].wait(self.wait_slice_s)
+            self._poll()
+        if w0 is not None:
+            w = self.clock.now() - w0
+            self.stats.wait_s += w
+            self.stats.max_wait_s = max(self.stats.max_wait_s, w)
+            self._anchor = None  # a wait breaks the real-time schedule; restart it after
+        return not self._stop
+
+    def _choose_command(self, t_s: float) -> Command:
+        for p in self.participants:
+            c = p.command(t_s)
+            if c is not None:
+                return c
+        return self._default(t_s)
+
+    def _pace(self, lockstep: bool) -> None:
+        speed = self.speed
+        if lockstep and speed is None:
+            self._anchor = None
+            return
+        if self.pacing == "afap":
+            return
+        if speed is None:  # lockstep configured, not active yet: real time until the autopilot answers
+            speed = 1.0
+        clock = self.clock
+        if self._anchor is None:
+            self._anchor = (clock.now(), self.k)
+            self._last_wake = None
+            return
+        w0, k0 = self._anchor
+        deadline = w0 + (self.k - k0) * self.frame_us * 1e-6 / speed
+        now = clock.now()
+        if now - deadline > self.max_lag_s:
+            self.stats.overruns += 1
+            self._anchor = (now, self.k)
+            self._last_wake = None
+            return
+        clock.sleep_until(deadline)
+        wake = clock.now()
+        st = self.stats
+        if len(st.lateness_s) < self.keep_stats:
+            st.lateness_s.append(wake - deadline)
+            if self._last_wake is not None:
+                st.period_err_s.append(abs((wake - self._last_wake) - self.frame_us * 1e-6 / speed))
+        self._last_wake = wake
+
+    def step_frame(self) -> Frame | None:
+        """Advance one frame (poll, wait, step, sense, publish, pace). None if stopped while waiting."""
+        self._poll()
+        lockstep = self._lockstep_active()
+        if lockstep:
+            if not self._wait_answers():
+                return None
+            lockstep = self._lockstep_active()  # a disconnect during the wait ends lockstep
+        t_cmd = self.t_us * 1e-6
+        cmd = self._choose_command(t_cmd)
+        self.last_command = cmd
+        step = self.sim.step(np.asarray(cmd.delta, dtype=float), n=self.substeps, throttle=float(cmd.throttle))
+        self.k += 1
+        t_us = self.t_us
+        t_s = t_us * 1e-6
+        state = step.state
+        imu = self.sensors.imu(t_s, state, step.out)
+        gps = None
+        if t_us >= self._next_gps_us:
+            gps = self.sensors.gps(t_s, state)
+            self._next_gps_us += self.gps_us
+        tel = False
+        if t_us >= self._next_tel_us:
+            tel = True
+            self._next_tel_us += self.tel_us
+        frame = Frame(self.k, t_s, t_us, state, step, imu, gps, tel, cmd)
+        self.last_frame = frame
+        for p in self.participants:
+            p.publish(frame)
+        if self.on_frame is not None:
+            self.on_frame(frame)
+        st = self.stats
+        st.frames += 1
+        st.sim_t_s = t_s - self.t0_us * 1e-6
+        if lockstep:
+            st.lockstep_frames += 1
+        self._pace(lockstep)
+        return frame
+
+    def run(self, duration_s: float | None = None, *, max_frames: int | None = None,
+            until: Callable[[Frame], bool] | None = None) -> LoopStats:
+        """Run until ``duration_s`` of sim time, ``max_frames`` frames, ``until(frame)`` is True, or stop()."""
+        self._stop = False
+        end_k = None
+        if duration_s is not None:
+            end_k = self.k + int(round(duration_s * 1e6 / self.frame_us))
+        n0 = self.k
+        w0 = self.clock.now()
+        wall0 = self.stats.wall_s
+        try:
+            while not self._stop:
+                if end_k is not None and self.k >= end_k:
+                    break
+                if max_frames is not None and self.k - n0 >= max_frames:
+                    break
+                f = self.step_frame()
+                if f is None:
+                    break
+                if until is not None and until(f):
+                    break
+        finally:
+            self.stats.wall_s = wall0 + (self.clock.now() - w0)
+        return self.stats
+
+    def status(self) -> dict:
+        st = self.stats
+        return {"t_s": self.t_us * 1e-6, "frames": st.frames, "rtf": st.real_time_factor,
+                "lockstep": self._lockstep_active(), "command": self.last_command.source,
+                "participants": {p.name: p.status() for p in self.participants}}

@@ -1,0 +1,367 @@
+"""A test autopilot written from PX4's simulator protocol (shared/design/PROTOCOLS.md), independent of the bridge.
+
+It connects to the simulator's TCP port like PX4 (client of tcpin:127.0.0.1:4560), sends HEARTBEAT
+(MAV_AUTOPILOT_PX4) and SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION, and answers every HIL_SENSOR with
+exactly one HIL_ACTUATOR_CONTROLS (flags = lockstep, time_usec = the sensor's), built by PX4's helicopter
+mixing (ActuatorEffectivenessHelicopter::updateSetpoint, written again here from the formula, not imported)
+from a simple cascaded controller:
+
+    altitude PID -> thrust setpoint (0..1, around the hover thrust MPC_THR_HOVER)
+    NE position PD -> tilt setpoint (<= 3 deg) -> attitude PID -> roll, pitch torque setpoints
+    heading PD -> yaw torque setpoint, plus the tail feed-forward
+    throttle = CA_HELI_THR curve x spool-up progress (COM_SPOOLUP_TIME)
+
+Flight plan (sim time from HIL_SENSOR): disarmed, arm and spool up on the ground, climb to ``hover_alt_m``,
+hover ``hover_s``, descend, touch down, cut the motor and disarm. State comes from HIL_STATE_QUATERNION
+(the ground truth PX4 logs), so the test exercises the protocol and the model, not an estimator.
+
+It also checks PX4's clock rule on what it receives: HIL_SENSOR.time_usec strictly increasing, and (once the
+sim is in lockstep) advancing by exactly one frame per answer.
+
+Run standalone: ``python tests/px4_test_autopilot.py --port 4560``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+LOCKSTEP_FLAG = 1
+ARMED = 128 | 64 | 16   # SAFETY_ARMED | MANUAL_INPUT_ENABLED | STABILIZE_ENABLED
+
+
+@dataclass(frozen=True)
+class HeliGeometry:
+    """The PX4 parameters the mixing uses (defaults = params/px4_heli.toml, tail ESC airframe 10)."""
+    angles_deg: tuple = (0.0, 140.0, 220.0)
+    arms: tuple = (1.0, 1.0, 1.0)
+    trims: tuple = (0.0, 0.0, 0.0)
+    thr_curve: tuple = (1.0, 1.0, 1.0, 1.0, 1.0)
+    pitch_curve: tuple = (-0.05, 0.0725, 0.2, 0.325, 0.45)
+    yaw_cp_s: float = 0.0
+    yaw_cp_o: float = 0.0
+    yaw_th_s: float = 0.0
+    yaw_sign: float = 1.0
+    ch_motor1: int = 0
+    ch_tail: int = 1
+    ch_swash: tuple = (2, 3, 4)
+    tail_is_servo: bool = False
+
+
+def interpolate_n(x: float, ys) -> float:
+    """PX4 math::interpolateN over points equally spaced on [0, 1]."""
+    n = len(ys) - 1
+    x = min(max(x, 0.0), 1.0)
+    i = min(int(x * n), n - 1)
+    f = x * n - i
+    return ys[i] + f * (ys[i + 1] - ys[i])
+
+
+def px4_heli_mix(g: HeliGeometry, roll: float, pitch: float, yaw: float, thrust: float, spoolup: float) -> list:
+    """PX4 ActuatorEffectivenessHelicopter::updateSetpoint, then PX4's output clipping."""
+    throttle = interpolate_n(thrust, g.thr_curve) * spoolup
+    collective = interpolate_n(thrust, g.pitch_curve)
+    tail = yaw * g.yaw_sign + abs(collective - g.yaw_cp_o) * g.yaw_cp_s + throttle * g.yaw_th_s
+    c = [0.0] * 16
+    c[g.ch_motor1] = min(max(throttle, 0.0), 1.0)
+    c[g.ch_tail] = min(max(tail, -1.0 if g.tail_is_servo else 0.0), 1.0)
+    for i, ch in enumerate(g.ch_swash):
+        a = math.radians(g.angles_deg[i])
+        s = collective + pitch * math.cos(a) * g.arms[i] - roll * math.sin(a) * g.arms[i] + g.trims[i]
+        c[ch] = min(max(s, -1.0), 1.0)
+    return c
+
+
+def euler_from_quat(w, x, y, z):
+    """ZYX Euler angles (phi, theta, psi) of a body-to-NED quaternion."""
+    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return phi, theta, psi
+
+
+@dataclass
+class Plan:
+    t_arm_s: float = 0.5
+    spoolup_s: float = 4.0          # COM_SPOOLUP_TIME
+    t_climb_s: float = 6.5          # after spool-up and the governor settling
+    climb_s: float = 4.0
+    hover_alt_m: float = 2.0        # CG height above the ground plane (NED z = -2)
+    hover_s: float = 30.0
+    descent_m_s: float = 0.4
+    ground_alt_m: float = 0.22      # CG height resting on the skids (touch-down detection)
+
+    @property
+    def t_hover_s(self) -> float:
+        return self.t_climb_s + self.climb_s
+
+    @property
+    def t_descend_s(self) -> float:
+        return self.t_hover_s + self.hover_s
+
+
+@dataclass
+class Gains:
+    hover_thrust: float = 0.2284    # MPC_THR_HOVER: thrust setpoint that holds hover
+    yaw_ff: float = 0.557           # tail output that holds the yaw trim (tail ESC)
+    kp_alt: float = 0.05
+    kd_alt: float = 0.06
+    ki_alt: float = 0.03
+    kp_pos: float = 0.35            # m -> m/s^2
+    kd_pos: float = 0.8             # m/s -> m/s^2
+    max_tilt_rad: float = math.radians(3.0)
+    kp_att: float = 2.5             # rad -> torque setpoint
+    kd_att: float = 0.35            # rad/s -> torque setpoint
+    ki_att: float = 1.5
+    kp_att_pitch: float = 3.5
+    kd_att_pitch: float = 0.6
+    kp_yaw: float = 0.5
+    kd_yaw: float = 0.15
+    ki_yaw: float = 0.3
+
+
+@dataclass
+class Log:
+    sensors: int = 0
+    answers: int = 0
+    time_violations: int = 0        # time_usec not strictly increasing
+    step_violations: int = 0        # in lockstep, time advanced by other than one frame
+    other_msgs: int = 0
+    states: int = 0
+    first_time_usec: int | None = None
+    last_time_usec: int | None = None
+    frame_us: int | None = None
+    landed_t_s: float | None = None
+    samples: list = field(default_factory=list)   # (t_s, alt_m, phi, theta, psi) every 25 sensors
+
+
+class Px4TestAutopilot:
+    """Client of the sim's HIL TCP port. ``answer_delay_s``: sleep before each answer (a slow autopilot)."""
+
+    def __init__(self, port: int, host: str = "127.0.0.1", *, geometry: HeliGeometry = HeliGeometry(),
+                 plan: Plan = Plan(), gains: Gains = Gains(), answer_delay_s: float = 0.0,
+                 state_interval_us: int = 4000, home_alt_m: float = 488.0, max_sensors: int | None = None,
+                 system_id: int = 1):
+        self.addr = (host, port)
+        self.g = geometry
+        self.plan = plan
+        self.k = gains
+        self.answer_delay_s = answer_delay_s
+        self.state_interval_us = state_interval_us
+        self.home_alt_m = home_alt_m
+        self.max_sensors = max_sensors
+        self.log = Log()
+        self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=1)
+        self.mav.robust_parsing = True
+        self.sock: socket.socket | None = None
+        self.state = None       # latest HIL_STATE_QUATERNION
+        self.home_ne = None
+        self.i_alt = self.i_roll = self.i_pitch = self.i_yaw = 0.0
+        self.psi_ref = None
+        self.armed = False
+        self.done = False
+        self._t_ground = None
+        self._stop = False
+
+    # ------------------------------------------------------------------------------ transport
+    def connect(self, timeout_s: float = 10.0) -> None:
+        t_end = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.sock = socket.create_connection(self.addr, timeout=1.0)
+                break
+            except OSError:
+                if time.monotonic() > t_end:
+                    raise
+                time.sleep(0.05)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock.settimeout(5.0)
+        self._send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_PX4, 0, 0,
+                                             mavlink2.MAV_STATE_STANDBY))
+        self._send(self.mav.command_long_encode(0, 0, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                                                self.state_interval_us, 0, 0, 0, 0, 0))
+
+    def _send(self, msg) -> None:
+        self.sock.sendall(msg.pack(self.mav))
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    def close(self) -> None:
+        if self.sock is not None:
+            try:
+                self.sock.close()
+            except OSError:
+                pass
+            self.sock = None
+
+    def stop(self) -> None:
+        self._stop = True
+
+    # ----------------------------------------------------------------------------- controller
+    def _controls(self, t_s: float) -> tuple[list, int]:
+        p, k = self.plan, self.k
+        if t_s < p.t_arm_s or self.done or self.state is None:
+            return [0.0] * 16, 0
+        s = self.state
+        phi, theta, psi = euler_from_quat(*s.attitude_quaternion)
+        if self.psi_ref is None:
+            self.psi_ref = psi
+        alt = s.alt / 1000.0 - self.home_alt_m
+        vd = s.vz / 100.0
+        lat, lon = s.lat * 1e-7, s.lon * 1e-7
+        n = math.radians(lat) * 6378137.0
+        e = math.radians(lon) * 6378137.0 * math.cos(math.radians(lat))
+        if self.home_ne is None:
+            self.home_ne = (n, e)
+        n -= self.home_ne[0]
+        e -= self.home_ne[1]
+        vn, ve = s.vx / 100.0, s.vy / 100.0
+        dt = (self.log.frame_us or 4000) * 1e-6
+        spool = min(max((t_s - p.t_arm_s) / p.spoolup_s, 0.0), 1.0)
+        airborne = alt > p.ground_alt_m + 0.08
+        # altitude setpoint
+        if t_s < p.t_climb_s:
+            alt_sp, thrust_base = None, 0.0
+        elif t_s < p.t_hover_s:
+            f = (t_s - p.t_climb_s) / p.climb_s
+            alt_sp = p.ground_alt_m + (p.hover_alt_m - p.ground_alt_m) * (3 * f * f - 2 * f * f * f)
+            thrust_base = k.hover_thrust
+        elif t_s < p.t_descend_s:
+            alt_sp, thrust_base = p.hover_alt_m, k.hover_thrust
+        else:
+            alt_sp = max(p.hover_alt_m - p.descent_m_s * (t_s - p.t_descend_s), p.ground_alt_m - 0.3)
+            thrust_base = k.hover_thrust
+        if alt_sp is None:
+            thrust = 0.0
+            self.i_alt = 0.0
+        else:
+            err = alt_sp - alt
+            self.i_alt = min(max(self.i_alt + err * dt, -1.0), 1.0)
+            climb_ff = 0.0
+            thrust = thrust_base + k.kp_alt * err + k.kd_alt * (-vd - climb_ff) + k.ki_alt * self.i_alt
+            thrust = min(max(thrust, 0.0), 1.0)
+        # touch-down: on the ground after the descent -> cut and disarm
+        if t_s > p.t_descend_s and alt < p.ground_alt_m + 0.03 and abs(vd) < 0.1:
+            if self._t_ground is None:
+                self._t_ground = t_s
+            elif t_s - self._t_ground > 0.5:
+                self.done = True
+                self.log.landed_t_s = t_s
+                return [0.0] * 16, 0
+        else:
+            self._t_ground = None
+        # position -> tilt (NED accel -> body tilt)
+        if airborne:
+            an = k.kp_pos * (0.0 - n) - k.kd_pos * vn
+            ae = k.kp_pos * (0.0 - e) - k.kd_pos * ve
+            cps, sps = math.cos(psi), math.sin(psi)
+            a_fwd = cps * an + sps * ae
+            a_right = -sps * an + cps * ae
+            theta_sp = min(max(-a_fwd / 9.81, -k.max_tilt_rad), k.max_tilt_rad)
+            phi_sp = min(max(a_right / 9.81, -k.max_tilt_rad), k.max_tilt_rad)
+        else:
+            theta_sp = phi_sp = 0.0
+        e_phi, e_theta = phi_sp - phi, theta_sp - theta
+        e_psi = math.atan2(math.sin(self.psi_ref - psi), math.cos(self.psi_ref - psi))
+        if airborne:
+            self.i_roll = min(max(self.i_roll + e_phi * dt, -0.3), 0.3)
+            self.i_pitch = min(max(self.i_pitch + e_theta * dt, -0.3), 0.3)
+            self.i_yaw = min(max(self.i_yaw + e_psi * dt, -1.0), 1.0)
+        roll = k.kp_att * e_phi - k.kd_att * s.rollspeed + k.ki_att * self.i_roll
+        pitch = k.kp_att_pitch * e_theta - k.kd_att_pitch * s.pitchspeed + k.ki_att * self.i_pitch
+        yaw = k.yaw_ff * spool + k.kp_yaw * e_psi - k.kd_yaw * s.yawspeed + k.ki_yaw * self.i_yaw
+        roll, pitch = min(max(roll, -1.0), 1.0), min(max(pitch, -1.0), 1.0)
+        if not airborne and alt_sp is None:
+            roll = pitch = 0.0
+        return px4_heli_mix(self.g, roll, pitch, yaw, thrust, spool), ARMED
+
+    # ------------------------------------------------------------------------------------ run
+    def _on_sensor(self, m) -> None:
+        lg = self.log
+        t_us = int(m.time_usec)
+        if lg.last_time_usec is not None:
+            if t_us <= lg.last_time_usec:
+                lg.time_violations += 1
+            elif lg.frame_us is None:
+                lg.frame_us = t_us - lg.last_time_usec
+            elif t_us - lg.last_time_usec != lg.frame_us and lg.answers > 2:
+                lg.step_violations += 1
+        else:
+            lg.first_time_usec = t_us
+        lg.last_time_usec = t_us
+        lg.sensors += 1
+        t_s = t_us * 1e-6
+        controls, mode = self._controls(t_s)
+        if self.answer_delay_s > 0:
+            time.sleep(self.answer_delay_s)
+        self._send(self.mav.hil_actuator_controls_encode(t_us, controls, mode, LOCKSTEP_FLAG))
+        lg.answers += 1
+        if lg.sensors % 25 == 0 and self.state is not None:
+            s = self.state
+            phi, theta, psi = euler_from_quat(*s.attitude_quaternion)
+            lg.samples.append((t_s, s.alt / 1000.0 - self.home_alt_m, phi, theta, psi))
+
+    def run(self, until_landed: bool = True, timeout_s: float = 120.0) -> Log:
+        """Serve until landed (or max_sensors, stop(), the sim closing, or timeout_s of wall time)."""
+        if self.sock is None:
+            self.connect()
+        t_end = time.monotonic() + timeout_s
+        try:
+            while not self._stop and time.monotonic() < t_end:
+                try:
+                    data = self.sock.recv(65536)
+                except socket.timeout:
+                    continue
+                except OSError:
+                    break
+                if not data:
+                    break
+                for m in self.mav.parse_buffer(data) or []:
+                    t = m.get_type()
+                    if t == "HIL_SENSOR":
+                        self._on_sensor(m)
+                    elif t == "HIL_STATE_QUATERNION":
+                        self.state = m
+                        self.log.states += 1
+                    else:
+                        self.log.other_msgs += 1
+                if until_landed and self.done and self.log.landed_t_s is not None:
+                    if self.log.last_time_usec * 1e-6 > self.log.landed_t_s + 1.0:
+                        break
+                if self.max_sensors is not None and self.log.sensors >= self.max_sensors:
+                    break
+        finally:
+            self.close()
+        return self.log
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=4560)
+    ap.add_argument("--delay", type=float, default=0.0, help="seconds to sleep before each answer")
+    ap.add_argument("--max-sensors", type=int, default=None)
+    ap.add_argument("--hover-s", type=float, default=30.0)
+    ap.add_argument("--timeout", type=float, default=600.0)
+    a = ap.parse_args(argv)
+    pilot = Px4TestAutopilot(a.port, a.host, answer_delay_s=a.delay, max_sensors=a.max_sensors,
+                          plan=Plan(hover_s=a.hover_s))
+    pilot.connect(timeout_s=30.0)
+    t0 = time.perf_counter()
+    lg = pilot.run(timeout_s=a.timeout)
+    wall = time.perf_counter() - t0
+    print(f"sensors {lg.sensors} answers {lg.answers} time_violations {lg.time_violations} "
+          f"step_violations {lg.step_violations} landed_t_s {lg.landed_t_s} wall {wall:.2f} s "
+          f"({lg.sensors / wall:.0f} steps/s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
