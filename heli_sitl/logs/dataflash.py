@@ -106,18 +106,25 @@ def dataflash_input_streams(path) -> dict[str, InputStream]:
             log = DFReader.DFReader_binary(str(path), zero_time_base=False)
         except Exception as exc:
             raise LogFormatError(f"{path}: DataFlash log could not be indexed ({exc})") from None
-        while True:
-            try:
-                m = log.recv_match(type=["RCIN", "RCOU"])
-            except Exception as exc:
-                raise LogFormatError(f"{path}: byte {log.offset}: DataFlash parse error ({exc})") from None
-            if m is None:
-                break
-            name = m.get_type()
-            cols = [getattr(m, f"C{i}", 0) for i in range(1, 15)]
-            rows[name][0].append(int(m.TimeUS))
-            rows[name][1].append(cols)
-        end_ofs, data_len = log.offset, log.data_len
+        try:
+            while True:
+                try:
+                    m = log.recv_match(type=["RCIN", "RCOU"])
+                except Exception as exc:
+                    raise LogFormatError(f"{path}: byte {log.offset}: DataFlash parse error ({exc})") from None
+                if m is None:
+                    break
+                name = m.get_type()
+                cols = [getattr(m, f"C{i}", 0) for i in range(1, 15)]
+                rows[name][0].append(int(m.TimeUS))
+                rows[name][1].append(cols)
+            end_ofs, data_len = log.offset, log.data_len
+        finally:  # DFReader keeps its file and mmap open
+            for closer in (getattr(log, "data_map", None), getattr(log, "filehandle", None)):
+                try:
+                    closer.close()
+                except Exception:
+                    pass
     notes = [f"{path}: {line}" for line in err.getvalue().splitlines() if line.strip()][:20]
     if data_len - end_ofs >= 3:
         notes.append(f"{path}: byte {end_ofs}: {data_len - end_ofs} trailing byte(s) not parsed (truncated?)")

@@ -154,9 +154,15 @@ def read_tlog(path) -> TlogData:
             pos += 1
             continue
         if msg.get_type().startswith("UNKNOWN"):
-            out.unknown += 1
-            pos += 8 + flen
-            skipped_from = None
+            # unknown ids skip the CRC check (PROTOCOLS.md): trust one only in sync and when a record follows
+            nxt = pos + 8 + flen
+            if skipped_from is None and (nxt == n or (nxt + 8 < n and _frame_length(buf, nxt + 8) is not None)):
+                out.unknown += 1
+                pos = nxt
+                continue
+            if skipped_from is None:
+                skipped_from = pos
+            pos += 1
             continue
         if skipped_from is not None and skipped_from != pos:
             out.notes.append(f"{path}: bytes {skipped_from}..{pos}: skipped {pos - skipped_from} byte(s) of garbage")

@@ -1,0 +1,303 @@
+"""Replay reproduces the live run exactly, for every log format; tlog write -> read round trips; bad logs give
+clear errors or counted rejects."""
+from __future__ import annotations
+
+import os
+import struct
+
+import numpy as np
+import pytest
+
+from heli_sitl.logs.dataflash import DataFlashWriter, dataflash_input_streams, write_dataflash_rc
+from heli_sitl.logs.flightlog import DELTA_COLS, read_flight_log, write_flight_log
+from heli_sitl.logs.streams import LogFormatError
+from heli_sitl.logs.tlog import TlogWriter, mavlink2, read_tlog, tlog_input_streams
+from heli_sitl.logs.ulog import ulog_input_streams, write_ulog_rc
+from heli_sitl.model import SimOptions
+from heli_sitl.params import load_params
+from heli_sitl.rc import load_rc_map
+from heli_sitl.replay import (ActuatorMap, ReplayError, load_schedule, replay, resample, zoh_index)
+from heli_sitl.sim import Simulator, hover_trim
+from heli_sitl.state import S
+
+P = load_params()
+OPT = SimOptions(flybar="averaged")     # 4 ms steps
+TRIM = hover_trim(P, OPT)
+RC_MAP = load_rc_map()
+T0_US = 1_700_000_000_000_000           # a Unix-epoch origin, as QGC writes
+
+
+def rc_rows(n=60, period_us=20_000, seed=0):
+    """RC frames at 50 Hz around the hover trim: integer pulse widths, a roll/pitch/yaw wiggle."""
+    rng = np.random.default_rng(seed)
+    base = np.round(RC_MAP.delta_to_pwm(TRIM.delta)).astype(int)
+    pwm = np.tile(base, (n, 1))
+    pwm[:, 0] += rng.integers(-40, 41, n)
+    pwm[:, 1] += rng.integers(-40, 41, n)
+    pwm[:, 3] += rng.integers(-20, 21, n)
+    t_us = T0_US + period_us * np.arange(n) + rng.integers(-300, 300, n) * (np.arange(n) > 0)
+    return t_us, pwm
+
+
+def live_run(t_rows_s, commands, sim_options=OPT, x0=None):
+    """The live loop's way: step by step, the newest frame received by the step's start is in force."""
+    sim = Simulator(P, sim_options)
+    sim.reset(TRIM.state if x0 is None else x0)
+    n = int(np.floor((t_rows_s[-1] - t_rows_s[0]) / sim.dt + 1e-6))
+    xs = [sim.state]
+    j = 0
+    current = commands(0)
+    for k in range(n):
+        t = t_rows_s[0] + k * sim.dt
+        while j + 1 < len(t_rows_s) and t_rows_s[j + 1] <= t + 1e-9:
+            j += 1
+            current = commands(j)
+        delta, thr = current
+        xs.append(sim.step(delta, throttle=thr).state)
+    return np.array(xs)
+
+
+def rc_command(pwm):
+    def f(j):
+        r = RC_MAP.pwm_to_delta(pwm[j].astype(float))
+        return r.delta, r.throttle
+    return f
+
+
+def test_zoh_timing_convention():
+    t_rows = np.array([0.0, 0.010, 0.0125, 0.020])
+    steps = 0.004 * np.arange(6)            # 0, 4, 8, 12, 16, 20 ms
+    assert zoh_index(t_rows, steps, 0.004).tolist() == [0, 0, 0, 1, 2, 3]
+    # a row exactly on a step start is in force from that step (microsecond rounding tolerated)
+    assert zoh_index(np.array([0.0, 0.008 - 1e-10]), steps, 0.004).tolist() == [0, 0, 1, 1, 1, 1]
+
+
+def test_csv_delta_replay_equals_live_and_rewrites_exactly(tmp_path):
+    rng = np.random.default_rng(1)
+    n = 40
+    t = np.cumsum(np.r_[0.0, rng.uniform(0.005, 0.03, n - 1)])   # non-uniform rows
+    d = np.tile(TRIM.delta, (n, 1)) + rng.normal(0, [0.002, 0.0005, 0.0005, 0.01], (n, 4))
+    write_flight_log(tmp_path / "in.csv", t, {c: d[:, i] for i, c in enumerate(DELTA_COLS)}, {})
+    sched = load_schedule(tmp_path / "in.csv")
+    res = replay(sched, P, OPT, x0=TRIM.state, csv_out=tmp_path / "out.csv")
+    live = live_run(t, lambda j: (d[j], 1.0))
+    assert res.x.shape == live.shape and np.array_equal(res.x, live)
+    assert abs(res.x[-1, S["phi"]] - TRIM.state[S["phi"]]) > 1e-4    # the inputs did move the helicopter
+    # the written log replays to the same trajectory, bit for bit
+    back = read_flight_log(tmp_path / "out.csv")
+    assert np.array_equal(back.outputs["phi_rad"], res.x[:, S["phi"]])
+    res2 = replay(load_schedule(tmp_path / "out.csv"), P, OPT, x0=TRIM.state)
+    assert np.array_equal(res2.x, res.x)
+    # initial state from the log's first measured row
+    res3 = replay(load_schedule(tmp_path / "out.csv"), P, OPT)
+    assert np.array_equal(res3.x[:, S["phi"]], res.x[:, S["phi"]])
+
+
+def test_csv_rc_replay_with_rc_map(tmp_path):
+    t_us, pwm = rc_rows()
+    t = (t_us - t_us[0]) * 1e-6
+    write_flight_log(tmp_path / "rc.csv", t, {f"rc{i + 1}_us": pwm[:, i] for i in range(8)}, {},
+                     meta={"rc_map": str(RC_MAP_PATH)})
+    sched = load_schedule(tmp_path / "rc.csv")
+    assert "RC map" in sched.source
+    res = replay(sched, P, OPT, x0=TRIM.state)
+    assert np.array_equal(res.x, live_run(t, rc_command(pwm)))
+
+
+RC_MAP_PATH = os.path.join(os.path.dirname(__file__), "..", "params", "rc", "mode2.toml")
+
+
+def _write_tlog_ours(path, t_us, pwm):
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    with TlogWriter(path) as w:
+        for k in range(len(t_us)):
+            ch = [int(v) for v in pwm[k]] + [65535] * (18 - pwm.shape[1])
+            msg = mavlink2.MAVLink_rc_channels_message(int(k * 20), pwm.shape[1], *ch, 255)
+            w.write(msg.pack(mav), int(t_us[k]))
+            hb = mavlink2.MAVLink_heartbeat_message(4, 12, 0, 0, 0, 3)
+            w.write(hb.pack(mav), int(t_us[k]) + 5)     # other traffic in between is ignored
+
+
+def test_tlog_replay_equals_live_ours_and_pymavlink(tmp_path):
+    from pymavlink import mavutil
+    t_us, pwm = rc_rows()
+    t = (t_us - t_us[0]) * 1e-6
+    live = live_run(t, rc_command(pwm))
+    ours = tmp_path / "ours.tlog"
+    _write_tlog_ours(ours, t_us, pwm[:, :8])
+    res = replay(load_schedule(ours), P, OPT, x0=TRIM.state)
+    assert np.array_equal(res.x, live)
+    # the same records written through pymavlink's own log file object
+    theirs = tmp_path / "pymavlink.tlog"
+    mlog = mavutil.mavlogfile(str(theirs), write=True)
+    for k in range(len(t_us)):
+        ch = [int(v) for v in pwm[k, :8]] + [65535] * 10
+        mlog.write(struct.pack(">Q", int(t_us[k])) + mlog.mav.rc_channels_encode(k * 20, 8, *ch, 255).pack(mlog.mav))
+    mlog.close()
+    res2 = replay(load_schedule(theirs), P, OPT, x0=TRIM.state)
+    assert np.array_equal(res2.x, live)
+
+
+def test_tlog_round_trip_and_pymavlink_reads_ours(tmp_path):
+    from pymavlink import mavutil
+    path = tmp_path / "rt.tlog"
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    msgs = [mavlink2.MAVLink_hil_actuator_controls_message(1000 * k, [0.01 * k] * 16, 129, 1) for k in range(5)]
+    msgs += [mavlink2.MAVLink_servo_output_raw_message(7, 0, *([1100 + k for k in range(8)]), *([0] * 8))]
+    msgs += [mavlink2.MAVLink_rc_channels_override_message(1, 1, 1600, 65535, 0, *([65535] * 5), *([0] * 10))]
+    times = [T0_US + 4000 * k for k in range(len(msgs))]
+    with TlogWriter(path) as w:
+        for m, t in zip(msgs, times):
+            w.write(m.pack(mav), t)
+    data = read_tlog(path)
+    assert data.t_us == times and data.rejected == 0
+    assert [m.get_type() for m in data.messages] == [m.get_type() for m in msgs]
+    assert data.messages[3].controls[0] == pytest.approx(0.03, abs=1e-7) and data.messages[3].mode == 129
+    # pymavlink's reader sees the same messages at the same times
+    conn = mavutil.mavlink_connection(str(path))
+    seen = []
+    while (m := conn.recv_match()) is not None:
+        seen.append((round(m._timestamp * 1e6), m.get_type()))
+    conn.close()
+    assert seen == [(t, m.get_type()) for t, m in zip(times, msgs)]
+    streams = tlog_input_streams(path)
+    assert set(streams) == {"actuator_norm", "servo_us", "rc_override_us"}
+    assert streams["actuator_norm"].values.shape == (5, 16)
+    assert np.allclose(streams["actuator_norm"].t_s, 0.004 * np.arange(5))
+    ov = streams["rc_override_us"].values[0]
+    assert ov[0] == 1600 and np.isnan(ov[1]) and ov[2] == -1 and np.isnan(ov[8])
+
+
+def test_tlog_actuator_replay_equals_live(tmp_path):
+    """HIL_ACTUATOR_CONTROLS (float32 on the wire) through the PX4 swashplate inverse."""
+    amap = ActuatorMap.px4_default()
+    # actuator vector that gives the trim: invert the map by least squares on the used channels
+    u_trim = np.linalg.lstsq(amap.matrix, TRIM.delta - amap.offset, rcond=None)[0]
+    rng = np.random.default_rng(2)
+    n = 50
+    u = np.tile(u_trim, (n, 1)) + rng.normal(0, 0.01, (n, u_trim.size))
+    u[:, 0] = 1.0                               # main motor
+    u32 = u.astype(np.float32)
+    t_us = T0_US + 4000 * np.arange(n)          # one per 4 ms loop step, as PX4 lockstep answers
+    mav = mavlink2.MAVLink(None)
+    with TlogWriter(tmp_path / "act.tlog") as w:
+        for k in range(n):
+            controls = np.zeros(16, dtype=np.float32)
+            controls[:u.shape[1]] = u32[k]
+            w.write(mavlink2.MAVLink_hil_actuator_controls_message(k, controls.tolist(), 129, 1).pack(mav), t_us[k])
+    sched = load_schedule(tmp_path / "act.tlog", actuator_map=amap)
+    assert sched.source.startswith("HIL_ACTUATOR_CONTROLS")
+    res = replay(sched, P, OPT, x0=TRIM.state)
+    t = (t_us - t_us[0]) * 1e-6
+    live = live_run(t, lambda j: amap(u32[j].astype(float)))
+    assert np.array_equal(res.x, live)
+
+
+def test_dataflash_replay_equals_live(tmp_path):
+    t_us, pwm = rc_rows(seed=3)
+    t_us = t_us - T0_US + 5_000_000            # boot-relative microseconds
+    write_dataflash_rc(tmp_path / "rc.bin", t_us, rcin_us=pwm[:, :8])
+    streams = dataflash_input_streams(tmp_path / "rc.bin")
+    assert np.array_equal(streams["rc_us"].values[:, :8], pwm[:, :8])
+    res = replay(load_schedule(tmp_path / "rc.bin"), P, OPT, x0=TRIM.state)
+    assert np.array_equal(res.x, live_run((t_us - t_us[0]) * 1e-6, rc_command(pwm)))
+
+
+def test_ulog_replay_equals_live(tmp_path):
+    t_us, pwm = rc_rows(seed=4)
+    t_us = t_us - T0_US + 3_000_000
+    write_ulog_rc(tmp_path / "rc.ulg", t_us, input_rc_us=pwm[:, :8])
+    res = replay(load_schedule(tmp_path / "rc.ulg"), P, OPT, x0=TRIM.state)
+    assert np.array_equal(res.x, live_run((t_us - t_us[0]) * 1e-6, rc_command(pwm)))
+
+
+def test_realtime_pacing_same_trajectory_and_paces_clock(tmp_path):
+    from heli_sitl.loop import ManualClock
+    t_us, pwm = rc_rows(n=30)
+    _write_tlog_ours(tmp_path / "a.tlog", t_us, pwm[:, :8])
+    sched = load_schedule(tmp_path / "a.tlog")
+    fast = replay(sched, P, OPT, x0=TRIM.state)
+    clock = ManualClock(100.0)
+    ticks = []
+    slow = replay(sched, P, OPT, x0=TRIM.state, pacing="realtime", clock=clock, speed=2.0, block_s=0.1,
+                  progress=lambda done, total: ticks.append((done, clock.now())))
+    assert np.array_equal(fast.x, slow.x)
+    n_steps = len(fast.t) - 1
+    assert clock.now() == pytest.approx(100.0 + n_steps * OPT.step_s / 2.0, abs=1e-9)
+    assert len(ticks) == int(np.ceil(n_steps / 25))
+
+
+def test_rrd_written_with_rc_channels(tmp_path):
+    from rerun.chunk import RrdReader
+    t_us, pwm = rc_rows(n=30)
+    _write_tlog_ours(tmp_path / "a.tlog", t_us, pwm[:, :8])
+    res = replay(load_schedule(tmp_path / "a.tlog"), P, OPT, x0=TRIM.state, rrd=tmp_path / "a.rrd")
+    chunks = RrdReader(str(tmp_path / "a.rrd")).stream().filter(content="/rc/**").to_chunks()
+    assert sum(c.num_rows for c in chunks) >= len(res.t) - 1
+
+
+def test_corrupt_tlog_counts_rejects_and_resyncs(tmp_path):
+    t_us, pwm = rc_rows(n=10)
+    mav = mavlink2.MAVLink(None)
+    recs = [bytearray(struct.pack(">Q", int(t)) + mavlink2.MAVLink_rc_channels_message(
+        0, 8, *[int(v) for v in pwm[k, :8]], *([65535] * 10), 255).pack(mav)) for k, t in enumerate(t_us)]
+    recs[0][8 + 12] ^= 0xFF                    # bad CRC in the first record's payload
+    raw = b"".join(recs[:4]) + b"\x00\x13garbage\xfd" + b"".join(recs[4:])
+    path = tmp_path / "c.tlog"
+    path.write_bytes(raw[:-7])                 # and a truncated tail
+    data = read_tlog(path)
+    assert data.rejected == 2
+    assert any("byte 0: rejected frame (invalid MAVLink CRC" in s for s in data.notes)
+    assert any("truncated final record" in s for s in data.notes)
+    assert any("skipped 10 byte(s) of garbage" in s for s in data.notes)
+    assert data.t_us == [int(t) for t in t_us[1:9]]
+    streams = tlog_input_streams(path)
+    assert streams["rc_us"].rejected == 2 and np.array_equal(streams["rc_us"].values[:, :8], pwm[1:9, :8])
+
+
+@pytest.mark.parametrize("suffix, content, pattern", [
+    (".tlog", b"", r"x\.tlog: empty file"),
+    (".tlog", b"hello world, not a tlog at all" * 3, r"x\.tlog: no valid MAVLink record"),
+    (".bin", b"\x00\x01\x02", r"x\.bin: byte 0: not a DataFlash log"),
+    (".ulg", b"NotULog" + bytes(20), r"x\.ulg: byte 0: not a ULog file"),
+    (".txt", b"a", r"x\.txt: unknown log type"),
+    (".csv", b"t_s,phi_rad\n0,1\n", r"x\.csv:1: no input columns"),
+])
+def test_bad_logs_name_the_file(tmp_path, suffix, content, pattern):
+    p = tmp_path / f"x{suffix}"
+    p.write_bytes(content)
+    with pytest.raises(ReplayError, match=pattern):
+        load_schedule(p)
+
+
+def test_missing_stream_and_too_short(tmp_path):
+    path = tmp_path / "hb.tlog"
+    mav = mavlink2.MAVLink(None)
+    with TlogWriter(path) as w:
+        w.write(mavlink2.MAVLink_heartbeat_message(4, 12, 0, 0, 0, 3).pack(mav), 1)
+    with pytest.raises(ReplayError, match=r"hb\.tlog: no RC input in the log"):
+        load_schedule(path)
+    with DataFlashWriter(tmp_path / "e.bin") as w:
+        w.add_format(70, "BARO", "Qf", "TimeUS,Alt")
+        w.write("BARO", 1, 2.0)
+    with pytest.raises(ReplayError, match=r"e\.bin: no RCIN or RCOU"):
+        load_schedule(tmp_path / "e.bin")
+    write_flight_log(tmp_path / "s.csv", [0.0, 0.001], {c: [0.0, 0.0] for c in DELTA_COLS}, {})
+    with pytest.raises(ReplayError, match="shorter than one step"):
+        resample(load_schedule(tmp_path / "s.csv"), 0.004)
+
+
+def test_actuator_map_from_toml_errors(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text("[actuator_map]\nangles_deg = [0, 120, 240]\nservo_index = [2, 3, 4]\nbogus = 1\n")
+    with pytest.raises(ReplayError, match=r"m\.toml: unknown key 'actuator_map.bogus'"):
+        ActuatorMap.from_toml(p)
+    p.write_text("[actuator_map]\nangles_deg = [0, 120, 240]\nservo_index = [2, 3, 4]\n")
+    m = ActuatorMap.from_toml(p)
+    # pure collective on all three servos -> collective only
+    d, thr = m(np.array([0.7, 0.0, 0.5, 0.5, 0.5]))
+    assert d == pytest.approx([0.1, 0.0, 0.0, 0.0], abs=1e-12) and thr == pytest.approx(0.7)
+    # a pitch-only mix (servo_i = cos a_i) -> delta_theta = 0.01 m per unit
+    a = np.radians([0, 120, 240])
+    d, _ = m(np.r_[1.0, 0.0, np.cos(a)])
+    assert d == pytest.approx([0.0, 0.0, 0.01, 0.0], abs=1e-12)
