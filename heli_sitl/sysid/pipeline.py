@@ -49,20 +49,21 @@ class AxisResult:
     continuous: TF                 # d2c of H(z) (paper) / the fitted continuous model (flybar)
     simplified: TF                 # after the paper's simplifications (paper) / same as continuous (flybar)
     physical: dict                 # identified physical values (SI, params-file key names where they exist)
-    rms: float                     # Table I: measured (trim removed) vs simulated from the input
+    rms: float                     # Table I: measured (trim removed) vs simulated from the input, x0 from 50 points
     y_sim: np.ndarray
     y_meas: np.ndarray             # trim removed
     u: np.ndarray                  # trim removed
     trims: dict
     notes: list = field(default_factory=list)    # simplifications and what they change
     prefilter: str = ""
+    rms_all: float = float("nan")  # the same with the initial state by least squares over all points
 
     def summary(self) -> dict:
         return {"axis": self.axis, "structure": self.structure,
                 "discrete": str(self.discrete) if self.discrete else None,
                 "continuous": str(self.continuous), "simplified": str(self.simplified),
                 "poles": [complex(z) for z in self.simplified.poles], "physical": self.physical,
-                "rms": self.rms, "notes": self.notes, "prefilter": self.prefilter, "trims": self.trims}
+                "rms": self.rms, "rms_all": self.rms_all, "notes": self.notes, "prefilter": self.prefilter, "trims": self.trims}
 
 
 def _prepare(u, y, fs_hz):
@@ -90,6 +91,7 @@ def identify_paper(axis: str, u, y, p: HeliParams, fs_hz: float = 50.0) -> AxisR
     n = 4 if axis == "heave" else 2
     fit = arx_fit(uf, yf, n=n, nb=n + 1, nk=0, ts=1.0 / fs_hz)
     y_sim, _ = simulate_with_initial_state(fit.tf, uh, yh, N_INIT)
+    rms_all = rms(yh, simulate_with_initial_state(fit.tf, uh, yh, yh.size)[0])
     try:
         hc = d2c(fit.tf)
     except D2CError as exc:
@@ -97,7 +99,7 @@ def identify_paper(axis: str, u, y, p: HeliParams, fs_hz: float = 50.0) -> AxisR
     simp, notes = simplify_paper(hc, axis, uh, fs_hz)
     phys = _physical(axis, "paper", simp, p)
     return AxisResult(axis, "paper", fit.tf, hc, simp, phys, rms(yh, y_sim), y_sim, yh, uh, trims, notes,
-                      pf.describe())
+                      pf.describe(), rms_all)
 
 
 def _physical(axis: str, structure: str, tf: TF, p: HeliParams) -> dict:
@@ -139,11 +141,12 @@ def _structure(axis: str, p: HeliParams):
         nom = yaw_tf(p)
         return (("gain", "pole_per_s"), lambda th: TF([th[0]], [1.0, th[1], 0.0]),
                 np.array([nom.num[-1], nom.den[1]]), np.array([True, True]))
-    k3k4 = heave_k3(p) * p.k4_per_s2
-    return (("k1_per_s", "k2_per_s2", "k3k4_per_s4", "k5_per_s", "k6_per_s2"),
-            lambda th: heave_tf(*th),
-            np.array([p.k1_per_s, p.k2_per_s2, k3k4, p.k5_per_s, p.k6_per_s2]),
-            np.array([False, False, True, True, True]))
+    # heave: K1, K2 and K3 identified; the collective mode (K5, K6 of eq. 19, about 12 Hz) is fixed at the
+    # params' values because a pilot's stick puts almost nothing there (docs/sysid.md); K4 = K6 (unit gain)
+    k5, k6 = p.k5_per_s, p.k6_per_s2
+    return (("k1_per_s", "k2_per_s2", "k3_per_s2"),
+            lambda th: heave_tf(th[0], th[1], th[2] * k6, k5, k6),
+            np.array([0.1, 0.0, heave_k3(p)]), np.array([False, False, True]))
 
 
 def _oe_linear(hd: TF, uf: np.ndarray, yf: np.ndarray, ones_f: np.ndarray):
@@ -201,13 +204,16 @@ def identify_flybar(axis: str, u, y, p: HeliParams, fs_hz: float = 50.0, theta0=
     offset = _oe_linear(hd, uf, yf, ones_f)[2]
     trims["input_offset_fit"] = offset
     y_sim, _ = simulate_with_initial_state(hd, uh + offset, yh, N_INIT)
+    rms_all = rms(yh, simulate_with_initial_state(hd, uh + offset, yh, yh.size)[0])
     phys = _physical(axis, "flybar", hc, p)
     if axis == "heave":
         phys = dict(zip(names, map(float, theta)))
-        phys["k3_per_s2_if_k4_eq_k6"] = phys["k3k4_per_s4"] / phys["k6_per_s2"]
+        phys.update(k3k4_per_s4=phys["k3_per_s2"] * p.k6_per_s2, k5_per_s=p.k5_per_s, k6_per_s2=p.k6_per_s2,
+                    note="K5, K6 fixed at the params' values (not identifiable from pilot inputs)")
     notes = [f"output-error fit, {sol.nfev} evaluations, cost {sol.cost:.4g}; start " +
              ", ".join(f"{n}={v:.4g}" for n, v in zip(names, theta0))]
-    return AxisResult(axis, "flybar", hd, hc, hc, phys, rms(yh, y_sim), y_sim, yh, uh, trims, notes, pf.describe())
+    return AxisResult(axis, "flybar", hd, hc, hc, phys, rms(yh, y_sim), y_sim, yh, uh, trims, notes, pf.describe(),
+                      rms_all)
 
 
 def _start_from_arx(axis, uh, yh, p, fs_hz, nominal):
@@ -245,13 +251,21 @@ def identify(axis: str, u, y, p: HeliParams, structure: str = "both", fs_hz: flo
     return out
 
 
-def predict(result: AxisResult, u: np.ndarray, y: np.ndarray, fs_hz: float = 50.0) -> tuple[np.ndarray, float]:
-    """Fig. 13: the single-axis model's output for another session's input (trim removed by eq. 29, initial
-    state from its first 50 points). Returns (y_sim, rms)."""
+def predict(result: AxisResult, u: np.ndarray, y: np.ndarray, fs_hz: float = 50.0, mode: str = "paper"):
+    """Fig. 13: the single-axis model's output for another session's input, after eq. 29.
+    mode 'paper': initial state by least squares on the first 50 points (the paper's protocol);
+    'all': initial state and a constant input offset by least squares over all points (an integrating model
+    otherwise turns any trim error of eq. 29 into a ramp). Returns (y_sim, rms)."""
     uh, _ = remove_trim(np.asarray(u, float))
     yh, _ = remove_trim(np.asarray(y, float))
     hd = result.discrete if result.structure == "paper" else c2d(result.continuous, 1.0 / fs_hz)
-    y_sim, _ = simulate_with_initial_state(hd, uh, yh, N_INIT)
+    if mode == "paper":
+        y_sim, _ = simulate_with_initial_state(hd, uh, yh, N_INIT)
+    elif mode == "all":
+        r = _oe_linear(hd, uh, yh, np.ones_like(uh))[0]
+        y_sim = yh - r
+    else:
+        raise ValueError(f"mode must be 'paper' or 'all', got {mode!r}")
     return y_sim, rms(yh, y_sim)
 
 
@@ -267,5 +281,8 @@ def truth(p: HeliParams, axis: str) -> dict:
     if axis == "yaw":
         return {"i_zz_kg_m2": p.i_zz_kg_m2, "k_g_n_m_s_per_rad": p.k_g_n_m_s_per_rad,
                 "pole_per_s": p.k_g_n_m_s_per_rad / p.i_zz_kg_m2}
-    return {"k3k4_per_s4": heave_k3(p) * p.k4_per_s2, "k5_per_s": p.k5_per_s, "k6_per_s2": p.k6_per_s2}
+    # inflow "none" (lambda = 0, the paper's simulation): thrust does not depend on the climb speed and the
+    # drag is quadratic, so the linear K1 and K2 of eq. 33 are zero; ground effect is off by default
+    return {"k1_per_s": 0.0, "k2_per_s2": 0.0, "k3_per_s2": heave_k3(p), "k3k4_per_s4": heave_k3(p) * p.k4_per_s2,
+            "k5_per_s": p.k5_per_s, "k6_per_s2": p.k6_per_s2}
 
