@@ -146,6 +146,11 @@ class Px4HeliMixer:
         self.a_pinv = np.linalg.pinv(self.a)
         self.rejected = 0
 
+    @classmethod
+    def from_toml(cls, path: str | Path | None = None, **px4_overrides) -> "Px4HeliMixer":
+        """Same as load_px4_mixer(path, **px4_overrides) (default params/px4_heli.toml)."""
+        return load_px4_mixer(path, **px4_overrides)
+
     # -- forward: PX4's updateSetpoint ------------------------------------------------------------------
     def mix(self, roll: float, pitch: float, yaw: float, thrust: float, spoolup: float = 1.0,
             clip: bool = True) -> np.ndarray:

@@ -96,6 +96,11 @@ def expo_invert(out: float, e: float) -> float:
     """Inverse of expo_apply: the one real root of e s^3 + (1 - e) s - out = 0 (Cardano), Newton-polished."""
     if e == 0.0:
         return out
+    if e < 1e-3:                       # nearly linear: Cardano cancels badly, Newton from s = out converges
+        s = out
+        for _ in range(4):
+            s -= (expo_apply(s, e) - out) / ((1.0 - e) + 3.0 * e * s * s)
+        return s
     p = (1.0 - e) / e
     q = -out / e
     disc = math.sqrt(q * q / 4.0 + p * p * p / 27.0)
