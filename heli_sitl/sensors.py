@@ -23,8 +23,11 @@ import math
 
 import numpy as np
 
-from heli_sitl.frames import dcm_from_euler, ned_to_geodetic
-from heli_sitl.state import EULER, O, POS, RATES, VEL
+from heli_sitl.frames import ned_to_geodetic
+from heli_sitl.state import EULER, O, POS, S, VEL
+
+_SF_X, _SF_Y, _SF_Z = O["sf_x"], O["sf_y"], O["sf_z"]
+_PHI, _P, _Z, _VX = S["phi"], S["p"], S["z"], S["vx"]
 
 G0_M_S2 = 9.80665
 # ISA troposphere (ICAO Doc 7488)
@@ -65,6 +68,14 @@ def isa_temperature_c(alt_m):
 def isa_density_kg_m3(alt_m):
     t = ISA_T0_K - ISA_LAPSE_K_M * np.asarray(alt_m, dtype=float)
     return isa_pressure_hpa(alt_m) * 100.0 / (ISA_R_J_KG_K * t)
+
+
+def _isa_pressure_hpa(alt_m: float) -> float:
+    return ISA_P0_PA * (1.0 - ISA_LAPSE_K_M * alt_m / ISA_T0_K) ** ISA_EXP / 100.0
+
+
+def _isa_density(alt_m: float) -> float:
+    return _isa_pressure_hpa(alt_m) * 100.0 / (ISA_R_J_KG_K * (ISA_T0_K - ISA_LAPSE_K_M * alt_m))
 
 
 def dipole_field_ned_gauss(lat_deg: float, lon_deg: float) -> np.ndarray:
@@ -160,13 +171,6 @@ class DelayLine:
         return self._buf[0]
 
 
-def _specific_force(y) -> np.ndarray:
-    """FRD specific force from an output vector (N_OUT,) or a StepOutput (.out)."""
-    out = getattr(y, "out", y)
-    out = np.asarray(out, dtype=float)
-    return np.array([out[O["sf_x"]], out[O["sf_y"]], out[O["sf_z"]]])
-
-
 class SensorSuite:
     """IMU + magnetometer + barometer, GPS and Polhemus from the simulator state.
 
@@ -208,32 +212,46 @@ class SensorSuite:
         p = profile
         self.accel_bias_frd = rng.standard_normal(3) * p.accel_bias_std_m_s2
         self.gyro_bias_frd = rng.standard_normal(3) * p.gyro_bias_std_rad_s
+        self._accel_bias = self.accel_bias_frd.tolist()
+        self._gyro_bias = self.gyro_bias_frd.tolist()
+        self._mag = self.mag_ned_gauss.tolist()
         self._gps_err = rng.standard_normal(3) * np.array([p.gps_pos_std_h_m, p.gps_pos_std_h_m, p.gps_pos_std_v_m])
         self._gps_t: float | None = None
 
     # -- IMU, magnetometer, barometer ----------------------------------------------------------------------
     def imu(self, t_s: float, x, y) -> ImuSample:
-        """x: state (N_STATE,); y: output (N_OUT,) or StepOutput, for the specific force sf_x..sf_z (FRD)."""
+        """x: state (N_STATE,); y: output (N_OUT,) or StepOutput, for the specific force sf_x..sf_z (FRD).
+
+        Written in scalar floats (no small numpy temporaries): it runs once per physics frame in lockstep.
+        """
         p = self.profile
-        x = np.asarray(x, dtype=float)
-        phi, theta, psi = x[EULER]
-        r_ib = dcm_from_euler(phi, theta, psi)
-        accel = _specific_force(y) + self.accel_bias_frd + self.rng.standard_normal(3) * p.accel_std_m_s2
-        gyro = x[RATES] + self.gyro_bias_frd + self.rng.standard_normal(3) * p.gyro_std_rad_s
-        mag = r_ib.T @ self.mag_ned_gauss + self.rng.standard_normal(3) * p.mag_std_gauss
-        alt_msl = self.home[2] - x[POS][2]
-        alt_meas = alt_msl + self.rng.standard_normal() * p.baro_alt_std_m
-        u_fwd = float((r_ib.T @ x[VEL])[0])      # still air: airspeed along x_B
-        q_pa = 0.5 * float(isa_density_kg_m3(alt_msl)) * max(u_fwd, 0.0) ** 2
-        sample = ImuSample(
-            accel_frd=np.clip(accel, -ACCEL_RANGE_M_S2, ACCEL_RANGE_M_S2),
-            gyro_frd=np.clip(gyro, -GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S),
-            mag_frd_gauss=mag,
-            abs_pressure_hpa=float(isa_pressure_hpa(alt_meas)),
-            diff_pressure_hpa=q_pa / 100.0,
-            pressure_alt_m=float(alt_meas),
-            temperature_c=float(isa_temperature_c(alt_msl)),
-        )
+        xs = np.asarray(x, dtype=float).tolist()
+        ys = np.asarray(getattr(y, "out", y), dtype=float)
+        sfx, sfy, sfz = float(ys[_SF_X]), float(ys[_SF_Y]), float(ys[_SF_Z])
+        phi, theta, psi = xs[_PHI], xs[_PHI + 1], xs[_PHI + 2]
+        # R_BI = R_IB^T with R_IB = Rz(psi) Ry(theta) Rx(phi) (frames.dcm_from_euler, section 3.1)
+        cph, sph, cth, sth, cps, sps = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+                                        math.cos(psi), math.sin(psi))
+        r00, r01, r02 = cth * cps, cth * sps, -sth
+        r10, r11, r12 = sph * sth * cps - cph * sps, sph * sth * sps + cph * cps, sph * cth
+        r20, r21, r22 = cph * sth * cps + sph * sps, cph * sth * sps - sph * cps, cph * cth
+        w = self.rng.standard_normal(10).tolist()     # one draw per sample: accel 3, gyro 3, mag 3, baro 1
+        ab, gb = self._accel_bias, self._gyro_bias
+        sa, sg, sm = p.accel_std_m_s2, p.gyro_std_rad_s, p.mag_std_gauss
+        lim_a, lim_g = ACCEL_RANGE_M_S2, GYRO_RANGE_RAD_S
+        accel = [min(max(v, -lim_a), lim_a) for v in
+                 (sfx + ab[0] + w[0] * sa, sfy + ab[1] + w[1] * sa, sfz + ab[2] + w[2] * sa)]
+        gyro = [min(max(v, -lim_g), lim_g) for v in
+                (xs[_P] + gb[0] + w[3] * sg, xs[_P + 1] + gb[1] + w[4] * sg, xs[_P + 2] + gb[2] + w[5] * sg)]
+        mn, me, md = self._mag
+        mag = (r00 * mn + r01 * me + r02 * md + w[6] * sm, r10 * mn + r11 * me + r12 * md + w[7] * sm,
+               r20 * mn + r21 * me + r22 * md + w[8] * sm)
+        alt_msl = self.home[2] - xs[_Z]
+        alt_meas = alt_msl + w[9] * p.baro_alt_std_m
+        u_fwd = r00 * xs[_VX] + r01 * xs[_VX + 1] + r02 * xs[_VX + 2]     # still air: airspeed along x_B
+        q_pa = 0.5 * _isa_density(alt_msl) * u_fwd * u_fwd if u_fwd > 0.0 else 0.0
+        sample = ImuSample(np.array(accel), np.array(gyro), np.array(mag), _isa_pressure_hpa(alt_meas),
+                           q_pa / 100.0, alt_meas, ISA_T0_K - ISA_LAPSE_K_M * alt_msl - 273.15)
         return self._delay["imu"].push(sample)
 
     # -- GPS ---------------------------------------------------------------------------------------------

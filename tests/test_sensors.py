@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from heli_sitl.frames import geodetic_to_ned, WGS84_A, WGS84_E2
+from heli_sitl.frames import WGS84_A, WGS84_E2, dcm_from_euler, geodetic_to_ned
 from heli_sitl.sensors import (ACCEL_RANGE_M_S2, DEFAULT_HOME, G0_M_S2, JMAVSIM_MAG_NED_GAUSS, PROFILES,
                                DelayLine, NoiseProfile, SensorSuite, dipole_field_ned_gauss, isa_altitude_m,
                                isa_pressure_hpa, isa_temperature_c)
@@ -63,6 +63,7 @@ def test_mag_is_earth_field_rotated_into_frd(phi, theta, psi):
     s = SensorSuite("ideal", rng=np.random.default_rng(1))
     m = s.imu(0.0, state(phi=phi, theta=theta, psi=psi), out()).mag_frd_gauss
     np.testing.assert_allclose(m, rot_zyx(phi, theta, psi).T @ np.array(JMAVSIM_MAG_NED_GAUSS), atol=1e-15)
+    np.testing.assert_allclose(m, dcm_from_euler(phi, theta, psi).T @ np.array(JMAVSIM_MAG_NED_GAUSS), atol=1e-15)
     if (phi, theta, psi) == (0, 0, math.pi / 2):   # facing east: forward sees east, right sees south
         n, e, d = JMAVSIM_MAG_NED_GAUSS
         np.testing.assert_allclose(m, [e, -n, d], atol=1e-15)
