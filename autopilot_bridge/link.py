@@ -134,6 +134,7 @@ class LinkCounters:
     rx_unknown_id: int = 0
     rx_rejected: int = 0      # valid frames that a consumer refused (wrong sender, wrong type, bad value)
     rx_truncated_polls: int = 0  # polls that hit max_rx_bytes (a flood): the rest waits for the next poll
+    rx_stale_partial: int = 0  # incomplete frames dropped (datagram end, or no more bytes for stale_partial_s)
     tx_msgs: int = 0
     tx_bytes: int = 0
     tx_dropped: int = 0       # sends with nobody to send to, or a failed write
@@ -143,7 +144,7 @@ class LinkCounters:
     @property
     def rx_rejects(self) -> int:
         return (self.rx_garbage + self.rx_bad_crc + self.rx_bad_length + self.rx_bad_signature
-                + self.rx_bad_other + self.rx_unknown_id + self.rx_rejected)
+                + self.rx_bad_other + self.rx_unknown_id + self.rx_rejected + self.rx_stale_partial)
 
     def as_dict(self) -> dict[str, int]:
         d = {k: v for k, v in self.__dict__.items()}
@@ -179,7 +180,7 @@ class MavLink:
 
     def __init__(self, uri: str | Endpoint, *, system_id: int = 1, component_id: int = 1,
                  signing_key: bytes | None = None, allow_unsigned: Callable[[int], bool] | None = None,
-                 max_rx_bytes: int = 65536, send_timeout_s: float = 1.0,
+                 max_rx_bytes: int = 65536, send_timeout_s: float = 1.0, stale_partial_s: float = 0.02,
                  clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time,
                  name: str = ""):
         self.endpoint = uri if isinstance(uri, Endpoint) else parse_uri(uri)
@@ -196,6 +197,8 @@ class MavLink:
         self._allow_unsigned = allow_unsigned
         self.max_rx_bytes = int(max_rx_bytes)
         self.send_timeout_s = float(send_timeout_s)
+        self.stale_partial_s = float(stale_partial_s)
+        self._partial_since: float | None = None
         self.clock = clock
         self.wall_clock = wall_clock
         self.counters = LinkCounters()
@@ -374,41 +377,87 @@ class MavLink:
 
     # ----------------------------------------------------------------- public
     def poll(self) -> list:
-        """Read what is there (bounded), decode, count rejects; return the valid messages in order."""
+        """Read what is there (bounded), decode, count rejects; return the valid messages in order.
+
+        Resynchronisation: a false frame start (a 0xFD/0xFE byte inside garbage) makes a plain MAVLink parser
+        swallow up to 280 following bytes, valid frames included, and report one bad CRC. Here the bytes of a
+        rejected frame (bad CRC, bad length, unknown id) after its first byte are parsed again, so a valid
+        frame hidden in them (a lockstep answer behind garbage) is still found.
+        """
         if self._closed:
             return []
-        out = []
+        out: list = []
+        chunks = self._recv_chunks()
+        udp = self._udp is not None
+        for data in chunks:
+            self.counters.rx_bytes += len(data)
+            self._parse(data, out)
+            if udp:
+                self._flush_partial(out)   # a MAVLink frame never spans datagrams: what is left is garbage
+        if self.mav.buf_len() > 0:
+            now = self.clock()
+            if chunks or self._partial_since is None:
+                self._partial_since = now
+            elif now - self._partial_since > self.stale_partial_s:
+                self._flush_partial(out)
+        else:
+            self._partial_since = None
+        return out
+
+    def _flush_partial(self, out: list) -> None:
+        """An incomplete frame that waits for bytes that are not coming (a false frame start near the end of
+        the stream): drop its first byte and parse the rest again."""
+        mav = self.mav
+        while mav.buf_len() > 0:
+            rest = bytes(mav.buf[mav.buf_index + 1:])
+            self.counters.rx_stale_partial += 1
+            self._reset_codec()
+            mav = self.mav
+            if not rest:
+                break
+            self._parse(rest, out)
+            mav = self.mav
+        self._partial_since = None
+
+    def _parse(self, data: bytes, out: list) -> None:
         c = self.counters
-        for data in self._recv_chunks():
-            c.rx_bytes += len(data)
-            try:
-                msgs = self.mav.parse_buffer(data)
-            except Exception:  # noqa: BLE001 - robust parsing should not raise; never let it kill the loop
-                c.rx_bad_other += 1
-                self._reset_codec()
-                continue
-            if not msgs:
-                continue
-            for m in msgs:
+        mav = self.mav
+        try:
+            m = mav.parse_char(data)
+            while m is not None:
                 t = m.get_type()
+                rescue = None
                 if t == "BAD_DATA":
                     reason = getattr(m, "reason", "") or ""
                     if "prefix" in reason:
                         c.rx_garbage += 1
                     elif "CRC" in reason:
                         c.rx_bad_crc += 1
-                    elif "length" in reason or "Bad message" in reason:
+                        rescue = m.data
+                    elif "length" in reason or "Bad message" in reason or "incompat" in reason:
                         c.rx_bad_length += 1
+                        rescue = m.data
                     elif "signature" in reason:
                         c.rx_bad_signature += 1
                     else:
                         c.rx_bad_other += 1
+                        rescue = m.data
                 elif t.startswith("UNKNOWN"):
                     c.rx_unknown_id += 1
+                    rescue = m.data
                 else:
                     c.rx_msgs += 1
                     out.append(m)
-        return out
+                if rescue is not None and len(rescue) > 1:
+                    rest = bytes(rescue[1:]) + bytes(mav.buf[mav.buf_index:])
+                    self._reset_codec()
+                    mav = self.mav
+                    m = mav.parse_char(rest)
+                else:
+                    m = mav.parse_char(b"")
+        except Exception:  # noqa: BLE001 - robust parsing should not raise; never let it kill the loop
+            c.rx_bad_other += 1
+            self._reset_codec()
 
     def _write(self, buf: bytes) -> None:
         c = self.counters

@@ -79,6 +79,19 @@ def px4_heli_mix(g: HeliGeometry, roll: float, pitch: float, yaw: float, thrust:
     return c
 
 
+def invert_curve(y: float, ys) -> float:
+    """x in [0, 1] with interpolate_n(x, ys) = y (increasing curve, clamped)."""
+    n = len(ys) - 1
+    if y <= ys[0]:
+        return 0.0
+    if y >= ys[-1]:
+        return 1.0
+    for i in range(n):
+        if y <= ys[i + 1]:
+            return (i + (y - ys[i]) / (ys[i + 1] - ys[i])) / n
+    return 1.0
+
+
 def euler_from_quat(w, x, y, z):
     """ZYX Euler angles (phi, theta, psi) of a body-to-NED quaternion."""
     phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
@@ -94,7 +107,7 @@ class Plan:
     t_climb_s: float = 6.5          # after spool-up and the governor settling
     climb_s: float = 4.0
     hover_alt_m: float = 2.0        # CG height above the ground plane (NED z = -2)
-    hover_s: float = 30.0
+    hover_s: float = 32.0
     descent_m_s: float = 0.4
     ground_alt_m: float = 0.22      # CG height resting on the skids (touch-down detection)
 
@@ -109,22 +122,34 @@ class Plan:
 
 @dataclass
 class Gains:
-    hover_thrust: float = 0.2284    # MPC_THR_HOVER: thrust setpoint that holds hover
-    yaw_ff: float = 0.557           # tail output that holds the yaw trim (tail ESC)
-    kp_alt: float = 0.05
-    kd_alt: float = 0.06
-    ki_alt: float = 0.03
-    kp_pos: float = 0.35            # m -> m/s^2
-    kd_pos: float = 0.8             # m/s -> m/s^2
+    """Loop gains in physical units (poles placed on Kim & Tilbury's eq. 32 / eq. 25 plants with Table III,
+    the numbers heli_sitl.pilot.design_gains gives: attitude wn 6 rad/s zeta 0.8, altitude 1.5 rad/s) and the
+    physical scaling of this airframe's PX4 outputs (params/px4_heli.toml [physical]): the autopilot's tuning."""
+    # trim (hover): collective rad at rest, tail pitch rad
+    delta_o_hover: float = 0.021615
+    delta_psi_hover: float = 0.081169
+    roll_kp: float = 0.029          # m / rad
+    roll_kd: float = 0.00222        # m / (rad/s)
+    pitch_kp: float = 0.0468
+    pitch_kd: float = 0.00696
+    att_ki: float = 0.02            # m / (rad s)
+    yaw_kp: float = 0.297           # rad / rad
+    yaw_ki: float = 0.297
+    yaw_ff: float = 3.755           # tail pitch per collective (K_m / M_delta_psi)
+    alt_k1: float = 0.75            # (m/s) per m
+    alt_k2: float = 3.0             # (m/s^2) per (m/s)
+    alt_ki: float = 1.35
+    thrust_slope_n_per_rad: float = 616.4
+    mass_kg: float = 1.36
+    pos_k1: float = 0.35
+    pos_k2: float = 1.4
     max_tilt_rad: float = math.radians(3.0)
-    kp_att: float = 2.5             # rad -> torque setpoint
-    kd_att: float = 0.35            # rad/s -> torque setpoint
-    ki_att: float = 1.5
-    kp_att_pitch: float = 3.5
-    kd_att_pitch: float = 0.6
-    kp_yaw: float = 0.5
-    kd_yaw: float = 0.15
-    ki_yaw: float = 0.3
+    max_climb_m_s: float = 0.6
+    # PX4 output scaling (px4_heli.toml [physical]) used to turn delta into torque / thrust setpoints
+    collective_deg_per_unit: float = 20.0
+    cyclic_m_per_unit: float = 0.008
+    tail_esc_full_deg: float = 15.0
+    tail_esc_exponent: float = 2.0
 
 
 @dataclass
@@ -214,7 +239,7 @@ class Px4TestAutopilot:
         if self.psi_ref is None:
             self.psi_ref = psi
         alt = s.alt / 1000.0 - self.home_alt_m
-        vd = s.vz / 100.0
+        climb = -s.vz / 100.0
         lat, lon = s.lat * 1e-7, s.lon * 1e-7
         n = math.radians(lat) * 6378137.0
         e = math.radians(lon) * 6378137.0 * math.cos(math.radians(lat))
@@ -225,30 +250,23 @@ class Px4TestAutopilot:
         vn, ve = s.vx / 100.0, s.vy / 100.0
         dt = (self.log.frame_us or 4000) * 1e-6
         spool = min(max((t_s - p.t_arm_s) / p.spoolup_s, 0.0), 1.0)
-        airborne = alt > p.ground_alt_m + 0.08
-        # altitude setpoint
+        airborne = alt > p.ground_alt_m + 0.05
+        # --- altitude setpoint from the plan
+        climb_ff = 0.0
         if t_s < p.t_climb_s:
-            alt_sp, thrust_base = None, 0.0
+            alt_sp = None
         elif t_s < p.t_hover_s:
             f = (t_s - p.t_climb_s) / p.climb_s
-            alt_sp = p.ground_alt_m + (p.hover_alt_m - p.ground_alt_m) * (3 * f * f - 2 * f * f * f)
-            thrust_base = k.hover_thrust
+            h = p.hover_alt_m - p.ground_alt_m
+            alt_sp = p.ground_alt_m + h * (3 * f * f - 2 * f * f * f)
+            climb_ff = h * (6 * f - 6 * f * f) / p.climb_s
         elif t_s < p.t_descend_s:
-            alt_sp, thrust_base = p.hover_alt_m, k.hover_thrust
+            alt_sp = p.hover_alt_m
         else:
             alt_sp = max(p.hover_alt_m - p.descent_m_s * (t_s - p.t_descend_s), p.ground_alt_m - 0.3)
-            thrust_base = k.hover_thrust
-        if alt_sp is None:
-            thrust = 0.0
-            self.i_alt = 0.0
-        else:
-            err = alt_sp - alt
-            self.i_alt = min(max(self.i_alt + err * dt, -1.0), 1.0)
-            climb_ff = 0.0
-            thrust = thrust_base + k.kp_alt * err + k.kd_alt * (-vd - climb_ff) + k.ki_alt * self.i_alt
-            thrust = min(max(thrust, 0.0), 1.0)
-        # touch-down: on the ground after the descent -> cut and disarm
-        if t_s > p.t_descend_s and alt < p.ground_alt_m + 0.03 and abs(vd) < 0.1:
+            climb_ff = -p.descent_m_s if alt_sp > p.ground_alt_m - 0.3 else 0.0
+        # --- touch-down: on the ground after the descent -> cut and disarm
+        if t_s > p.t_descend_s and alt < p.ground_alt_m + 0.03 and abs(climb) < 0.1:
             if self._t_ground is None:
                 self._t_ground = t_s
             elif t_s - self._t_ground > 0.5:
@@ -257,29 +275,45 @@ class Px4TestAutopilot:
                 return [0.0] * 16, 0
         else:
             self._t_ground = None
-        # position -> tilt (NED accel -> body tilt)
+        # --- vertical: climb-rate cascade -> collective (eq. 20 thrust slope)
+        if alt_sp is None:
+            d_o = math.radians(-1.0)
+            self.i_alt = 0.0
+        else:
+            climb_cmd = min(max(climb_ff + k.alt_k1 * (alt_sp - alt), -p.descent_m_s - 0.2), k.max_climb_m_s)
+            c_err = climb_cmd - climb
+            self.i_alt = min(max(self.i_alt + c_err * dt, -2.0), 2.0)
+            a_up = min(max(k.alt_k2 * c_err + k.alt_ki * self.i_alt, -3.0), 3.0)
+            tilt = max(0.5, math.cos(phi) * math.cos(theta))
+            d_o = k.delta_o_hover + k.mass_kg * ((9.80665 + a_up) / tilt - 9.80665) / k.thrust_slope_n_per_rad
+        # --- horizontal: position -> tilt about level
+        theta_sp = phi_sp = 0.0
         if airborne:
-            an = k.kp_pos * (0.0 - n) - k.kd_pos * vn
-            ae = k.kp_pos * (0.0 - e) - k.kd_pos * ve
+            vn_cmd, ve_cmd = -k.pos_k1 * n, -k.pos_k1 * e
+            an, ae = k.pos_k2 * (vn_cmd - vn), k.pos_k2 * (ve_cmd - ve)
             cps, sps = math.cos(psi), math.sin(psi)
-            a_fwd = cps * an + sps * ae
-            a_right = -sps * an + cps * ae
+            a_fwd, a_right = cps * an + sps * ae, -sps * an + cps * ae
             theta_sp = min(max(-a_fwd / 9.81, -k.max_tilt_rad), k.max_tilt_rad)
             phi_sp = min(max(a_right / 9.81, -k.max_tilt_rad), k.max_tilt_rad)
-        else:
-            theta_sp = phi_sp = 0.0
         e_phi, e_theta = phi_sp - phi, theta_sp - theta
         e_psi = math.atan2(math.sin(self.psi_ref - psi), math.cos(self.psi_ref - psi))
         if airborne:
-            self.i_roll = min(max(self.i_roll + e_phi * dt, -0.3), 0.3)
-            self.i_pitch = min(max(self.i_pitch + e_theta * dt, -0.3), 0.3)
-            self.i_yaw = min(max(self.i_yaw + e_psi * dt, -1.0), 1.0)
-        roll = k.kp_att * e_phi - k.kd_att * s.rollspeed + k.ki_att * self.i_roll
-        pitch = k.kp_att_pitch * e_theta - k.kd_att_pitch * s.pitchspeed + k.ki_att * self.i_pitch
-        yaw = k.yaw_ff * spool + k.kp_yaw * e_psi - k.kd_yaw * s.yawspeed + k.ki_yaw * self.i_yaw
-        roll, pitch = min(max(roll, -1.0), 1.0), min(max(pitch, -1.0), 1.0)
+            self.i_roll = min(max(self.i_roll + e_phi * dt, -0.2), 0.2)
+            self.i_pitch = min(max(self.i_pitch + e_theta * dt, -0.2), 0.2)
+            self.i_yaw = min(max(self.i_yaw + e_psi * dt, -0.5), 0.5)
+        d_phi = k.roll_kp * e_phi - k.roll_kd * s.rollspeed + k.att_ki * self.i_roll
+        d_theta = k.pitch_kp * e_theta - k.pitch_kd * s.pitchspeed + k.att_ki * self.i_pitch
+        d_psi = k.delta_psi_hover + k.yaw_ff * (d_o - k.delta_o_hover) + k.yaw_kp * e_psi + k.yaw_ki * self.i_yaw
         if not airborne and alt_sp is None:
-            roll = pitch = 0.0
+            d_phi = d_theta = 0.0
+            d_psi = k.delta_psi_hover * spool
+        # --- delta -> PX4 normalised setpoints (this airframe's output scaling), then PX4's mixing
+        roll = min(max(d_phi / k.cyclic_m_per_unit, -1.0), 1.0)
+        pitch = min(max(d_theta / k.cyclic_m_per_unit, -1.0), 1.0)
+        coll = math.degrees(d_o) / k.collective_deg_per_unit
+        thrust = invert_curve(coll, self.g.pitch_curve)
+        tail = (max(math.degrees(d_psi), 0.0) / k.tail_esc_full_deg) ** (1.0 / k.tail_esc_exponent)
+        yaw = tail * self.g.yaw_sign   # the tail feed-forwards of the mixing are zero in this airframe
         return px4_heli_mix(self.g, roll, pitch, yaw, thrust, spool), ARMED
 
     # ------------------------------------------------------------------------------------ run
@@ -348,7 +382,7 @@ def main(argv=None) -> int:
     ap.add_argument("--port", type=int, default=4560)
     ap.add_argument("--delay", type=float, default=0.0, help="seconds to sleep before each answer")
     ap.add_argument("--max-sensors", type=int, default=None)
-    ap.add_argument("--hover-s", type=float, default=30.0)
+    ap.add_argument("--hover-s", type=float, default=32.0)
     ap.add_argument("--timeout", type=float, default=600.0)
     a = ap.parse_args(argv)
     pilot = Px4TestAutopilot(a.port, a.host, answer_delay_s=a.delay, max_sensors=a.max_sensors,

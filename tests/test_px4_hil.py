@@ -1,0 +1,205 @@
+"""PX4 HIL bridge over a real TCP socket: message units, lockstep clock rule, a full flight, reconnect."""
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from heli_sitl.state import O, S  # noqa: E402
+from px4_test_autopilot import Plan, Px4TestAutopilot  # noqa: E402
+from sitl_helpers import ClientThread, build  # noqa: E402
+
+pytestmark = pytest.mark.network
+
+HOME_ALT_M = 488.0
+
+
+def px4_served(*extra):
+    return build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none", *extra)
+
+
+def raw_client(port: int):
+    s = socket.create_connection(("127.0.0.1", port), timeout=5.0)
+    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.robust_parsing = True
+    return s, mav
+
+
+def recv_msgs(sock, mav, types, n_sensor: int, timeout_s: float = 5.0) -> dict:
+    got: dict = {}
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end and len(got.get("HIL_SENSOR", [])) < n_sensor:
+        try:
+            data = sock.recv(65536)
+        except socket.timeout:
+            continue
+        for m in mav.parse_buffer(data) or []:
+            if m.get_type() in types:
+                got.setdefault(m.get_type(), []).append(m)
+    return got
+
+
+def test_sensor_messages_units_and_fields():
+    """At rest on the ground: HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION decoded by pymavlink, checked against
+    independent values (ISA, jMAVSim field, home position)."""
+    s = px4_served("--sensor-profile", "ideal")
+    try:
+        port = s.links[0].local_port
+        sock, mav = raw_client(port)
+        loop = s.loop
+        for _ in range(60):          # realtime before the first answer: drive frames by hand
+            loop.step_frame()
+        got = {}
+        sock.settimeout(0.5)
+        got = recv_msgs(sock, mav, {"HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION", "HEARTBEAT"}, 40)
+        sock.close()
+    finally:
+        s.close()
+    hs = got["HIL_SENSOR"]
+    times = [m.time_usec for m in hs]
+    assert all(b - a == 4000 for a, b in zip(times, times[1:]))     # 250 Hz, strictly increasing
+    m = hs[-1]
+    assert m.fields_updated == 0x1BFF and m.id == 0
+    assert m.zacc == pytest.approx(-s.sim.params.g_m_s2, abs=1e-5) and abs(m.xacc) < 1e-6 and abs(m.yacc) < 1e-6
+    assert abs(m.xgyro) < 1e-9 and abs(m.zgyro) < 1e-9
+    assert (m.xmag, m.ymag, m.zmag) == pytest.approx((0.21523, 0.00771, 0.42741), abs=1e-6)  # level, north
+    z_ground = s.sim.state[S["z"]]
+    alt = HOME_ALT_M - z_ground
+    p_isa = 1013.25 * (1 - 0.0065 * alt / 288.15) ** 5.25588     # ISA troposphere, independent formula
+    assert m.abs_pressure == pytest.approx(p_isa, abs=0.01)
+    assert m.pressure_alt == pytest.approx(alt, abs=1e-3)
+    assert m.temperature == pytest.approx(15.0 - 0.0065 * alt, abs=1e-3)
+    g = got["HIL_GPS"][-1]
+    assert g.fix_type == 3 and g.lat == round(47.397742e7) and g.lon == round(8.545594e7)
+    assert g.alt == pytest.approx(alt * 1000, abs=1) and g.cog == 65535 and g.vel == 0
+    assert abs(g.time_usec - (1.7e15 + g.time_usec % 1_000_000_000)) < 2e9   # Unix epoch microseconds
+    assert len(got["HIL_GPS"]) in (3, 4, 5)                                 # 10 Hz over ~0.16 s
+    q = got["HIL_STATE_QUATERNION"][-1]
+    assert q.attitude_quaternion == pytest.approx([1.0, 0.0, 0.0, 0.0], abs=1e-7)
+    assert q.zacc == pytest.approx(-1000, abs=1)                            # mG
+    assert got["HEARTBEAT"][0].type == mavlink2.MAV_TYPE_HELICOPTER
+
+
+def test_set_message_interval_and_ack():
+    s = px4_served()
+    try:
+        sock, mav = raw_client(s.links[0].local_port)
+        sock.sendall(mav.command_long_encode(1, 51, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                             mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 12000, 0, 0, 0, 0,
+                                             0).pack(mav))
+        for _ in range(3):
+            s.loop.step_frame()
+            time.sleep(0.01)
+        px4 = s.extra["px4"]
+        for _ in range(100):
+            s.loop.step_frame()
+        got = recv_msgs(sock, mav, {"HIL_SENSOR", "HIL_STATE_QUATERNION", "COMMAND_ACK"}, 100)
+        sock.close()
+    finally:
+        s.close()
+    assert px4.hil.state_interval_us == 12000
+    assert got["COMMAND_ACK"][0].result == mavlink2.MAV_RESULT_ACCEPTED
+    ts = [m.time_usec for m in got["HIL_STATE_QUATERNION"]]
+    assert set(np.diff(ts[-10:])) == {12000}      # every third 4 ms frame
+
+
+@pytest.mark.slow
+def test_takeoff_hover_land_over_socket_and_clock_rule():
+    """The test autopilot flies a full mission over TCP only; PX4's clock rule holds on >= 10,000 steps."""
+    s = px4_served()
+    try:
+        port = s.links[0].local_port
+        ap = Px4TestAutopilot(port, plan=Plan(hover_s=32.0))
+        th = ClientThread(lambda: ap.run(timeout_s=240))
+        ap.connect()
+        th.start()
+        px4 = s.extra["px4"]
+        rec, rule_breaks = [], [0]
+
+        def on_frame(f):
+            h = px4.hil
+            if px4.holds_clock() and h.n_answered != h.n_sent - 1:
+                rule_breaks[0] += 1    # stepped without the answer to the previous sensor message
+            x = f.state
+            rec.append((f.t_s, -x[S["z"]], x[S["phi"]], x[S["theta"]], x[S["omega_rotor"]],
+                        f.command.throttle, f.step.out[O["on_ground"]]))
+
+        s.loop.on_frame = on_frame
+        s.loop.run(until=lambda f: not th.is_alive() or f.t_s > 80.0)
+        lg = th.join_checked(10)
+        stats = s.loop.stats
+    finally:
+        s.close()
+    r = np.array(rec)
+    plan = ap.plan
+    hover = r[(r[:, 0] >= plan.t_descend_s - 30.0) & (r[:, 0] <= plan.t_descend_s)]   # the last 30 s at 2 m
+    assert hover[-1, 0] - hover[0, 0] >= 29.9
+    alt_err = np.max(np.abs(hover[:, 1] - 2.0))
+    att_err = np.degrees(np.max(np.abs(hover[:, 2:4])))
+    print(f"hover 30 s: max |alt - 2 m| = {alt_err:.3f} m, max |attitude| = {att_err:.2f} deg; "
+          f"lockstep frames {stats.lockstep_frames}")
+    assert alt_err < 0.5
+    assert att_err < 5.0
+    before = r[r[:, 0] < plan.t_arm_s]
+    assert np.all(before[:, 4] == 0.0) and np.all(before[:, 5] == 0.0)     # disarmed: rotor stopped
+    assert r[:, 1].max() > 1.9                                             # it took off
+    assert lg.landed_t_s is not None and r[-1, 6] > 0                      # landed, skids on the ground
+    assert r[-1, 5] == 0.0                                                 # motor cut after landing
+    # clock rule
+    assert lg.sensors >= 10_000 and stats.lockstep_frames >= 10_000
+    assert lg.time_violations == 0 and lg.step_violations == 0
+    assert lg.answers == lg.sensors and px4.counters.actuator_unsolicited == 0
+    assert rule_breaks[0] == 0
+    assert px4.counters.actuator_rejected == 0 and s.links[0].counters.rx_rejects == 0
+
+
+def test_slow_autopilot_makes_the_sim_wait():
+    s = px4_served()
+    try:
+        ap = Px4TestAutopilot(s.links[0].local_port, answer_delay_s=0.01, max_sensors=80)
+        ap.connect()
+        th = ClientThread(lambda: ap.run(until_landed=False, timeout_s=30))
+        th.start()
+        s.loop.run(until=lambda f: not th.is_alive() or f.t_s > 10.0)
+        lg = th.join_checked(10)
+        st = s.loop.stats
+    finally:
+        s.close()
+    assert lg.sensors == 80 and lg.step_violations == 0 and lg.time_violations == 0
+    # sim time advanced one 4 ms frame per answer although each answer took >= 10 ms of wall time
+    assert lg.last_time_usec - lg.first_time_usec == 79 * 4000
+    assert st.lockstep_frames >= 75 and st.wait_s >= 0.5
+
+
+def test_px4_restart_reconnects_without_restarting_the_sim():
+    s = px4_served()
+    try:
+        port = s.links[0].local_port
+        px4 = s.extra["px4"]
+        logs = []
+        for _ in range(2):
+            ap = Px4TestAutopilot(port, max_sensors=200)
+            ap.connect()
+            th = ClientThread(lambda: ap.run(until_landed=False, timeout_s=30))
+            th.start()
+            s.loop.run(until=lambda f: not th.is_alive() or f.t_s > 30.0)
+            logs.append(th.join_checked(10))
+            # PX4 gone: the loop notices the closed connection and carries on (real time) without it
+            s.loop.run(max_frames=5)
+            assert not px4.holds_clock()
+        t_end = s.loop.t_us
+    finally:
+        s.close()
+    first, second = logs
+    assert first.sensors == 200 and second.sensors == 200
+    assert second.first_time_usec > first.last_time_usec      # time kept increasing across the restart
+    assert px4.counters.reconnects == 1 and s.links[0].counters.connects == 2
+    assert t_end >= second.last_time_usec
