@@ -222,8 +222,8 @@ class SitlLoop:
         self.tel_us = round(1e6 / rates.telemetry_hz)
         self.t0_us = round(float(sim.t) * 1e6)
         self.k = 0
-        self._next_gps_us = self.t0_us
-        self._next_tel_us = self.t0_us
+        self._next_gps_us = self.t0_us + self.gps_us   # on the grid t0 + k period (first after one period)
+        self._next_tel_us = self.t0_us + self.tel_us
         self.stats = LoopStats()
         self._stop = False
         self._anchor: tuple[float, int] | None = None  # (wall time, frame index) of the real-time schedule
@@ -324,11 +324,13 @@ class SitlLoop:
         gps = None
         if t_us >= self._next_gps_us:
             gps = self.sensors.gps(t_s, state)
-            self._next_gps_us += self.gps_us
+            while self._next_gps_us <= t_us:
+                self._next_gps_us += self.gps_us
         tel = False
         if t_us >= self._next_tel_us:
             tel = True
-            self._next_tel_us += self.tel_us
+            while self._next_tel_us <= t_us:
+                self._next_tel_us += self.tel_us
         frame = Frame(self.k, t_s, t_us, state, step, imu, gps, tel, cmd)
         self.last_frame = frame
         for p in self.participants:
