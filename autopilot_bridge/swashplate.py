@@ -144,6 +144,9 @@ class Px4HeliMixer:
         self.a = np.column_stack([np.ones(n), np.cos(self.angles_rad) * self.arms,
                                   -np.sin(self.angles_rad) * self.arms])
         self.a_pinv = np.linalg.pinv(self.a)
+        self._pinv_rows = self.a_pinv.tolist()
+        self._trims = self.trims.tolist()
+        self._ch_swash = self.ch_swash.tolist()
         self.rejected = 0
 
     @classmethod
@@ -175,23 +178,27 @@ class Px4HeliMixer:
         c[self.ch_swash] = servos
         return c
 
-    def _read(self, controls) -> tuple[float, float, np.ndarray]:
-        c = np.zeros(N_CONTROLS)
+    def _read(self, controls) -> tuple[float, float, list[float]]:
+        """(Motor1, tail, [swash servos]) as floats; a missing or non-finite value reads 0 and is counted."""
         try:
-            raw = np.asarray(controls, dtype=float).ravel()[:N_CONTROLS]
+            raw = np.asarray(controls, dtype=float).ravel().tolist()
         except (TypeError, ValueError):
-            raw = np.array([])
-        c[:len(raw)] = raw
-        bad = ~np.isfinite(c)
-        used = np.zeros(N_CONTROLS, dtype=bool)
-        used[[self.ch_motor1, self.ch_tail, *self.ch_swash]] = True
-        self.rejected += int(np.count_nonzero(bad & used)) + (0 if len(raw) == N_CONTROLS else 1)
-        c[bad] = 0.0
-        return c[self.ch_motor1], c[self.ch_tail], c[self.ch_swash]
+            raw = []
+        if len(raw) != N_CONTROLS:
+            self.rejected += 1
 
-    def solve_swash(self, servos) -> np.ndarray:
-        """Least squares (collective, pitch, roll) from the swash servo outputs."""
-        return self.a_pinv @ (np.asarray(servos, dtype=float) - self.trims)
+        def get(i: int) -> float:
+            v = raw[i] if i < len(raw) else 0.0
+            if v - v != 0.0:                  # NaN or inf
+                self.rejected += 1
+                return 0.0
+            return v
+        return get(self.ch_motor1), get(self.ch_tail), [get(i) for i in self._ch_swash]
+
+    def solve_swash(self, servos) -> tuple[float, float, float]:
+        """Least squares (collective, pitch, roll) from the swash servo outputs (pinv(A) (servos - trims))."""
+        e = [float(v) - t for v, t in zip(servos, self._trims)]
+        return tuple(sum(a * b for a, b in zip(row, e)) for row in self._pinv_rows)
 
     def demix(self, controls) -> Px4Setpoint:
         """Inverse of mix (within the servo range and with a strictly increasing pitch curve)."""
@@ -349,35 +356,40 @@ class ArduPilotSwash:
         self.m = np.column_stack([0.45 * f[:, 0], 0.45 * f[:, 1], f[:, 2]])
         self.offset = f[:, 3]
         self.m_pinv = np.linalg.pinv(self.m)
+        self._pinv_rows = self.m_pinv.tolist()
+        self._offset = self.offset.tolist()
         self.rejected = 0
 
-    def _read(self, pwm_us) -> np.ndarray:
-        p = np.full(N_CONTROLS, 1500.0)
-        p[7] = 1000.0
+    def _read(self, pwm_us) -> list[float]:
+        """Servos 1-4 and 8 as floats; a missing or non-finite one reads neutral (1500, RSC 1000), counted."""
         try:
-            raw = np.asarray(pwm_us, dtype=float).ravel()[:N_CONTROLS]
+            raw = np.asarray(pwm_us, dtype=float).ravel().tolist()
         except (TypeError, ValueError):
-            raw = np.array([])
-        ok = np.isfinite(raw)
-        self.rejected += int(np.count_nonzero(~ok[[i for i in (0, 1, 2, 3, 7) if i < len(raw)]]))
-        self.rejected += sum(1 for i in (0, 1, 2, 3, 7) if i >= len(raw))
-        p[:len(raw)][ok] = raw[ok]
-        return p
+            raw = []
+        out = []
+        for i, neutral in ((0, 1500.0), (1, 1500.0), (2, 1500.0), (3, 1500.0), (7, 1000.0)):
+            v = raw[i] if i < len(raw) else math.nan
+            if v - v != 0.0:                  # NaN, inf or missing
+                self.rejected += 1
+                v = neutral
+            out.append(v)
+        return out
 
     def pwm_to_delta(self, pwm_us) -> tuple[np.ndarray, float]:
         """Servo PWM (16,) us -> (delta (4,), throttle)."""
-        p = self._read(pwm_us)
-        mix = (p[:3] - 1000.0) / 1000.0
-        roll, pitch, cs = self.m_pinv @ (mix - self.offset)
+        s1, s2, s3, tail_us, rsc_us = self._read(pwm_us)
+        e = [(s1 - 1000.0) / 1000.0 - self._offset[0], (s2 - 1000.0) / 1000.0 - self._offset[1],
+             (s3 - 1000.0) / 1000.0 - self._offset[2]]
+        roll, pitch, cs = (sum(a * b for a, b in zip(row, e)) for row in self._pinv_rows)
         if self.col_reversed:
             cs = 1.0 - cs
         coll = (cs - (self.col_min_us - 1000.0) / 1000.0) / ((self.col_max_us - self.col_min_us) / 1000.0)
         d_o = (self.col_ang_min_deg + coll * (self.col_ang_max_deg - self.col_ang_min_deg)) * DEG
-        yaw = (p[3] - 1500.0) / 500.0
+        yaw = (tail_us - 1500.0) / 500.0
         delta = np.array([d_o, roll * self.cyclic_m_at_full, pitch * self.cyclic_m_at_full,
                           (self.tail_zero_deg + yaw * self.tail_deg_at_full) * DEG])
-        rsc = (p[7] - 1000.0) / 1000.0
-        throttle = 0.0 if p[7] <= self.interlock_us else float(min(max(rsc / self.rsc_setpoint, 0.0), 1.0))
+        rsc = (rsc_us - 1000.0) / 1000.0
+        throttle = 0.0 if rsc_us <= self.interlock_us else min(max(rsc / self.rsc_setpoint, 0.0), 1.0)
         return delta, throttle
 
     def delta_to_pwm(self, delta, throttle: float = 1.0) -> np.ndarray:

@@ -421,7 +421,8 @@ class RcInput:
     """RC frames in, delta out, with a loss failsafe. Time is passed in (sim or injected clock), never read.
 
     failsafe after `timeout_s` without a frame (and before the first frame):
-      "hold"             the last decoded delta and throttle (before any frame: as "neutral");
+      "hold"             the last decoded delta and throttle (before any frame: as "collective_down", so a
+                         helicopter waiting for its pilot sits on the ground with the motor off);
       "neutral"          cyclic and yaw centred, throttle stick at mid (near the hover collective);
       "collective_down"  cyclic and yaw centred, throttle stick at the bottom (lowest collective and throttle).
     """
@@ -459,7 +460,7 @@ class RcInput:
     def _failsafe_value(self) -> tuple[np.ndarray, float]:
         if self.failsafe == "hold" and self._last is not None:
             return self._last.delta.copy(), self._last.throttle
-        thr_stick = 0.0 if self.failsafe == "collective_down" else 0.5
+        thr_stick = 0.5 if self.failsafe == "neutral" else 0.0
         return self.rc_map.sticks_to_delta((0.0, 0.0, thr_stick, 0.0))
 
     def active(self, t_s: float) -> bool:

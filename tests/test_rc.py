@@ -222,10 +222,11 @@ def test_rc_input_failsafes_after_timeout():
     }
     for fs, (d_fs, thr_fs) in expect.items():
         rc = RcInput(load_rc_map(), timeout_s=0.5, failsafe=fs)
-        d0, _ = rc.delta(0.0)                         # no frame yet: failsafe (hold = neutral before any frame)
+        d0, thr0 = rc.delta(0.0)                      # no frame yet: failsafe (hold: nothing to hold, motor off)
         assert rc.counters["failsafe_active"] and rc.active(0.0)
-        if fs != "collective_down":
-            np.testing.assert_allclose(d0, expect["neutral"][0], atol=1e-15)
+        first = expect["neutral" if fs == "neutral" else "collective_down"]
+        np.testing.assert_allclose(d0, first[0], atol=1e-15)
+        assert thr0 == first[1]
         rc.update(frame, 1.0)
         d, thr = rc.delta(1.5)                        # exactly at the timeout: still live
         np.testing.assert_allclose(d, live.delta, atol=1e-15)
