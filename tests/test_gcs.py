@@ -1,0 +1,210 @@
+"""Ground-station link over real UDP sockets: telemetry content and rates, RC override flying the model,
+sender checks and expiry, and MAVProxy (headless) detecting a helicopter."""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from heli_sitl.sim import hover_trim  # noqa: E402
+from heli_sitl.state import S  # noqa: E402
+from sitl_helpers import build  # noqa: E402
+
+pytestmark = pytest.mark.network
+
+
+class GcsClient:
+    """A ground station on a free UDP port (the sim's udpout target), speaking through pymavlink's codec."""
+
+    def __init__(self, sysid=255):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=190)
+        self.mav.robust_parsing = True
+        self.sim_addr = None
+        self.msgs: list = []
+
+    def drain(self):
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except BlockingIOError:
+                return
+            self.sim_addr = addr
+            self.msgs += [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+
+    def send(self, msg):
+        self.sock.sendto(msg.pack(self.mav), self.sim_addr)
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    def override(self, roll=1500, pitch=1500, throttle=1500, yaw=1500, target=1):
+        self.send(self.mav.rc_channels_override_encode(target, 1, roll, pitch, throttle, yaw,
+                                                       65535, 65535, 65535, 65535))
+
+    def of(self, t):
+        return [m for m in self.msgs if m.get_type() == t]
+
+    def close(self):
+        self.sock.close()
+
+
+def gcs_served(client, *extra):
+    return build("--gcs", f"udpout:127.0.0.1:{client.port}", "--pacing", "afap", "--sensor-profile", "ideal",
+                 *extra)
+
+
+def test_telemetry_messages_and_rates():
+    c = GcsClient()
+    s = gcs_served(c)
+    try:
+        for _ in range(20):
+            s.loop.run(0.1)
+            c.drain()
+        z = s.sim.state[S["z"]]
+    finally:
+        s.close()
+        c.close()
+    hb = c.of("HEARTBEAT")
+    assert len(hb) == 2 and hb[0].type == mavlink2.MAV_TYPE_HELICOPTER
+    assert hb[0].get_srcSystem() == 1 and hb[0].get_srcComponent() == 1
+    assert len(c.of("ATTITUDE")) == 40 and len(c.of("GLOBAL_POSITION_INT")) == 40      # 20 Hz over 2 s
+    assert len(c.of("LOCAL_POSITION_NED")) == 40 and len(c.of("VFR_HUD")) == 40
+    assert len(c.of("GPS_RAW_INT")) == 20                                               # the GPS rate
+    for t in ("SYS_STATUS", "HOME_POSITION", "EXTENDED_SYS_STATE"):
+        assert len(c.of(t)) == 2, t
+    g = c.of("GLOBAL_POSITION_INT")[-1]
+    assert g.lat == round(47.397742e7) and g.lon == round(8.545594e7)
+    assert g.relative_alt == round(-z * 1000) and g.alt == round((488.0 - z) * 1000)
+    assert c.of("LOCAL_POSITION_NED")[-1].z == pytest.approx(z, abs=1e-6)
+    assert c.of("VFR_HUD")[-1].alt == pytest.approx(488.0 - z, abs=1e-3) and c.of("VFR_HUD")[-1].throttle == 0
+    assert c.of("GPS_RAW_INT")[-1].fix_type == 3
+    assert c.of("HOME_POSITION")[-1].latitude == round(47.397742e7)
+    assert c.of("EXTENDED_SYS_STATE")[-1].landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
+    assert c.of("SYS_STATUS")[-1].onboard_control_sensors_present & mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+
+
+def fly_roll_stick(roll_us: int) -> float:
+    """Start in hover, hold neutral sticks (throttle mid ~ hover collective) 0.3 s, then roll stick for 0.4 s;
+    returns the change of phi (rad), all through RC_CHANNELS_OVERRIDE over UDP."""
+    c = GcsClient()
+    s = gcs_served(c, "--flybar", "averaged")
+    try:
+        trim = hover_trim(s.sim.params, s.sim.options)
+        s.sim.reset(trim.state)
+        s.loop.run(0.02)
+        c.drain()
+        for _ in range(3):
+            c.override()
+            s.loop.run(0.1)
+            c.drain()
+        phi0 = s.sim.state[S["phi"]]
+        for _ in range(4):
+            c.override(roll=roll_us)
+            s.loop.run(0.1)
+            c.drain()
+        assert s.loop.last_command.source == "gcs-rc"
+        return s.sim.state[S["phi"]] - phi0
+    finally:
+        s.close()
+        c.close()
+
+
+def test_rc_override_moves_the_helicopter_as_the_sticks_say():
+    right = fly_roll_stick(1700)
+    neutral = fly_roll_stick(1500)
+    left = fly_roll_stick(1300)
+    print(f"phi change over 0.4 s: right {np.degrees(right):.1f}, neutral {np.degrees(neutral):.1f}, "
+          f"left {np.degrees(left):.1f} deg")
+    assert right - neutral > np.radians(5.0)      # right roll stick -> phi grows
+    assert left - neutral < -np.radians(5.0)
+    assert abs((right - neutral) + (left - neutral)) < 0.2 * abs(right - neutral)   # symmetric
+
+
+def test_rc_sender_check_target_check_and_expiry():
+    c = GcsClient(sysid=42)
+    s = gcs_served(c, "--rc-timeout", "0.5")
+    gcs = s.extra["gcs"]
+    try:
+        s.loop.run(0.02)
+        c.drain()
+        c.override(throttle=1800)
+        s.loop.run(0.1)
+        assert gcs.counters.rc_wrong_sender == 1 and s.loop.last_command.source == "default"
+        c.mav.srcSystem = 255
+        c.override(throttle=1800, target=7)             # addressed to another vehicle
+        s.loop.run(0.1)
+        assert gcs.counters.rc_wrong_target == 1 and s.loop.last_command.source == "default"
+        c.override(throttle=1800)
+        s.loop.run(0.1)
+        assert s.loop.last_command.source == "gcs-rc" and s.loop.last_command.throttle == 1.0
+        pwm = gcs.rc_pwm(s.loop.t_us * 1e-6)
+        assert pwm[:4].tolist() == [1500, 1500, 1800, 1500]
+        s.loop.run(0.6)                                   # RC loss: failsafe (collective down) after 0.5 s
+        assert s.loop.last_command.source == "gcs-rc-failsafe" and s.loop.last_command.throttle == 0.0
+        s.loop.run(2.5)                                   # channels expire 3 s after the last frame
+        assert gcs.rc_pwm(s.loop.t_us * 1e-6) is None and gcs.counters.rc_expired == 1
+        c.send(c.mav.rc_channels_encode(0, 4, 1500, 1500, 1600, 1500, *([65535] * 14), 255))
+        s.loop.run(0.1)
+        assert gcs.counters.rc_channels_msgs == 1 and s.loop.last_command.source == "gcs-rc"
+        assert s.links[0].counters.rx_rejected == 2
+    finally:
+        s.close()
+        c.close()
+
+
+def _mavproxy() -> Path | None:
+    p = Path(sys.executable).parent / "mavproxy.py"
+    return p if p.exists() else None
+
+
+@pytest.mark.slow
+def test_mavproxy_headless_detects_a_helicopter(tmp_path):
+    exe = _mavproxy()
+    if exe is None:
+        msg = ("MAVProxy is not installed in the venv: pip install --no-deps 'MAVProxy>=1.8.70,<1.9' pyserial "
+               "(see docs/bridge.md)")
+        if os.environ.get("CI"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    s = build("--gcs", f"udpout:127.0.0.1:{port}", "--pacing", "realtime")
+    proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpin:127.0.0.1:{port}",
+                             f"--state-basedir={tmp_path}", "--default-modules=link,mode", "--nowait"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            cwd=tmp_path, text=True)
+    try:
+        t0 = time.monotonic()
+        s.loop.run(until=lambda f: time.monotonic() - t0 > 4.0)
+        proc.stdin.write("status HEARTBEAT\n")
+        proc.stdin.flush()
+        t0 = time.monotonic()
+        s.loop.run(until=lambda f: time.monotonic() - t0 > 1.5)
+        proc.stdin.write("exit\n")
+        proc.stdin.flush()
+        try:
+            out, _ = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        s.close()
+    assert "Detected vehicle 1:1" in out, out
+    assert "online system 1" in out, out
+    assert "HEARTBEAT {type : 4," in out, out                  # MAV_TYPE_HELICOPTER as MAVProxy sees it
