@@ -68,7 +68,7 @@ class PilotGains:
     tail_max_rad: float = 0.40
     yaw_rate_max_rad_s: float = 1.5
     accept_radius_m: float = 0.3
-    ground_margin_m: float = 0.05
+    ground_margin_m: float = 0.02
     noise_tau_s: float = 0.15
 
     @property
@@ -345,7 +345,9 @@ class Pilot:
         if alt_ref is None:
             d_o = d0[0]
         else:
-            climb_cmd = float(np.clip(g.alt_k1 * (alt_ref - alt), -g.max_descent_m_s, g.max_climb_m_s))
+            # flare: the allowed sink rate shrinks near the ground (0.1 m/s at touchdown)
+            sink = min(g.max_descent_m_s, 0.1 + 0.3 * max(0.0, alt - self._ground_alt))
+            climb_cmd = float(np.clip(g.alt_k1 * (alt_ref - alt), -sink, g.max_climb_m_s))
             c_err = climb_cmd - climb
             self._i_alt = float(np.clip(self._i_alt + c_err * integrate, -2.0, 2.0))
             a_up = float(np.clip(g.alt_k2 * c_err + g.alt_ki * self._i_alt, -g.max_accel_m_s2, g.max_accel_m_s2))

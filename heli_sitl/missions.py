@@ -1,0 +1,664 @@
+"""Missions: scenario files (missions/*.toml) -> initial state, scripted inputs, pilot, disturbances -> a run
+through the model -> PASS/FAIL checks. docs/replay_missions.md describes the format with examples.
+
+File layout (every table and key is checked; an unknown one is a MissionError naming the file, the key and,
+where it can be found, the line):
+
+    [mission]        name, description, duration_s (required), seed (int), params (path), command_rate_hz
+    [params]         HeliParams overrides: key = value
+    [options]        SimOptions fields: flybar, beta_max_method, inflow, stand, rotor, ground, dt
+    [initial]        from = "trim" | "ground" | "zero"; z_m, psi_rad (trim); [initial.state] name = value
+    [base]           delta = "trim" | "zero" | [4 numbers]: the command the scripted inputs add to (no pilot)
+    [pilot]          rate_hz, delay_s, stick_noise, [pilot.gains] (design_gains keywords / PilotGains limits),
+                     [[pilot.targets]] t_s + pos_ned / alt_m / psi / attitude, waypoints = [...]
+    [[inputs]]       channel = delta_o | delta_phi | delta_theta | delta_psi; type = step | pulse | hold |
+                     doublet | 3211 | chirp | random; t_s, amplitude, duration_s, pulse_s, f0_hz, f1_hz, tau_s,
+                     value (hold: absolute), seed
+    [[disturbances]] type = moment | force | wind; value = [x, y, z] (body N m / body N / NED m/s); t_s,
+                     duration_s (omitted: to the end)
+    [[checks]]       name, signal, op, t_s / window = [t0, t1], approx + tol | above | below, band, target,
+                     reference (ratio ops)
+    [variants.NAME]  options = {...}, params = {...}: the mission runs once per variant; check signals name one
+                     as "NAME:signal"
+
+Inputs are sampled at ``command_rate_hz`` (default: 50 Hz, an RC radio's frame rate and the paper's data
+rate) and held in between (zero-order hold), the pilot too; disturbances act per model step. So a run logged
+at the command rate replays exactly (heli_sitl.replay).
+
+Signals: any state or output field (heli_sitl/state.py), with ``_deg`` (angles) or ``_deg_s`` (rates) for
+degrees; ``alt_m`` (-z), ``speed_m_s`` (horizontal), ``dist_xy_m`` (from the start point), ``delta_o``,
+``delta_phi``, ``delta_theta``, ``delta_psi`` (the command in force), ``delta_*_deg`` / ``_mm``.
+Check ops: at, final, max, min, max_abs, mean, rms, std, settle_time, time_of_max_abs, ratio_max_abs,
+ratio_final.
+"""
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from heli_sitl.state import N_STATE, O, OUT_FIELDS, S, STATE_FIELDS
+
+REPO = Path(__file__).resolve().parent.parent
+CHANNELS = ("delta_o", "delta_phi", "delta_theta", "delta_psi")
+INPUT_TYPES = ("step", "pulse", "hold", "doublet", "3211", "chirp", "random")
+DIST_TYPES = ("moment", "force", "wind")
+CHECK_OPS = ("at", "final", "max", "min", "max_abs", "mean", "rms", "std", "settle_time", "time_of_max_abs",
+             "ratio_max_abs", "ratio_final")
+ANGLE_FIELDS = {"phi", "theta", "psi", "beta", "xi", "fb_a", "fb_c", "theta_o", "beta_max", "xi_max",
+                "beta_max_rev", "xi_max_rev", "beta_max_demod", "xi_max_demod", "delta_o", "delta_psi"}
+RATE_FIELDS = {"p", "q", "r", "beta_dot", "theta_o_dot", "omega_rotor"}
+
+SCHEMA = {
+    "mission": {"name", "description", "duration_s", "seed", "params", "command_rate_hz"},
+    "initial": {"from", "z_m", "psi_rad", "state"},
+    "base": {"delta"},
+    "pilot": {"rate_hz", "delay_s", "stick_noise", "gains", "targets", "waypoints"},
+}
+INPUT_KEYS = {"channel", "type", "t_s", "amplitude", "duration_s", "pulse_s", "f0_hz", "f1_hz", "tau_s", "value",
+              "seed"}
+DIST_KEYS = {"type", "value", "t_s", "duration_s"}
+CHECK_KEYS = {"name", "signal", "op", "t_s", "window", "approx", "tol", "above", "below", "band", "target",
+              "reference"}
+TARGET_KEYS = {"t_s", "pos_ned", "alt_m", "psi", "attitude"}
+VARIANT_KEYS = {"options", "params"}
+TOP = {"mission", "params", "options", "initial", "base", "pilot", "inputs", "disturbances", "checks", "variants"}
+
+
+class MissionError(ValueError):
+    """A mission file that cannot be run; the message names the file, the key and the line where known."""
+
+
+# ------------------------------------------------------------------------------------------------ parsing
+def _line_of(text: str, key: str, after: int = 0) -> int | None:
+    """1-based line of the first ``key =`` (or ``[key]``) at or after line ``after``."""
+    leaf = key.split(".")[-1].split("[")[0]
+    pat = re.compile(rf"^\s*(\[\[?\s*[\w.]*{re.escape(leaf)}\s*\]\]?|{re.escape(leaf)}\s*=)")
+    for i, line in enumerate(text.splitlines()[after:], start=after + 1):
+        if pat.search(line):
+            return i
+    return None
+
+
+@dataclass
+class Mission:
+    path: Path
+    text: str
+    data: dict
+    name: str
+    duration_s: float
+    seed: int
+    command_rate_hz: float
+
+    def err(self, key: str, msg: str) -> MissionError:
+        line = _line_of(self.text, key)
+        where = f"{self.path}:{line}" if line else f"{self.path}"
+        return MissionError(f"{where}: key '{key}': {msg}")
+
+
+def _num(m: Mission, key: str, v, positive=False, nonneg=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise m.err(key, f"must be a finite number, got {v!r}")
+    if positive and v <= 0:
+        raise m.err(key, f"must be > 0, got {v!r}")
+    if nonneg and v < 0:
+        raise m.err(key, f"must be >= 0, got {v!r}")
+    return float(v)
+
+
+def _vec(m: Mission, key: str, v, n: int) -> np.ndarray:
+    if not isinstance(v, list) or len(v) != n:
+        raise m.err(key, f"must be a list of {n} numbers, got {v!r}")
+    return np.array([_num(m, f"{key}[{i}]", x) for i, x in enumerate(v)])
+
+
+def _check_keys(m: Mission, where: str, table, allowed: set) -> None:
+    if not isinstance(table, dict):
+        raise m.err(where, f"must be a table, got {table!r}")
+    for k in table:
+        if k not in allowed:
+            key = f"{where}.{k}" if where else k
+            raise m.err(key, f"unknown key (known here: {', '.join(sorted(allowed))})")
+
+
+def load_mission(path) -> Mission:
+    """Parse and validate a mission file (no simulation yet)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise MissionError(f"{path}: cannot read mission ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(f"{path}: not valid TOML: {exc}") from None
+    m = Mission(path, text, data, path.stem, 0.0, 0, 50.0)
+    _check_keys(m, "", data, TOP)
+    if "mission" not in data:
+        raise MissionError(f"{path}: missing table [mission] (with at least duration_s)")
+    for t in ("mission", "initial", "base", "pilot"):
+        if t in data:
+            _check_keys(m, t, data[t], SCHEMA[t])
+    mi = data["mission"]
+    if "duration_s" not in mi:
+        raise m.err("mission.duration_s", "missing (the run length in seconds)")
+    m.duration_s = _num(m, "mission.duration_s", mi["duration_s"], positive=True)
+    m.name = str(mi.get("name", path.stem))
+    seed = mi.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise m.err("mission.seed", f"must be a non-negative integer, got {seed!r}")
+    m.seed = seed
+    m.command_rate_hz = _num(m, "mission.command_rate_hz", mi.get("command_rate_hz", 50.0), positive=True)
+    for i, inp in enumerate(data.get("inputs", [])):
+        _check_keys(m, f"inputs[{i}]", inp, INPUT_KEYS)
+        if inp.get("channel") not in CHANNELS:
+            raise m.err(f"inputs[{i}].channel", f"must be one of {', '.join(CHANNELS)}, got {inp.get('channel')!r}")
+        if inp.get("type") not in INPUT_TYPES:
+            raise m.err(f"inputs[{i}].type", f"must be one of {', '.join(INPUT_TYPES)}, got {inp.get('type')!r}")
+        for k in ("t_s", "amplitude", "duration_s", "pulse_s", "f0_hz", "f1_hz", "tau_s", "value"):
+            if k in inp:
+                _num(m, f"inputs[{i}].{k}", inp[k])
+    for i, d in enumerate(data.get("disturbances", [])):
+        _check_keys(m, f"disturbances[{i}]", d, DIST_KEYS)
+        if d.get("type") not in DIST_TYPES:
+            raise m.err(f"disturbances[{i}].type", f"must be one of {', '.join(DIST_TYPES)}, got {d.get('type')!r}")
+        _vec(m, f"disturbances[{i}].value", d.get("value"), 3)
+    for i, c in enumerate(data.get("checks", [])):
+        _check_keys(m, f"checks[{i}]", c, CHECK_KEYS)
+        if c.get("op") not in CHECK_OPS:
+            raise m.err(f"checks[{i}].op", f"must be one of {', '.join(CHECK_OPS)}, got {c.get('op')!r}")
+        if "signal" not in c:
+            raise m.err(f"checks[{i}].signal", "missing")
+        if not any(k in c for k in ("approx", "above", "below")):
+            raise m.err(f"checks[{i}]", "needs approx (+ tol), above or below")
+        if "approx" in c and "tol" not in c:
+            raise m.err(f"checks[{i}].tol", "missing (approx needs a tolerance)")
+    if "pilot" in data:
+        for i, tg in enumerate(data["pilot"].get("targets", [])):
+            _check_keys(m, f"pilot.targets[{i}]", tg, TARGET_KEYS)
+    for name, v in data.get("variants", {}).items():
+        _check_keys(m, f"variants.{name}", v, VARIANT_KEYS)
+    # build everything once so that bad values fail now, with their key
+    for vname in variant_names(m):
+        options, params = _options_params(m, vname)
+        _initial(m, params, options)
+        _script(m, params, options, _base(m, params, options, None), 1e-3, 2)
+    return m
+
+
+def variant_names(m: Mission) -> list[str]:
+    return list(m.data.get("variants", {})) or ["main"]
+
+
+def _resolve(m: Mission, p: str) -> Path:
+    q = Path(p)
+    if q.is_absolute():
+        return q
+    for base in (m.path.parent, REPO, Path.cwd()):
+        if (base / q).exists():
+            return base / q
+    return q
+
+
+def _options_params(m: Mission, variant: str):
+    from heli_sitl.model import SimOptions
+    from heli_sitl.params import ParamsError, load_params
+    opts = dict(m.data.get("options", {}))
+    pover = dict(m.data.get("params", {}))
+    if variant != "main":
+        v = m.data["variants"][variant]
+        opts.update(v.get("options", {}))
+        pover.update(v.get("params", {}))
+    allowed = set(SimOptions.__dataclass_fields__)
+    where = "options" if variant == "main" else f"variants.{variant}.options"
+    for k in opts:
+        if k not in allowed:
+            raise m.err(f"{where}.{k}", f"unknown option (known: {', '.join(sorted(allowed))})")
+    try:
+        options = SimOptions(**opts)
+    except (ValueError, TypeError) as exc:
+        raise m.err(where, str(exc)) from None
+    ppath = m.data["mission"].get("params")
+    try:
+        params = load_params(_resolve(m, ppath) if ppath else None)
+        if pover:
+            params = params.replace(**pover)
+    except ParamsError as exc:
+        key = "params" if variant == "main" else f"variants.{variant}.params"
+        raise m.err(key, str(exc)) from None
+    return options, params
+
+
+def _initial(m: Mission, params, options):
+    from heli_sitl.sim import ground_state, hover_trim
+    ini = m.data.get("initial", {})
+    how = ini.get("from", "trim")
+    trim = None
+    if how == "trim":
+        z = _num(m, "initial.z_m", ini.get("z_m", -2.0))
+        psi = _num(m, "initial.psi_rad", ini.get("psi_rad", 0.0))
+        try:
+            trim = hover_trim(params, options, psi=psi, z=z)
+        except ValueError as exc:
+            raise m.err("initial.z_m", str(exc)) from None
+        x0 = np.array(trim.state)
+    elif how == "ground":
+        x0 = ground_state(params, options, psi=_num(m, "initial.psi_rad", ini.get("psi_rad", 0.0)))
+    elif how == "zero":
+        from heli_sitl.state import zero_state
+        x0 = zero_state(params.omega_rad_s)
+        x0[S["z"]] = _num(m, "initial.z_m", ini.get("z_m", -2.0))
+    else:
+        raise m.err("initial.from", f"must be trim, ground or zero, got {how!r}")
+    st = ini.get("state", {})
+    if not isinstance(st, dict):
+        raise m.err("initial.state", "must be a table of state name = value")
+    for k, v in st.items():
+        if k not in S:
+            raise m.err(f"initial.state.{k}", f"unknown state (known: {', '.join(STATE_FIELDS)})")
+        x0[S[k]] = _num(m, f"initial.state.{k}", v)
+    return x0, trim
+
+
+def _base(m: Mission, params, options, trim) -> np.ndarray:
+    b = m.data.get("base", {}).get("delta", "trim")
+    if isinstance(b, str):
+        if b == "zero":
+            return np.zeros(4)
+        if b == "trim":
+            if trim is None:
+                from heli_sitl.sim import hover_trim
+                trim = hover_trim(params, options)
+            return np.array(trim.delta, dtype=float)
+        raise m.err("base.delta", f"must be 'trim', 'zero' or 4 numbers, got {b!r}")
+    return _vec(m, "base.delta", b, 4)
+
+
+def _script(m: Mission, params, options, base: np.ndarray, dt_cmd: float, n_cmd: int):
+    """Scripted commands at the command rate: (n_cmd, 4) additive, (n_cmd, 4) absolute holds (NaN = none)."""
+    t = dt_cmd * np.arange(n_cmd)
+    add = np.zeros((n_cmd, 4))
+    hold = np.full((n_cmd, 4), np.nan)
+    for i, inp in enumerate(m.data.get("inputs", [])):
+        key = f"inputs[{i}]"
+        ch = CHANNELS.index(inp["channel"])
+        typ = inp["type"]
+        t0 = float(inp.get("t_s", 0.0))
+        a = float(inp.get("amplitude", 0.0))
+        dur = float(inp.get("duration_s", math.inf))
+        if dur <= 0:
+            raise m.err(f"{key}.duration_s", f"must be > 0, got {dur!r}")
+        tau = t - t0
+        on = (tau >= -1e-9) & (tau < dur - 1e-9)
+        if typ == "step":
+            add[on, ch] += a
+        elif typ == "pulse":
+            if not math.isfinite(dur):
+                raise m.err(f"{key}.duration_s", "a pulse needs duration_s")
+            add[on, ch] += a
+        elif typ == "hold":
+            if "value" not in inp:
+                raise m.err(f"{key}.value", "a hold needs value (the absolute command)")
+            hold[on, ch] = float(inp["value"])
+        elif typ in ("doublet", "3211"):
+            w = float(inp.get("pulse_s", 0.5))
+            if w <= 0:
+                raise m.err(f"{key}.pulse_s", f"must be > 0, got {w!r}")
+            pattern = [1, -1] if typ == "doublet" else [1, 1, 1, -1, -1, 1, -1]   # 3-2-1-1 in unit widths
+            for j, sgn in enumerate(pattern):
+                seg = (tau >= j * w - 1e-9) & (tau < (j + 1) * w - 1e-9)
+                add[seg, ch] += sgn * a
+        elif typ == "chirp":
+            if not math.isfinite(dur):
+                raise m.err(f"{key}.duration_s", "a chirp needs duration_s")
+            f0 = float(inp.get("f0_hz", 0.2))
+            f1 = float(inp.get("f1_hz", 5.0))
+            if f0 <= 0 or f1 <= 0:
+                raise m.err(f"{key}.f0_hz", "chirp frequencies must be > 0")
+            ph = 2 * math.pi * (f0 * tau + 0.5 * (f1 - f0) / dur * tau ** 2)   # linear sweep f0 -> f1
+            add[on, ch] += a * np.sin(ph[on])
+        elif typ == "random":
+            # pilot-like excitation: coloured Gaussian (first order, tau_s), seeded per input
+            tc = float(inp.get("tau_s", 0.3))
+            if tc <= 0:
+                raise m.err(f"{key}.tau_s", f"must be > 0, got {tc!r}")
+            r = np.random.default_rng([m.seed, int(inp.get("seed", i))])
+            c = math.exp(-dt_cmd / tc)
+            w = r.standard_normal(n_cmd)
+            s = np.empty(n_cmd)
+            acc = 0.0
+            for k in range(n_cmd):
+                acc = c * acc + math.sqrt(1 - c * c) * w[k]
+                s[k] = acc
+            add[on, ch] += a * s[on]
+    return add, hold
+
+
+def _disturbances(m: Mission, dt: float, n: int):
+    t = dt * np.arange(n)
+    f = np.zeros((n, 3))
+    mo = np.zeros((n, 3))
+    w = np.zeros((n, 3))
+    for i, d in enumerate(m.data.get("disturbances", [])):
+        v = _vec(m, f"disturbances[{i}].value", d["value"], 3)
+        t0 = _num(m, f"disturbances[{i}].t_s", d.get("t_s", 0.0))
+        dur = _num(m, f"disturbances[{i}].duration_s", d.get("duration_s", math.inf), positive=True) \
+            if "duration_s" in d else math.inf
+        on = (t >= t0 - 1e-9) & (t < t0 + dur - 1e-9)
+        {"force": f, "moment": mo, "wind": w}[d["type"]][on] += v
+    return f, mo, w
+
+
+def _pilot(m: Mission, params, options, trim, x0):
+    from heli_sitl.pilot import Pilot, PilotGains, design_gains
+    pc = m.data["pilot"]
+    delay = _num(m, "pilot.delay_s", pc.get("delay_s", 0.0), nonneg=True)
+    noise = _num(m, "pilot.stick_noise", pc.get("stick_noise", 0.0), nonneg=True)
+    gk = pc.get("gains", {})
+    design_keys = {"att_wn", "att_zeta", "yaw_wn", "yaw_zeta", "alt_wn", "pos_wn"}
+    limit_keys = set(PilotGains.__dataclass_fields__)
+    _check_keys(m, "pilot.gains", gk, design_keys | limit_keys)
+    gains = design_gains(params, options, delay_s=delay, **{k: float(v) for k, v in gk.items()})
+    if trim is None:
+        from heli_sitl.sim import hover_trim
+        trim = hover_trim(params, options)
+    pilot = Pilot(params, options, gains=gains, delay_s=delay, stick_noise=noise,
+                  rng=np.random.default_rng([m.seed, 7]), trim=trim)
+    targets = []
+    for i, tg in enumerate(pc.get("targets", [])):
+        kw = {k: v for k, v in tg.items() if k != "t_s"}
+        targets.append((_num(m, f"pilot.targets[{i}].t_s", tg.get("t_s", 0.0)), kw, i))
+    targets.sort(key=lambda s: s[0])
+    if "waypoints" in pc:
+        try:
+            pilot.waypoints(pc["waypoints"])
+        except (ValueError, TypeError) as exc:
+            raise m.err("pilot.waypoints", str(exc)) from None
+    elif not targets:
+        # hold where it starts
+        pilot.set_target(pos_ned=x0[[S["x"], S["y"], S["z"]]], psi=float(x0[S["psi"]]))
+    return pilot, targets
+
+
+# ------------------------------------------------------------------------------------------------ running
+@dataclass
+class Run:
+    variant: str
+    t: np.ndarray            # (n+1,)
+    x: np.ndarray            # (n+1, N_STATE)
+    y: np.ndarray            # (n+1, N_OUT)
+    delta: np.ndarray        # (n+1, 4): command in force from t[k] (the last row repeats)
+    options: object
+    params: object
+    wind: np.ndarray | None = None
+    pilot: object | None = None
+
+
+@dataclass
+class CheckResult:
+    name: str
+    passed: bool
+    value: float
+    text: str
+
+
+@dataclass
+class MissionResult:
+    mission: Mission
+    runs: dict[str, Run]
+    checks: list[CheckResult] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+
+def run_variant(m: Mission, variant: str = "main", progress: Callable | None = None) -> Run:
+    from heli_sitl.sim import Simulator
+    options, params = _options_params(m, variant)
+    sim = Simulator(params, options)
+    dt = sim.dt
+    n = int(round(m.duration_s / dt))
+    steps_per_cmd = max(1, int(round(1.0 / (m.command_rate_hz * dt))))
+    n_cmd = int(math.ceil(n / steps_per_cmd))
+    x0, trim = _initial(m, params, options)
+    base = _base(m, params, options, trim)
+    add, hold = _script(m, params, options, base, steps_per_cmd * dt, n_cmd)
+    fb, mb, wn = _disturbances(m, dt, n)
+    pilot, targets = (None, [])
+    if "pilot" in m.data:
+        pilot, targets = _pilot(m, params, options, trim, x0)
+        pilot_every = max(1, int(round(m.command_rate_hz / _num(m, "pilot.rate_hz",
+                                                                   m.data["pilot"].get("rate_hz", m.command_rate_hz),
+                                                                   positive=True))))
+    sim.reset(x0)
+    X = np.empty((n + 1, N_STATE))
+    Y = np.empty((n + 1, len(OUT_FIELDS)))
+    D = np.empty((n + 1, 4))
+    X[0] = x0
+    k = 0
+    j = 0
+    d_pilot = None
+    next_report = 0.0
+    while k < n:
+        m_steps = min(steps_per_cmd, n - k)
+        t = k * dt
+        if pilot is not None:
+            while targets and targets[0][0] <= t + 1e-9:
+                _, kw, i = targets.pop(0)
+                try:
+                    pilot.set_target(**kw)
+                except (ValueError, TypeError) as exc:
+                    raise m.err(f"pilot.targets[{i}]", str(exc)) from None
+            if j % pilot_every == 0 or d_pilot is None:
+                d_pilot = pilot.command(t, X[k])
+            cmd = d_pilot + add[j]
+        else:
+            cmd = base + add[j]
+        cmd = np.where(np.isnan(hold[j]), cmd, hold[j])
+        seq = np.tile(cmd, (m_steps, 1))
+        sl = slice(k, k + m_steps)
+        traj = sim.run(seq, force_b=fb[sl], moment_b=mb[sl], wind_ned=wn[sl])
+        if k == 0:
+            Y[0] = traj.y[0]
+        X[k + 1:k + m_steps + 1] = traj.x[1:]
+        Y[k + 1:k + m_steps + 1] = traj.y[1:]
+        D[k:k + m_steps] = cmd
+        k += m_steps
+        j += 1
+        if progress is not None and (k * dt >= next_report or k == n):
+            progress(k * dt, n * dt)
+            next_report = k * dt + 0.1
+    D[n] = D[n - 1]
+    return Run(variant, dt * np.arange(n + 1), X, Y, D, options, params, wn, pilot)
+
+
+def signal(run: Run, name: str) -> np.ndarray:
+    """A named signal of a run (module docstring)."""
+    if name == "alt_m":
+        return -run.x[:, S["z"]]
+    if name == "speed_m_s":
+        return np.hypot(run.x[:, S["vx"]], run.x[:, S["vy"]])
+    if name == "dist_xy_m":
+        return np.hypot(run.x[:, S["x"]] - run.x[0, S["x"]], run.x[:, S["y"]] - run.x[0, S["y"]])
+    scale = 1.0
+    base = name
+    for suf, f in (("_deg_s", math.degrees(1.0)), ("_deg", math.degrees(1.0)), ("_mm", 1000.0)):
+        if name.endswith(suf):
+            base, scale = name[: -len(suf)], f
+            break
+    if base in CHANNELS:
+        return run.delta[:, CHANNELS.index(base)] * scale
+    if base in S:
+        return run.x[:, S[base]] * scale
+    if base in O:
+        return run.y[:, O[base]] * scale
+    raise KeyError(name)
+
+
+def _eval_check(m: Mission, i: int, c: dict, runs: dict[str, Run]) -> CheckResult:
+    key = f"checks[{i}]"
+    name = str(c.get("name", f"{c['op']} {c['signal']}"))
+
+    def get(sig_key: str):
+        spec = c[sig_key]
+        if ":" in spec:
+            vname, sname = spec.split(":", 1)
+        else:
+            if len(runs) != 1:
+                raise m.err(f"{key}.{sig_key}", f"name a variant ('{next(iter(runs))}:{spec}'): the mission has "
+                                                f"variants {', '.join(runs)}")
+            vname, sname = next(iter(runs)), spec
+        if vname not in runs:
+            raise m.err(f"{key}.{sig_key}", f"unknown variant {vname!r} (variants: {', '.join(runs)})")
+        try:
+            return runs[vname], signal(runs[vname], sname)
+        except KeyError:
+            raise m.err(f"{key}.{sig_key}", f"unknown signal {sname!r}") from None
+
+    run, s = get("signal")
+    t = run.t
+    win = c.get("window", [0.0, t[-1]])
+    if not (isinstance(win, list) and len(win) == 2):
+        raise m.err(f"{key}.window", f"must be [t0, t1], got {win!r}")
+    w = (t >= float(win[0]) - 1e-9) & (t <= float(win[1]) + 1e-9)
+    if not np.any(w):
+        raise m.err(f"{key}.window", f"{win} holds no sample of the {t[-1]:.3g} s run")
+    op = c["op"]
+    if op == "at":
+        if "t_s" not in c:
+            raise m.err(f"{key}.t_s", "op 'at' needs t_s")
+        v = float(np.interp(float(c["t_s"]), t, s))
+    elif op == "final":
+        v = float(s[-1])
+    elif op == "max":
+        v = float(np.max(s[w]))
+    elif op == "min":
+        v = float(np.min(s[w]))
+    elif op == "max_abs":
+        v = float(np.max(np.abs(s[w])))
+    elif op == "mean":
+        v = float(np.mean(s[w]))
+    elif op == "rms":
+        v = float(np.sqrt(np.mean(s[w] ** 2)))
+    elif op == "std":
+        v = float(np.std(s[w]))
+    elif op == "time_of_max_abs":
+        v = float(t[w][np.argmax(np.abs(s[w]))])
+    elif op == "settle_time":
+        if "band" not in c:
+            raise m.err(f"{key}.band", "op 'settle_time' needs band (and target, default the final value)")
+        target = float(c.get("target", s[-1]))
+        out = w & (np.abs(s - target) > float(c["band"]))
+        v = float(t[np.nonzero(out)[0][-1]] - float(win[0])) if np.any(out) else 0.0
+    else:  # ratios
+        if "reference" not in c:
+            raise m.err(f"{key}.reference", f"op '{op}' needs reference (a signal)")
+        rrun, r = get("reference")
+        wr = (rrun.t >= float(win[0]) - 1e-9) & (rrun.t <= float(win[1]) + 1e-9)
+        num, den = (np.max(np.abs(s[w])), np.max(np.abs(r[wr]))) if op == "ratio_max_abs" else (s[-1], r[-1])
+        v = float(num / den) if den != 0 else math.inf
+    ok = True
+    parts = []
+    if "approx" in c:
+        a, tol = float(c["approx"]), float(c["tol"])
+        ok &= abs(v - a) <= tol
+        parts.append(f"{a:g} +- {tol:g}")
+    if "above" in c:
+        ok &= v > float(c["above"])
+        parts.append(f"> {float(c['above']):g}")
+    if "below" in c:
+        ok &= v < float(c["below"])
+        parts.append(f"< {float(c['below']):g}")
+    return CheckResult(name, bool(ok), v, f"{op}({c['signal']}) = {v:.6g}, expected {' and '.join(parts)}")
+
+
+def evaluate_checks(m: Mission, runs: dict[str, Run]) -> list[CheckResult]:
+    return [_eval_check(m, i, c, runs) for i, c in enumerate(m.data.get("checks", []))]
+
+
+def run_mission(path_or_mission, progress: Callable | None = None) -> MissionResult:
+    """Load (if a path), run every variant, evaluate the checks."""
+    m = path_or_mission if isinstance(path_or_mission, Mission) else load_mission(path_or_mission)
+    names = variant_names(m)
+    runs = {}
+    for i, v in enumerate(names):
+        cb = None
+        if progress is not None:
+            def cb(done, total, i=i):
+                progress(i * total + done, len(names) * total)
+        runs[v] = run_variant(m, v, cb)
+    return MissionResult(m, runs, evaluate_checks(m, runs))
+
+
+# ------------------------------------------------------------------------------------------------ QGC plans
+def load_plan(path) -> dict:
+    """Read a QGroundControl .plan (JSON, fileType "Plan"); errors name the file and the item."""
+    import json
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise MissionError(f"{path}: cannot read plan ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise MissionError(f"{path}:{exc.lineno}: invalid JSON: {exc.msg}") from None
+    if not isinstance(data, dict) or data.get("fileType") != "Plan":
+        raise MissionError(f"{path}: not a QGroundControl plan (fileType must be 'Plan')")
+    mission = data.get("mission")
+    if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
+        raise MissionError(f"{path}: key 'mission.items' missing")
+    home = mission.get("plannedHomePosition")
+    if not (isinstance(home, list) and len(home) == 3):
+        raise MissionError(f"{path}: key 'mission.plannedHomePosition' must be [lat, lon, alt]")
+    return data
+
+
+# MAV_CMD ids used in plans
+MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF = 16, 21, 22
+
+
+def plan_waypoints(path, home=None) -> list[dict]:
+    """The plan's flight path as built-in-pilot waypoints (NED about ``home``, default the plan's planned home):
+    takeoff -> (0, 0, -alt) above home, waypoints, land -> on the ground (alt 0) below the last point."""
+    from heli_sitl.frames import geodetic_to_ned
+    data = load_plan(path)
+    mission = data["mission"]
+    lat0, lon0, alt0 = home if home is not None else mission["plannedHomePosition"]
+    wps = []
+    last = np.zeros(3)
+    for i, it in enumerate(mission["items"]):
+        if it.get("type") != "SimpleItem":
+            raise MissionError(f"{path}: mission.items[{i}]: only SimpleItem is supported, got {it.get('type')!r}")
+        cmd = it.get("command")
+        prm = it.get("params")
+        frame = it.get("frame")
+        if not (isinstance(prm, list) and len(prm) == 7):
+            raise MissionError(f"{path}: mission.items[{i}].params must hold 7 values")
+        if frame not in (3, 6):    # MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT)
+            raise MissionError(f"{path}: mission.items[{i}].frame {frame!r}: only relative altitude (3) is supported")
+        lat, lon, alt = prm[4], prm[5], prm[6]
+        if cmd == MAV_CMD_NAV_TAKEOFF:
+            last = np.array([last[0], last[1], -float(alt)])
+        elif cmd == MAV_CMD_NAV_WAYPOINT:
+            n, e, _ = geodetic_to_ned(float(lat), float(lon), float(alt0), float(lat0), float(lon0), float(alt0))
+            last = np.array([n, e, -float(alt)])
+        elif cmd == MAV_CMD_NAV_LAND:
+            if lat not in (None, 0) and lon not in (None, 0):
+                n, e, _ = geodetic_to_ned(float(lat), float(lon), float(alt0), float(lat0), float(lon0), float(alt0))
+                wps.append({"pos_ned": (float(n), float(e), last[2]), "hold_s": 0.5})
+                last = np.array([n, e, 0.0])
+            else:
+                last = np.array([last[0], last[1], 0.0])
+        else:
+            raise MissionError(f"{path}: mission.items[{i}].command {cmd}: supported are 16 (waypoint), 21 (land), "
+                               "22 (takeoff)")
+        hold = float(prm[0]) if cmd == MAV_CMD_NAV_WAYPOINT and prm[0] else 0.0
+        wps.append({"pos_ned": tuple(float(v) for v in last), "hold_s": hold})
+    if not wps:
+        raise MissionError(f"{path}: the plan has no mission items")
+    return wps
