@@ -28,7 +28,8 @@ at the command rate replays exactly (heli_sitl.replay).
 Signals: any state or output field (heli_sitl/state.py), with ``_deg`` (angles) or ``_deg_s`` (rates) for
 degrees; ``alt_m`` (-z), ``speed_m_s`` (horizontal), ``dist_xy_m`` (from the start point), ``delta_o``,
 ``delta_phi``, ``delta_theta``, ``delta_psi`` (the command in force), ``delta_*_deg`` / ``_mm``.
-Check ops: at, final, max, min, max_abs, mean, rms, std, settle_time, time_of_max_abs, ratio_max_abs,
+Check ops: at (t_s, or the first sample where signal ``when`` is below ``when_below`` / above
+``when_above``), final, max, min, max_abs, mean, rms, std, settle_time, time_of_max_abs, ratio_max_abs,
 ratio_final.
 """
 from __future__ import annotations
@@ -64,7 +65,7 @@ INPUT_KEYS = {"channel", "type", "t_s", "amplitude", "duration_s", "pulse_s", "f
               "seed"}
 DIST_KEYS = {"type", "value", "t_s", "duration_s"}
 CHECK_KEYS = {"name", "signal", "op", "t_s", "window", "approx", "tol", "above", "below", "band", "target",
-              "reference"}
+              "reference", "when", "when_below", "when_above"}
 TARGET_KEYS = {"t_s", "pos_ned", "alt_m", "psi", "attitude"}
 VARIANT_KEYS = {"options", "params"}
 TOP = {"mission", "params", "options", "initial", "base", "pilot", "inputs", "disturbances", "checks", "variants"}
@@ -530,9 +531,21 @@ def _eval_check(m: Mission, i: int, c: dict, runs: dict[str, Run]) -> CheckResul
     if not np.any(w):
         raise m.err(f"{key}.window", f"{win} holds no sample of the {t[-1]:.3g} s run")
     op = c["op"]
-    if op == "at":
+    if op == "at" and "when" in c:
+        # the value at the first sample in the window where another signal crosses a level
+        _, ws = get("when")
+        if "when_below" in c:
+            hit = w & (ws < float(c["when_below"]))
+        elif "when_above" in c:
+            hit = w & (ws > float(c["when_above"]))
+        else:
+            raise m.err(f"{key}.when", "needs when_below or when_above")
+        if not np.any(hit):
+            return CheckResult(name, False, math.nan, f"at({c['signal']}) when {c['when']} crosses: never happened")
+        v = float(s[np.nonzero(hit)[0][0]])
+    elif op == "at":
         if "t_s" not in c:
-            raise m.err(f"{key}.t_s", "op 'at' needs t_s")
+            raise m.err(f"{key}.t_s", "op 'at' needs t_s (or when + when_below/when_above)")
         v = float(np.interp(float(c["t_s"]), t, s))
     elif op == "final":
         v = float(s[-1])
