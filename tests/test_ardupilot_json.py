@@ -1,0 +1,183 @@
+"""ArduPilot JSON interface over real UDP: binary servo packets in, replies as ArduPilot's parser wants them."""
+from __future__ import annotations
+
+import json
+import math
+import socket
+import struct
+
+import numpy as np
+import pytest
+
+from autopilot_bridge.ardupilot_json import MAGIC_16, MAGIC_32, encode_state_json, parse_reply
+from autopilot_bridge.swashplate import ArduPilotSwash
+from heli_sitl.sim import Simulator, hover_trim
+from heli_sitl.state import S
+from sitl_helpers import ClientThread, build
+
+pytestmark = pytest.mark.network
+
+REQUIRED = ("timestamp", "imu", "position", "velocity", "quaternion")
+
+
+def ap_served(*extra):
+    return build("--autopilot", "ardupilot", "--ardupilot-port", "0", "--gcs", "none", "--sensor-profile", "ideal",
+                 *extra)
+
+
+class FakeArduPilot:
+    """ArduPilot's side of SIM_JSON: send <HHI16H> servo packets, block on each reply (with a timeout)."""
+
+    def __init__(self, port):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(5.0)
+        self.addr = ("127.0.0.1", port)
+        self.count = 0
+
+    def exchange(self, pwm, count=None, rate=250, magic=MAGIC_16):
+        if count is None:
+            self.count += 1
+            count = self.count
+        n = 16 if magic == MAGIC_16 else 32
+        p = [int(round(v)) for v in list(pwm)[:n]] + [1500] * (n - len(list(pwm)[:n]))
+        self.sock.sendto(struct.pack(f"<HHI{n}H", magic, rate, count, *p), self.addr)
+        data, _ = self.sock.recvfrom(65536)
+        return data
+
+    def close(self):
+        self.sock.close()
+
+
+def run_client(s, fn):
+    """Run the ArduPilot stand-in in a thread while the loop runs; it stops the loop when done (the loop
+    would otherwise wait, in lockstep, for a packet that is not coming)."""
+    def body():
+        try:
+            return fn()
+        finally:
+            s.loop.stop()
+
+    th = ClientThread(body)
+    th.start()
+    s.loop.run(until=lambda f: f.t_s > 60.0)
+    return th.join_checked(10)
+
+
+def test_replies_are_what_ardupilots_parser_accepts():
+    s = ap_served()
+    try:
+        ap = FakeArduPilot(s.extra["ardupilot"].local_port)
+        swash = ArduPilotSwash("H3_120")
+        pwm = swash.delta_to_pwm(np.zeros(4), 0.0)
+        replies = run_client(s, lambda: [ap.exchange(pwm) for _ in range(200)])
+        ap.close()
+        z = s.sim.state[S["z"]]
+        c = s.extra["ardupilot"].counters
+    finally:
+        s.close()
+    docs = []
+    for r in replies:
+        assert r.startswith(b"\n") and r.endswith(b"\n") and b" " not in r
+        d = parse_reply(r)
+        for k in REQUIRED:
+            assert k in d
+        assert set(d["imu"]) == {"gyro", "accel_body"}
+        docs.append(d)
+    ts = np.array([d["timestamp"] for d in docs])
+    assert np.all(np.diff(ts) > 0)
+    assert np.allclose(np.diff(ts[5:]), 0.004)          # one 4 ms frame per servo packet, in lockstep
+    last = docs[-1]
+    assert last["imu"]["accel_body"][2] == pytest.approx(-s.sim.params.g_m_s2, abs=1e-6)   # at rest
+    assert last["position"][2] == pytest.approx(z, abs=1e-9)
+    assert last["quaternion"] == pytest.approx([1.0, 0.0, 0.0, 0.0], abs=1e-9)
+    assert c.rx_packets == 200 and c.tx_replies == 200 and c.rejects == 0
+
+
+def test_resend_restart_and_bad_packets():
+    s = ap_served()
+    br = s.extra["ardupilot"]
+    try:
+        ap = FakeArduPilot(br.local_port)
+        pwm = ArduPilotSwash("H3_120").delta_to_pwm(np.zeros(4), 0.0)
+
+        def script():
+            out = [ap.exchange(pwm) for _ in range(20)]
+            out.append(ap.exchange(pwm, count=ap.count))        # a resend: same frame_count
+            bad = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            bad.sendto(b"\x00" * 40, ap.addr)                   # wrong magic
+            bad.sendto(b"\x1a\x48" * 7, ap.addr)                # wrong size
+            bad.close()
+            ap.count = 3                                        # ArduPilot restarted: frame_count drops
+            out += [ap.exchange(pwm) for _ in range(10)]
+            out += [ap.exchange(pwm, magic=MAGIC_32) for _ in range(5)]   # the 32-channel packet
+            return out
+
+        replies = run_client(s, script)
+        ap.close()
+    finally:
+        s.close()
+    ts = [json.loads(r)["timestamp"] for r in replies]
+    assert ts[20] == ts[19]                       # the resend was answered again without stepping
+    assert all(b > a for a, b in zip(ts[20:], ts[21:]))     # time keeps increasing through the restart
+    c = br.counters
+    assert c.rx_resends == 1 and c.rx_restarts == 1 and c.rx_bad_magic == 1 and c.rx_bad_size == 1
+
+
+@pytest.mark.parametrize("kind", ["H3_120", "H3_140", "H1"])
+def test_servo_packets_fly_the_model_like_a_direct_run(kind):
+    """ArduPilot's servo outputs for the hover trim, as whole microseconds through the socket, move the model
+    exactly as the same commands stepped directly (cross-check of the two paths); and it stays near hover."""
+    s = ap_served("--swash", kind, "--flybar", "averaged")
+    try:
+        trim = hover_trim(s.sim.params, s.sim.options)
+        s.sim.reset(trim.state)
+        swash = ArduPilotSwash(kind)
+        pwm = np.round(swash.delta_to_pwm(trim.delta, 1.0))
+        ap = FakeArduPilot(s.extra["ardupilot"].local_port)
+        replies = run_client(s, lambda: [ap.exchange(pwm) for _ in range(125)])   # 0.5 s
+        ap.close()
+        frames_before_lock = s.loop.stats.frames - s.loop.stats.lockstep_frames
+        substeps = s.loop.substeps
+    finally:
+        s.close()
+    direct = Simulator(s.sim.params, s.sim.options)
+    direct.reset(trim.state)
+    delta, throttle = ArduPilotSwash(kind).pwm_to_delta(pwm)
+    for _ in range(frames_before_lock):  # frames run (real time) before the first packet: default command
+        direct.step(np.zeros(4), n=substeps, throttle=0.0)
+    for _ in range(125):
+        out = direct.step(delta, n=substeps, throttle=throttle)
+    d = parse_reply(replies[-1])
+    assert d["position"] == pytest.approx(list(out.state[:3]), abs=2e-9)
+    assert d["timestamp"] == pytest.approx(out.t, abs=1e-9)
+    assert abs(d["position"][2] - trim.state[S["z"]]) < 0.2 and max(abs(v) for v in d["imu"]["gyro"]) < 0.2
+
+
+def test_encode_state_json_exact_text():
+    x = np.zeros(21)
+    x[S["x"]], x[S["y"]], x[S["z"]] = 1.0, -2.5, -3.0
+    x[S["vx"]] = 0.5
+    text = encode_state_json(1.25, x, [0.0, 0.0, -9.8], [0.1, 0.0, 0.0])
+    assert text == (b'\n{"timestamp":1.25,"imu":{"gyro":[0.1,0.0,0.0],"accel_body":[0.0,0.0,-9.8]},'
+                    b'"position":[1.0,-2.5,-3.0],"velocity":[0.5,0.0,0.0],"quaternion":[1.0,0.0,0.0,0.0]}\n')
+    nan = encode_state_json(math.nan, x, [math.inf, 0, 0], [0, 0, 0])
+    assert b"nan" not in nan.lower() and b"inf" not in nan.lower()
+
+
+def test_lost_ardupilot_releases_the_clock():
+    t = [0.0]
+    s = ap_served()
+    br = s.extra["ardupilot"]
+    br.clock = lambda: t[0]
+    try:
+        ap = FakeArduPilot(br.local_port)
+        pwm = ArduPilotSwash("H3_120").delta_to_pwm(np.zeros(4), 0.0)
+        run_client(s, lambda: [ap.exchange(pwm) for _ in range(5)])
+        assert br.holds_clock() and br.counters.lost == 0
+        t[0] = 5.0                      # no packet for 5 s of the injected clock
+        s.loop.run(max_frames=3)
+        assert not br.holds_clock() and br.counters.lost == 1
+        ap.close()
+    finally:
+        s.close()
