@@ -675,3 +675,55 @@ def plan_waypoints(path, home=None) -> list[dict]:
     if not wps:
         raise MissionError(f"{path}: the plan has no mission items")
     return wps
+
+
+def plan_mission(path, flybar: str = "averaged", home=None) -> Mission:
+    """A QGroundControl .plan as a mission: from the ground, the built-in pilot flies the plan's waypoints; the
+    duration is estimated from the path (0.8 m/s horizontally, 0.3 m/s vertically, holds, 10 s margin)."""
+    path = Path(path)
+    wps = plan_waypoints(path, home)
+    pts = np.array([[0.0, 0.0, 0.0]] + [w["pos_ned"] for w in wps])
+    horiz = float(np.sum(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))))
+    vert = float(np.sum(np.abs(np.diff(pts[:, 2]))))
+    dur = horiz / 0.8 + vert / 0.3 + sum(w["hold_s"] for w in wps) + 10.0
+    data = {"mission": {"name": f"QGC plan {path.name}", "duration_s": round(dur, 1), "command_rate_hz": 50.0},
+            "options": {"flybar": flybar}, "initial": {"from": "ground"},
+            "pilot": {"waypoints": [{"pos_ned": list(w["pos_ned"]), "hold_s": w["hold_s"]} for w in wps]},
+            "checks": [{"name": "back on the ground", "signal": "vz", "op": "max_abs", "window": [dur - 1.0, dur],
+                        "below": 0.02}]}
+    return Mission(path, path.read_text(), data, data["mission"]["name"], dur, 0, 50.0)
+
+
+def run_plan(path, flybar: str = "averaged", progress: Callable | None = None) -> MissionResult:
+    """Fly a .plan with the built-in pilot; checks: every waypoint reached, the end on the ground at rest."""
+    m = plan_mission(path, flybar)
+    res = run_mission(m, progress)
+    run = res.runs["main"]
+    wps = m.data["pilot"]["waypoints"]
+    done = bool(run.pilot is not None and run.pilot.done)
+    res.checks.insert(0, CheckResult("every waypoint reached", done, float(run.pilot.waypoint_index + 1),
+                                     f"reached {run.pilot.waypoint_index + (1 if done else 0)} of {len(wps)} "
+                                     "waypoints"))
+    last = np.array(wps[-1]["pos_ned"][:2])
+    err = float(np.hypot(*(run.x[-1, [S["x"], S["y"]]] - last)))
+    res.checks.append(CheckResult("lands on the plan's landing point", err < 0.3, err,
+                                  f"horizontal error {err:.3g} m, expected < 0.3"))
+    return res
+
+
+def write_run_csv(path, m: Mission, run: Run) -> Path:
+    """The run as a flight log v1 at the command rate (inputs are held over each command period, so the file
+    replays exactly when the mission has no disturbance); sidecar holds the stand, params and mission."""
+    from heli_sitl.logs.flightlog import DELTA_COLS, OUTPUT_COLS, OUTPUT_TO_STATE, write_flight_log
+    dt = run.t[1] - run.t[0]
+    every = max(1, int(round(1.0 / (m.command_rate_hz * dt))))
+    sl = slice(0, len(run.t), every)
+    inputs = {c: run.delta[sl, i] for i, c in enumerate(DELTA_COLS)}
+    outputs = {c: run.x[sl, S[OUTPUT_TO_STATE[c]]] for c in OUTPUT_COLS}
+    extra = {n: run.y[sl, O[n]] for n in ("beta_max", "xi_max", "fb_a", "fb_c", "thrust", "theta_o")}
+    src = getattr(run.params, "source", None)
+    meta = {"stand": run.options.stand, "mission": str(m.path), "variant": run.variant,
+            "flybar": run.options.flybar, "disturbed": bool(m.data.get("disturbances"))}
+    if src and not str(src).startswith("<"):
+        meta["params"] = str(src)
+    return write_flight_log(path, run.t[sl], inputs, outputs, meta=meta, extra=extra)
