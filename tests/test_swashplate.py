@@ -264,3 +264,14 @@ def test_ardupilot_reversed_collective():
     d = np.array([6 * DEG, 0.0, 0.0, 5 * DEG])
     assert np.all(sw.delta_to_pwm(d)[:3] < 1500) and np.all(normal.delta_to_pwm(d)[:3] > 1500)
     np.testing.assert_allclose(sw.pwm_to_delta(sw.delta_to_pwm(d))[0], d, atol=TOL)
+
+
+@settings(max_examples=100, deadline=None, derandomize=True)
+@given(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-0.2, 1.2), st.floats(0, 1))
+def test_px4_mix_agrees_with_the_test_autopilots_independent_mixer(roll, pitch, yaw, thrust, spool):
+    """Two implementations of PX4's updateSetpoint (ours, and the one in tests/px4_test_autopilot.py that the
+    socket flight test uses), clipping included, agree for any setpoint."""
+    from px4_test_autopilot import HeliGeometry, px4_heli_mix
+    m = load_px4_mixer()
+    np.testing.assert_allclose(m.mix(roll, pitch, yaw, thrust, spoolup=spool),
+                               px4_heli_mix(HeliGeometry(), roll, pitch, yaw, thrust, spool), atol=1e-15)
