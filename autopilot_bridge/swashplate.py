@@ -336,7 +336,8 @@ class ArduPilotSwash:
     def __init__(self, kind: str = "H3_120", *, col_min_us: float = 1250.0, col_max_us: float = 1750.0,
                  col_ang_min_deg: float = -2.0, col_ang_max_deg: float = 10.0, col_reversed: bool = False,
                  cyclic_m_at_full: float = 0.008, tail_deg_at_full: float = 10.0, tail_zero_deg: float = 5.0,
-                 rsc_setpoint: float = 0.7, interlock_us: float = 1400.0):
+                 rsc_setpoint: float = 0.7, interlock_us: float = 1400.0,
+                 servo_trim_us=(1500.0, 1500.0, 1500.0), servo_reversed=(False, False, False)):
         if kind not in _AP_FACTORS:
             raise ValueError(f"ArduPilotSwash: kind must be one of {', '.join(_AP_FACTORS)}, got {kind!r}")
         if not (1000.0 <= col_min_us < col_max_us <= 2000.0):
@@ -344,7 +345,14 @@ class ArduPilotSwash:
                              f"{col_min_us}, {col_max_us}")
         if not (0.0 < rsc_setpoint <= 1.0):
             raise ValueError(f"ArduPilotSwash: rsc_setpoint must be in (0, 1], got {rsc_setpoint}")
+        if len(servo_trim_us) != 3 or len(servo_reversed) != 3 or \
+                not all(1000.0 <= float(t) <= 2000.0 for t in servo_trim_us):
+            raise ValueError(f"ArduPilotSwash: servo_trim_us (3 values in 1000..2000) and servo_reversed (3 "
+                             f"booleans) required, got {servo_trim_us!r}, {servo_reversed!r}")
         self.kind = kind
+        # SRV_Channels::set_output_pwm_trimmed: out = trim + sign (pwm - 1500), sign -1 when SERVOn_REVERSED
+        self._trim = [float(t) for t in servo_trim_us]
+        self._sign = [-1.0 if r else 1.0 for r in servo_reversed]
         self.col_min_us, self.col_max_us = float(col_min_us), float(col_max_us)
         self.col_ang_min_deg, self.col_ang_max_deg = float(col_ang_min_deg), float(col_ang_max_deg)
         self.col_reversed = bool(col_reversed)
@@ -378,6 +386,8 @@ class ArduPilotSwash:
     def pwm_to_delta(self, pwm_us) -> tuple[np.ndarray, float]:
         """Servo PWM (16,) us -> (delta (4,), throttle)."""
         s1, s2, s3, tail_us, rsc_us = self._read(pwm_us)
+        tr, sg = self._trim, self._sign
+        s1, s2, s3 = (1500.0 + sg[0] * (s1 - tr[0]), 1500.0 + sg[1] * (s2 - tr[1]), 1500.0 + sg[2] * (s3 - tr[2]))
         e = [(s1 - 1000.0) / 1000.0 - self._offset[0], (s2 - 1000.0) / 1000.0 - self._offset[1],
              (s3 - 1000.0) / 1000.0 - self._offset[2]]
         roll, pitch, cs = (sum(a * b for a, b in zip(row, e)) for row in self._pinv_rows)
@@ -402,7 +412,8 @@ class ArduPilotSwash:
             cs = 1.0 - cs
         mix = self.m @ np.array([d_phi / self.cyclic_m_at_full, d_theta / self.cyclic_m_at_full, cs]) + self.offset
         out = np.full(N_CONTROLS, 1500.0)
-        out[:3] = 1000.0 + 1000.0 * mix
+        # rc_write_swash: 1000 + 1000 mix, then set_output_pwm_trimmed: trim + sign (pwm - 1500)
+        out[:3] = [t + g * (1000.0 * v - 500.0) for t, g, v in zip(self._trim, self._sign, mix.tolist())]
         out[3] = 1500.0 + 500.0 * (d_psi / DEG - self.tail_zero_deg) / self.tail_deg_at_full
         t = min(max(float(throttle), 0.0), 1.0)
         out[7] = 1000.0 + 1000.0 * t * self.rsc_setpoint if t > 0 else 1000.0

@@ -258,6 +258,20 @@ def test_ardupilot_interlock_and_bad_pwm():
         ArduPilotSwash("H4_90")
 
 
+def test_ardupilot_servo_trim_and_reverse():
+    """SRV_Channels::set_output_pwm_trimmed: out = trim + (pwm - 1500), or trim - (pwm - 1500) if reversed."""
+    plain = ArduPilotSwash("H3_120")
+    sw = ArduPilotSwash("H3_120", servo_trim_us=(1520.0, 1480.0, 1500.0), servo_reversed=(False, True, False))
+    d = np.array([4 * DEG, 0.002, -0.001, 5 * DEG])
+    p0, p1 = plain.delta_to_pwm(d), sw.delta_to_pwm(d)
+    assert p1[0] == pytest.approx(p0[0] + 20.0)
+    assert p1[1] == pytest.approx(1480.0 - (p0[1] - 1500.0))
+    assert p1[2] == pytest.approx(p0[2])
+    np.testing.assert_allclose(sw.pwm_to_delta(p1)[0], d, atol=TOL)
+    with pytest.raises(ValueError, match="servo_trim_us"):
+        ArduPilotSwash("H1", servo_trim_us=(1500.0, 1500.0))
+
+
 def test_ardupilot_reversed_collective():
     sw = ArduPilotSwash("H3_120", col_reversed=True)
     normal = ArduPilotSwash("H3_120")
