@@ -127,10 +127,7 @@ class Px4HilBridge:
     def poll(self, t_s: float) -> None:
         msgs = self.link.poll()
         self._check_generation()
-        if not self.link.connected:
-            self.hil.lockstep = False
-            return
-        for m in msgs:
+        for m in msgs:  # handled even when the peer has just closed: its last answer counts
             t = m.get_type()
             if t == "HIL_ACTUATOR_CONTROLS":
                 self._on_actuators(m)
@@ -140,6 +137,8 @@ class Px4HilBridge:
                 self._on_command(m)
             else:
                 self.counters.ignored_msgs += 1
+        if not self.link.connected:
+            self.hil.lockstep = False
 
     def _on_actuators(self, m) -> None:
         c = np.asarray(m.controls, dtype=float)

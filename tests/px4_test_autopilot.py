@@ -173,7 +173,7 @@ class Px4TestAutopilot:
     def __init__(self, port: int, host: str = "127.0.0.1", *, geometry: HeliGeometry = HeliGeometry(),
                  plan: Plan = Plan(), gains: Gains = Gains(), answer_delay_s: float = 0.0,
                  state_interval_us: int = 4000, home_alt_m: float = 488.0, max_sensors: int | None = None,
-                 system_id: int = 1):
+                 system_id: int = 1, junk=None, junk_per_answer: int = 0):
         self.addr = (host, port)
         self.g = geometry
         self.plan = plan
@@ -182,6 +182,9 @@ class Px4TestAutopilot:
         self.state_interval_us = state_interval_us
         self.home_alt_m = home_alt_m
         self.max_sensors = max_sensors
+        self.junk = iter(junk) if junk is not None else None     # byte chunks to send before answers
+        self.junk_per_answer = junk_per_answer
+        self.junk_sent = 0
         self.log = Log()
         self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=1)
         self.mav.robust_parsing = True
@@ -335,6 +338,14 @@ class Px4TestAutopilot:
         controls, mode = self._controls(t_s)
         if self.answer_delay_s > 0:
             time.sleep(self.answer_delay_s)
+        if self.junk is not None:          # garbage in the same stream, just before the answer
+            for _ in range(self.junk_per_answer):
+                chunk = next(self.junk, None)
+                if chunk is None:
+                    self.junk = None
+                    break
+                self.sock.sendall(chunk)
+                self.junk_sent += len(chunk)
         self._send(self.mav.hil_actuator_controls_encode(t_us, controls, mode, LOCKSTEP_FLAG))
         lg.answers += 1
         if lg.sensors % 25 == 0 and self.state is not None:
