@@ -368,6 +368,28 @@ class ArduPilotSwash:
         self._offset = self.offset.tolist()
         self.rejected = 0
 
+    @classmethod
+    def from_ardupilot_params(cls, params: dict, source: str = "<params>", **physical) -> "ArduPilotSwash":
+        """Build from ArduPilot parameter names (as in a .param file): H_SW_TYPE (1 H1, 2 H3_140, 3 H3_120),
+        H_COL_MIN, H_COL_MAX, H_COL_ANG_MIN, H_COL_ANG_MAX, H_SW_COL_DIR, H_RSC_SETPOINT (%), SERVOn_TRIM,
+        SERVOn_REVERSED (n = 1..3). Missing names take ArduPilot's defaults; unknown H_SW_TYPE is an error
+        naming the source and key. `physical` passes cyclic_m_at_full, tail_deg_at_full, tail_zero_deg."""
+        kinds = {v: k for k, v in H_SW_TYPE.items()}
+
+        def num(key, default):
+            v = params.get(key, default)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+                raise ValueError(f"{source}: key '{key}' must be a finite number, got {v!r}")
+            return float(v)
+        sw = int(num("H_SW_TYPE", 3))
+        if sw not in kinds:
+            raise ValueError(f"{source}: key 'H_SW_TYPE' = {sw} is not supported (1 H1, 2 H3_140, 3 H3_120)")
+        return cls(kinds[sw], col_min_us=num("H_COL_MIN", 1250), col_max_us=num("H_COL_MAX", 1750),
+                   col_ang_min_deg=num("H_COL_ANG_MIN", -10), col_ang_max_deg=num("H_COL_ANG_MAX", 10),
+                   col_reversed=num("H_SW_COL_DIR", 0) == 1, rsc_setpoint=num("H_RSC_SETPOINT", 70) / 100.0,
+                   servo_trim_us=tuple(num(f"SERVO{i}_TRIM", 1500) for i in (1, 2, 3)),
+                   servo_reversed=tuple(num(f"SERVO{i}_REVERSED", 0) == 1 for i in (1, 2, 3)), **physical)
+
     def _read(self, pwm_us) -> list[float]:
         """Servos 1-4 and 8 as floats; a missing or non-finite one reads neutral (1500, RSC 1000), counted."""
         try:

@@ -289,3 +289,16 @@ def test_px4_mix_agrees_with_the_test_autopilots_independent_mixer(roll, pitch, 
     m = load_px4_mixer()
     np.testing.assert_allclose(m.mix(roll, pitch, yaw, thrust, spoolup=spool),
                                px4_heli_mix(HeliGeometry(), roll, pitch, yaw, thrust, spool), atol=1e-15)
+
+
+def test_ardupilot_from_param_names():
+    sw = ArduPilotSwash.from_ardupilot_params({"H_SW_TYPE": 2, "H_COL_MIN": 1300, "H_COL_MAX": 1700,
+                                               "H_COL_ANG_MIN": -2, "H_COL_ANG_MAX": 10, "H_RSC_SETPOINT": 80,
+                                               "SERVO2_REVERSED": 1, "SERVO3_TRIM": 1510})
+    assert sw.kind == "H3_140" and sw.rsc_setpoint == 0.8 and sw._sign == [1.0, -1.0, 1.0]
+    # collective at H_COL_MIN reads H_COL_ANG_MIN: every servo at 1300 us (servo 2 mirrored, servo 3 trimmed)
+    d, thr = sw.pwm_to_delta([1300, 1500 - (1300 - 1500), 1310, 1500, 0, 0, 0, 1800])
+    assert d[0] == pytest.approx(-2 * DEG, abs=TOL) and d[1] == pytest.approx(0, abs=TOL)
+    assert thr == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="heli.param: key 'H_SW_TYPE' = 4"):
+        ArduPilotSwash.from_ardupilot_params({"H_SW_TYPE": 4}, "heli.param")
