@@ -64,8 +64,8 @@ THROW = {"roll": 0.008, "pitch": 0.008, "yaw": math.radians(10.0), "heave": math
 
 # per-axis pilot styles: reference amplitude in the axis' unit (rad; m for heave)
 STYLES = {
-    "roll": PilotStyle(ref_amp=0.3),
-    "pitch": PilotStyle(ref_amp=0.3),
+    "roll": PilotStyle(ref_amp=0.3, doublet_amp=3.0),
+    "pitch": PilotStyle(ref_amp=0.3, doublet_amp=3.0),
     "yaw": PilotStyle(ref_amp=0.8, doublet_amp=3.0, doublet_rate_hz=1.0),
     "heave": PilotStyle(ref_amp=0.3, bandwidth_rad_s=2.0),
 }

@@ -1,0 +1,116 @@
+"""Recovery of the simulator's own values from pilot-flown stand sessions with Polhemus noise (section 4)."""
+import numpy as np
+import pytest
+
+from heli_sitl.params import load_params
+from heli_sitl.sysid.arx import SysidDataError
+from heli_sitl.sysid.experiments import POLHEMUS_ANGLE_RMS_RAD, POLHEMUS_POS_RMS_M, stand_session
+from heli_sitl.sysid.frequency import estimate_frf
+from heli_sitl.sysid.pipeline import identify, truth
+from heli_sitl.sysid.study import bias_decomposition, coupled_check, recovery, summarise
+
+
+@pytest.fixture(scope="module")
+def p():
+    return load_params()
+
+
+@pytest.fixture(scope="module")
+def sessions(p):
+    return {ax: stand_session(p, ax, 40.0, np.random.default_rng(11)) for ax in ("roll", "pitch", "yaw", "heave")}
+
+
+@pytest.fixture(scope="module")
+def results(p, sessions):
+    return {ax: identify(ax, s.u, s.y_meas, p) for ax, s in sessions.items()}
+
+
+def test_session_is_deterministic_and_noisy_as_polhemus(p, sessions):
+    s = sessions["roll"]
+    again = stand_session(p, "roll", 40.0, np.random.default_rng(11))
+    assert np.array_equal(s.delta, again.delta) and np.array_equal(s.y_meas, again.y_meas)
+    assert np.std(s.y_meas - s.y_true) == pytest.approx(POLHEMUS_ANGLE_RMS_RAD, rel=0.05)
+    h = sessions["heave"]
+    assert np.std(h.y_meas - h.y_true) == pytest.approx(POLHEMUS_POS_RMS_M, rel=0.05)
+    assert s.t_s.size == 2000 and s.t_s[1] == pytest.approx(0.02)
+
+
+def test_flybar_structure_recovers_the_sim_values(p, results):
+    tr = {ax: truth(p, ax) for ax in results}
+    assert results["roll"]["flybar"].physical["i_xx_kg_m2"] == pytest.approx(tr["roll"]["i_xx_kg_m2"], rel=0.10)
+    assert results["pitch"]["flybar"].physical["i_yy_kg_m2"] == pytest.approx(tr["pitch"]["i_yy_kg_m2"], rel=0.10)
+    y = results["yaw"]["flybar"].physical
+    assert y["i_zz_kg_m2"] == pytest.approx(tr["yaw"]["i_zz_kg_m2"], rel=0.10)
+    assert y["k_g_n_m_s_per_rad"] == pytest.approx(tr["yaw"]["k_g_n_m_s_per_rad"], rel=0.10)
+    assert y["pole_per_s"] == pytest.approx(tr["yaw"]["pole_per_s"], rel=0.05)
+    assert results["roll"]["flybar"].physical["pole_abs"] == pytest.approx(tr["roll"]["pole_abs"], rel=0.10)
+    assert results["heave"]["flybar"].physical["k3_per_s2"] == pytest.approx(tr["heave"]["k3_per_s2"], rel=0.05)
+    # Table I: the output-error fit leaves the sensor noise
+    for ax, r in results.items():
+        noise = POLHEMUS_POS_RMS_M if ax == "heave" else POLHEMUS_ANGLE_RMS_RAD
+        assert r["flybar"].rms_all == pytest.approx(noise, rel=0.15), ax
+
+
+def test_paper_structure_bias_is_measured(p, results):
+    # eq. 32 fitted the paper's way: the roll pole comes out too fast (> 1.2x the 6.84 of Table III),
+    # and the rms stays well above the sensor noise
+    r = results["roll"]["paper"]
+    assert r.physical["pole_per_s"] > 1.2 * truth(p, "roll")["pole_per_s"]
+    assert r.rms > 2 * POLHEMUS_ANGLE_RMS_RAD
+    assert any("moved to the origin" in n for n in r.notes)
+
+
+def test_bias_decomposition_structure_alone(p):
+    # noise-free output error with eq. 32's structure: what is left is the 2nd-order-fit-to-3rd-order bias:
+    # pole and gain both too high (MODEL_NOTES), the inertia too low by about a third
+    d = bias_decomposition(p, "roll", seed=2, duration_s=30.0)
+    oe = d["oe2_true"]
+    assert oe["pole_per_s"] > 1.2 * d["truth"]["pole_per_s"]
+    assert oe["gain"] > 1.2 * d["truth"]["gain"]
+    assert oe["inertia_mean"] < 0.85 * d["truth"]["inertia"]
+    assert d["flybar"]["inertia_from_gain"] == pytest.approx(d["truth"]["inertia"], rel=0.1)
+
+
+def test_coupled_check_rms_near_sensor_noise(p, results):
+    rms, (roll, pitch), _ = coupled_check(p, {"roll": results["roll"], "pitch": results["pitch"]}, seed=3,
+                                          duration_s=30.0)
+    assert roll.y_true.std() > 3 * POLHEMUS_ANGLE_RMS_RAD and pitch.y_true.std() > 3 * POLHEMUS_ANGLE_RMS_RAD
+    for ax in ("roll", "pitch"):
+        assert rms[ax]["flybar"]["rms_all"] < 1.5 * POLHEMUS_ANGLE_RMS_RAD, (ax, rms)
+        assert rms[ax]["paper"]["rms_all"] > rms[ax]["flybar"]["rms_all"]
+
+
+def test_frequency_response_matches_the_fitted_model(results):
+    r = results["roll"]["flybar"]
+    frf = estimate_frf(r.u, r.y_meas)
+    band = (frf.f_hz > 0.15) & (frf.f_hz < 1.0)
+    assert np.all(frf.coherence[band] > 0.8)
+    h = r.continuous.freqresp(2 * np.pi * frf.f_hz[band])
+    assert np.median(np.abs(np.abs(frf.h[band]) / np.abs(h) - 1)) < 0.1
+
+
+def test_pipeline_errors(p, sessions):
+    s = sessions["roll"]
+    with pytest.raises(SysidDataError, match="too little data"):
+        identify("roll", s.u[:100], s.y_meas[:100], p)
+    y = s.y_meas.copy()
+    y[500] = np.nan
+    with pytest.raises(SysidDataError, match="NaN"):
+        identify("roll", s.u, y, p)
+    with pytest.raises(SysidDataError, match="no excitation"):
+        identify("roll", np.full_like(s.u, s.u[0]), s.y_meas, p)
+
+
+@pytest.mark.slow
+def test_ten_seed_study(p):
+    """The 10-seed recovery of the issue (about 20 s here)."""
+    rows, _ = recovery(p, ("roll", "pitch", "yaw"), range(10))
+    summ = summarise(rows)
+    for key, k, tol in (("roll/flybar", "i_xx_kg_m2", 0.10), ("pitch/flybar", "i_yy_kg_m2", 0.10),
+                        ("yaw/flybar", "i_zz_kg_m2", 0.10), ("yaw/flybar", "k_g_n_m_s_per_rad", 0.10),
+                        ("yaw/flybar", "pole_per_s", 0.05)):
+        assert abs(summ[key][k]["mean_rel_err"]) < tol / 3, (key, k, summ[key][k])
+        assert summ[key][k]["max_rel_err"] < tol, (key, k, summ[key][k])
+    assert summ["roll/paper"]["pole_per_s"]["mean_rel_err"] > 0.2      # the paper structure's bias
+    assert abs(summ["roll/paper"]["i_xx_kg_m2"]["mean_rel_err"]) > 0.15
+    assert abs(summ["pitch/paper"]["i_yy_kg_m2"]["mean_rel_err"]) > 0.15
