@@ -93,6 +93,21 @@ def test_csv_delta_replay_equals_live_and_rewrites_exactly(tmp_path):
     assert np.array_equal(res3.x[:, S["phi"]], res.x[:, S["phi"]])
 
 
+@pytest.mark.parametrize("beta_max_method", ["demod", "per_rev"])
+def test_rotating_flybar_replay_in_blocks_equals_live(tmp_path, beta_max_method):
+    """The rotating flybar carries a per-revolution tracker between calls: blocks must not disturb it."""
+    from heli_sitl.loop import ManualClock
+    opt = SimOptions(flybar="rotating", beta_max_method=beta_max_method)
+    trim = hover_trim(P, opt)
+    rng = np.random.default_rng(5)
+    t = 0.02 * np.arange(20)
+    d = np.tile(trim.delta, (20, 1)) + rng.normal(0, [0.002, 0.0005, 0.0005, 0.01], (20, 4))
+    write_flight_log(tmp_path / "r.csv", t, {c: d[:, i] for i, c in enumerate(DELTA_COLS)}, {})
+    res = replay(load_schedule(tmp_path / "r.csv"), P, opt, x0=trim.state, pacing="realtime", clock=ManualClock(),
+                 block_s=0.037)
+    assert np.array_equal(res.x, live_run(t, lambda j: (d[j], 1.0), opt, trim.state))
+
+
 def test_csv_rc_replay_with_rc_map(tmp_path):
     t_us, pwm = rc_rows()
     t = (t_us - t_us[0]) * 1e-6
