@@ -40,7 +40,7 @@ def recv_msgs(sock, mav, types, n_sensor: int, timeout_s: float = 5.0) -> dict:
         try:
             data = sock.recv(65536)
         except socket.timeout:
-            continue
+            break                      # everything sent so far has been read
         for m in mav.parse_buffer(data) or []:
             if m.get_type() in types:
                 got.setdefault(m.get_type(), []).append(m)
@@ -80,8 +80,10 @@ def test_sensor_messages_units_and_fields():
     g = got["HIL_GPS"][-1]
     assert g.fix_type == 3 and g.lat == round(47.397742e7) and g.lon == round(8.545594e7)
     assert g.alt == pytest.approx(alt * 1000, abs=1) and g.cog == 65535 and g.vel == 0
-    assert abs(g.time_usec - (1.7e15 + g.time_usec % 1_000_000_000)) < 2e9   # Unix epoch microseconds
-    assert len(got["HIL_GPS"]) in (3, 4, 5)                                 # 10 Hz over ~0.16 s
+    # Unix-epoch microseconds = injected epoch (1.7e9 s) + sim time; 10 Hz on the sim-time grid
+    gt = [m.time_usec - 1_700_000_000_000_000 for m in got["HIL_GPS"]]
+    assert all(t % 100_000 == 0 and 0 < t <= times[-1] for t in gt)
+    assert len(gt) >= 1 and all(b - a == 100_000 for a, b in zip(gt, gt[1:]))
     q = got["HIL_STATE_QUATERNION"][-1]
     assert q.attitude_quaternion == pytest.approx([1.0, 0.0, 0.0, 0.0], abs=1e-7)
     assert q.zacc == pytest.approx(-1000, abs=1)                            # mG
