@@ -1,0 +1,300 @@
+"""The library of candidate unmodelled effects: each a parametric addition to the nominal model, with physical
+parameters, bounds and starting values. A hypothesis ("the model plus these effects with these values") is a
+`Case`; every candidate only writes its part of the Case, and heli_sitl.gap.engine turns a Case into compiled
+simulations (heli_sitl.sim.simulate_batch) of the multiple-shooting segments.
+
+Where the model already has the physics (I_xz, swashplate phase, fuselage drag, ground effect, dynamic inflow,
+governor, eq. 19 compliance, wind) the candidate sets its parameter or option; the others (servo delay and
+bandwidth, sensor latency, input offset, sensor bias) act on the command sequence or on the predicted
+measurement (engine.py).
+
+`effect` is the class a candidate names in the answer (the confusion matrix counts classes): the first- and
+second-order servo are both "servo_bandwidth"; I_xz and swashplate phase error are both "cross_coupling".
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from heli_sitl.gap.data import ANGLES
+
+EFFECTS = ("servo_delay", "servo_bandwidth", "linkage_compliance", "ground_effect", "rotor_droop",
+           "inflow_dynamics", "cross_coupling", "fuselage_drag", "sensor_latency", "input_offset", "sensor_bias",
+           "wind", "param_off")
+# pairs the data may not tell apart (issue 6, point 7): named together when both pay about equally
+STRUCTURAL_PAIRS = ({"servo_delay", "sensor_latency"}, {"input_offset", "sensor_bias"})
+
+
+@dataclass
+class Case:
+    """One hypothesis, in the terms the engine simulates."""
+
+    overrides: dict = field(default_factory=dict)      # HeliParams field -> value
+    scales: dict = field(default_factory=dict)         # HeliParams field -> multiplier of the nominal value
+    options: dict = field(default_factory=dict)        # SimOptions field -> value
+    input_offset: np.ndarray = field(default_factory=lambda: np.zeros(4))   # added to delta (rad, m, m, rad)
+    servo: list = field(default_factory=list)          # ("lag1", tau_s) or ("lag2", wn_rad_s, zeta)
+    delay_s: float = 0.0                               # servo transport delay of all four commands
+    latency_s: float = 0.0                             # sensor latency of all measured channels
+    bias: dict = field(default_factory=dict)           # state field -> sensor bias (rad, rad/s)
+    wind_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    unit: str
+    lo: float
+    hi: float
+    starts: tuple = ()          # starting values for the multi-start (first = default)
+
+
+class Candidate:
+    """A parametric effect. Subclasses define params and apply(case, theta, ctx)."""
+
+    name = "?"
+    effect = "?"
+    description = ""
+    params: tuple[Param, ...] = ()
+
+    def relevant(self, ctx) -> bool:
+        """Can this effect change what this log measured at all (stand, channels)?"""
+        return True
+
+    def apply(self, case: Case, theta: np.ndarray, ctx) -> None:
+        raise NotImplementedError
+
+    @property
+    def n_params(self) -> int:
+        return len(self.params)
+
+    def starts(self) -> np.ndarray:
+        """(S, k) starting points: the product of the per-parameter starts would explode; pair them up."""
+        n = max(len(p.starts) for p in self.params) if self.params else 1
+        rows = []
+        for i in range(n):
+            rows.append([p.starts[min(i, len(p.starts) - 1)] if p.starts else 0.5 * (p.lo + p.hi)
+                         for p in self.params])
+        return np.array(rows, dtype=float)
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.array([p.lo for p in self.params])
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.array([p.hi for p in self.params])
+
+
+def _free(ctx) -> bool:
+    return ctx.stand == "free"
+
+
+class ServoDelay(Candidate):
+    name, effect = "servo_delay", "servo_delay"
+    description = "transport delay of all four servo commands (fractional-sample shift)"
+    params = (Param("delay_s", "s", 0.0, 0.15, (0.02, 0.06, 0.1)),)
+
+    def apply(self, case, theta, ctx):
+        case.delay_s += float(theta[0])
+
+
+class ServoLag1(Candidate):
+    name, effect = "servo_lag1", "servo_bandwidth"
+    description = "first-order servo: delta_act' = (delta - delta_act) / tau"
+    params = (Param("tau_s", "s", 0.001, 0.25, (0.02, 0.06, 0.12)),)
+
+    def apply(self, case, theta, ctx):
+        case.servo.append(("lag1", float(theta[0])))
+
+
+class ServoLag2(Candidate):
+    name, effect = "servo_lag2", "servo_bandwidth"
+    description = "second-order servo: wn^2 / (s^2 + 2 zeta wn s + wn^2)"
+    params = (Param("wn_rad_s", "rad/s", 6.0, 200.0, (25.0, 60.0, 12.0)),
+              Param("zeta", "-", 0.3, 1.5, (0.7, 0.7, 0.9)))
+
+    def apply(self, case, theta, ctx):
+        case.servo.append(("lag2", float(theta[0]), float(theta[1])))
+
+
+class LinkageCompliance(Candidate):
+    name, effect = "linkage_compliance", "linkage_compliance"
+    description = ("collective linkage compliance (eq. 19): static gain K4/K6 and stiffness "
+                   "(K6 scaled by s^2, K5 by s: same damping ratio)")
+    params = (Param("static_gain", "-", 0.4, 1.4, (0.9, 0.8, 1.0)),
+              Param("stiffness_scale", "-", 0.1, 2.0, (1.0, 0.5, 0.3)))
+
+    def relevant(self, ctx):
+        return ctx.stand in ("free", "heave")
+
+    def apply(self, case, theta, ctx):
+        g, s = float(theta[0]), float(theta[1])
+        k6 = ctx.params.k6_per_s2 * s * s
+        case.overrides.update(k6_per_s2=k6, k4_per_s2=g * k6, k5_per_s=ctx.params.k5_per_s * s)
+
+
+class GroundEffect(Candidate):
+    name, effect = "ground_effect", "ground_effect"
+    description = "Cheeseman-Bennett ground effect on thrust, strength factor (1 = the textbook curve)"
+    params = (Param("strength", "-", 0.0, 3.0, (1.0, 0.5, 2.0)),)
+
+    def relevant(self, ctx):
+        return ctx.stand in ("free", "heave") and "z" in ctx.channels_all
+
+    def apply(self, case, theta, ctx):
+        case.overrides["ground_effect"] = float(theta[0])
+
+
+class RotorDroop(Candidate):
+    name, effect = "rotor_droop", "rotor_droop"
+    description = "rotor speed a state under a governor: spool time constant and droop per N m of load"
+    params = (Param("tau_spool_s", "s", 0.05, 6.0, (1.0, 0.3, 3.0)),
+              Param("droop_rad_s_per_n_m", "rad/s/(N m)", 0.0, 400.0, (20.0, 60.0, 5.0)))
+
+    def relevant(self, ctx):
+        return ctx.stand in ("free", "heave")
+
+    def apply(self, case, theta, ctx):
+        case.options["rotor"] = "governor"
+        case.overrides.update(tau_spool_s=float(theta[0]), droop_rad_s_per_n_m=float(theta[1]))
+
+
+class InflowDynamics(Candidate):
+    name, effect = "inflow_dynamics", "inflow_dynamics"
+    description = "uniform momentum inflow with a first-order lag tau (SimOptions inflow='dynamic')"
+    params = (Param("tau_inflow_s", "s", 0.005, 1.0, (0.05, 0.2, 0.02)),)
+
+    def relevant(self, ctx):
+        return ctx.stand in ("free", "heave") and ctx.base_options.inflow != "dynamic"
+
+    def apply(self, case, theta, ctx):
+        case.options["inflow"] = "dynamic"
+        case.overrides["tau_inflow_s"] = float(theta[0])
+
+
+class ProductOfInertia(Candidate):
+    name, effect = "cross_coupling_ixz", "cross_coupling"
+    description = "product of inertia I_xz (pitch-roll-yaw inertial coupling)"
+    params = (Param("i_xz_kg_m2", "kg m^2", -0.06, 0.06, (0.01, -0.01)),)
+
+    def relevant(self, ctx):
+        return ctx.stand == "free"
+
+    def apply(self, case, theta, ctx):
+        case.overrides["i_xz_kg_m2"] = float(theta[0])
+
+
+class SwashPhase(Candidate):
+    name, effect = "swash_phase", "cross_coupling"
+    description = "swashplate phase error: the cyclic acts rotated by this angle (pitch-roll cross-coupling)"
+    params = (Param("swash_phase_deg", "deg", -40.0, 40.0, (5.0, -5.0, 20.0)),)
+
+    def relevant(self, ctx):
+        return ctx.stand in ("free", "roll", "pitch")
+
+    def apply(self, case, theta, ctx):
+        case.overrides["swash_phase_deg"] = float(theta[0])
+
+
+class FuselageDrag(Candidate):
+    name, effect = "fuselage_drag", "fuselage_drag"
+    description = "fuselage drag areas Cd*A along the body axes (replacing the nominal values)"
+    params = (Param("cd_a_x_m2", "m^2", 0.0, 0.6, (0.05, 0.15)),
+              Param("cd_a_y_m2", "m^2", 0.0, 0.6, (0.08, 0.2)),
+              Param("cd_a_z_m2", "m^2", 0.0, 0.6, (0.1, 0.2)))
+
+    def relevant(self, ctx):
+        return _free(ctx)
+
+    def apply(self, case, theta, ctx):
+        case.overrides.update(cd_a_x_m2=float(theta[0]), cd_a_y_m2=float(theta[1]), cd_a_z_m2=float(theta[2]))
+
+
+class SensorLatency(Candidate):
+    name, effect = "sensor_latency", "sensor_latency"
+    description = "latency of all measured channels (the log shows the state of tau seconds ago)"
+    params = (Param("latency_s", "s", 0.0, 0.15, (0.02, 0.06, 0.1)),)
+
+    def apply(self, case, theta, ctx):
+        case.latency_s += float(theta[0])
+
+
+class InputOffset(Candidate):
+    name, effect = "input_offset", "input_offset"
+    description = "constant offsets of the four commands (trim offset / servo centring)"
+    params = (Param("d_delta_o_rad", "rad", -0.06, 0.06, (0.0,)),
+              Param("d_delta_phi_m", "m", -2.5e-3, 2.5e-3, (0.0,)),
+              Param("d_delta_theta_m", "m", -2.5e-3, 2.5e-3, (0.0,)),
+              Param("d_delta_psi_rad", "rad", -0.06, 0.06, (0.0,)))
+
+    def apply(self, case, theta, ctx):
+        case.input_offset = case.input_offset + np.asarray(theta, dtype=float)
+
+
+class SensorBias(Candidate):
+    """Biases of the measured attitude and rate channels (built per log: one parameter per channel)."""
+
+    name, effect = "sensor_bias", "sensor_bias"
+    description = "constant biases of the measured attitude angles and body rates"
+
+    def __init__(self, channels):
+        self.channels = tuple(c for c in channels if c in ANGLES or c in ("p", "q", "r"))
+        self.params = tuple(Param(f"bias_{c}", "rad" if c in ANGLES else "rad/s", -0.25, 0.25, (0.0,))
+                            for c in self.channels)
+
+    def relevant(self, ctx):
+        return bool(self.channels)
+
+    def apply(self, case, theta, ctx):
+        for c, b in zip(self.channels, theta):
+            case.bias[c] = case.bias.get(c, 0.0) + float(b)
+
+
+class SteadyWind(Candidate):
+    name, effect = "wind", "wind"
+    description = "steady wind, NED components"
+    params = (Param("wind_n_m_s", "m/s", -15.0, 15.0, (0.0, 3.0)),
+              Param("wind_e_m_s", "m/s", -15.0, 15.0, (0.0, 3.0)),
+              Param("wind_d_m_s", "m/s", -3.0, 3.0, (0.0, 0.0)))
+
+    def relevant(self, ctx):
+        return _free(ctx)
+
+    def apply(self, case, theta, ctx):
+        case.wind_ned = case.wind_ned + np.asarray(theta, dtype=float)
+
+
+class NominalRefit(Candidate):
+    """The competitor "a nominal parameter is off": scale factors on the paper's main parameters."""
+
+    name, effect = "nominal_refit", "param_off"
+    description = "re-fit of nominal parameters (scale factors): inertias, flybar alpha2, rotor alpha3, yaw K_g, tail"
+    FIELDS = {"roll": ("i_xx_kg_m2", "alpha2", "alpha3"), "pitch": ("i_yy_kg_m2", "alpha2", "alpha3"),
+              "yaw": ("i_zz_kg_m2", "k_g_n_m_s_per_rad", "m_delta_psi_n_m_per_deg"),
+              "heave": ("m_kg", "k_m_n_m_per_deg"),
+              "free": ("i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2", "alpha2", "alpha3", "m_delta_psi_n_m_per_deg")}
+
+    def __init__(self, stand):
+        self.fields = self.FIELDS[stand]
+        self.params = tuple(Param(f"scale_{f}", "-", 0.4, 2.5, (1.0, 1.3, 0.8)) for f in self.fields)
+
+    def apply(self, case, theta, ctx):
+        for f, s in zip(self.fields, theta):
+            case.scales[f] = case.scales.get(f, 1.0) * float(s)
+
+
+def library(stand: str, channels) -> list[Candidate]:
+    """All candidates for a log on this stand with these measured channels."""
+    return [ServoDelay(), ServoLag1(), ServoLag2(), LinkageCompliance(), GroundEffect(), RotorDroop(),
+            InflowDynamics(), ProductOfInertia(), SwashPhase(), FuselageDrag(), SensorLatency(), InputOffset(),
+            SensorBias(channels), SteadyWind(), NominalRefit(stand)]
+
+
+def build_case(parts, ctx) -> Case:
+    """parts: [(candidate, theta), ...] -> Case."""
+    case = Case()
+    for cand, theta in parts:
+        cand.apply(case, np.asarray(theta, dtype=float), ctx)
+    return case

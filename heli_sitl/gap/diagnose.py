@@ -1,0 +1,223 @@
+"""Which effect is missing: fit every candidate on training segments, score it on held-out segments, add the best
+greedily while it pays (issue 6, points 3, 4 and 7).
+
+Score of a candidate = relative reduction of the held-out weighted sum of squares minus a complexity penalty per
+fitted parameter. A candidate is accepted when its score passes ACCEPT and its absolute reduction is
+statistically clear (SIGNIF per parameter, in units of the noise variance). Nothing accepted: "no effect" when the
+nominal residual is at the noise level, else "unexplained". Near-ties between effects of different classes (and,
+more leniently, the structural pairs servo delay / sensor latency and input offset / sensor bias) are reported as
+ambiguous, naming both.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from heli_sitl.gap.candidates import STRUCTURAL_PAIRS, Candidate, build_case, library
+from heli_sitl.gap.data import GapData
+from heli_sitl.gap.engine import Engine
+from heli_sitl.gap.fit import fit
+
+PENALTY = 0.01        # per fitted parameter, in relative held-out reduction
+ACCEPT = 0.10         # relative held-out reduction (after penalty) a candidate must reach
+SIGNIF = 30.0         # absolute held-out reduction per parameter, in noise variances
+TIE = 0.85            # runner-up of another class within this fraction of the best's reduction: ambiguous
+TIE_STRUCTURAL = 0.6  # the same for the structural pairs
+NOISE_LEVEL = 1.5     # nominal held-out mean square, relative to the noise-only expectation, below which the
+                      # nominal model "fits" (engine.noise_ms: noise plus its effect through the initial states)
+MAX_EFFECTS = 3
+DIAG_DT = 0.01       # RK4 step of the averaged-flybar replay (fast states are well inside its stability limit)
+FIT_BUDGET_S = 40.0   # seconds of training data used by the fits (long logs are thinned evenly)
+
+
+@dataclass
+class EffectFit:
+    candidate: str
+    effect: str
+    param_names: tuple
+    param_units: tuple
+    theta: np.ndarray
+    ci95: np.ndarray
+    train_cost: float
+    test_cost: float
+    gain: float              # relative held-out reduction against the model before it
+    score: float
+    n_params: int
+    n_eval: int
+
+    def params_dict(self) -> dict:
+        return {n: (float(v), float(c), u) for n, v, c, u in zip(self.param_names, self.theta, self.ci95,
+                                                                  self.param_units)}
+
+
+@dataclass
+class Diagnosis:
+    verdict: str                     # "effect", "no effect", "unexplained"
+    named: list                      # effect classes named, best first (ambiguous partners included)
+    groups: list                     # [[effect, partner...], ...] per accepted step
+    ambiguous: list                  # [(effect_a, effect_b, why)]
+    accepted: list                   # [EffectFit] in order of acceptance (the part this step added)
+    rounds: list                     # per round: [EffectFit] ranked
+    seg_len_s: float
+    seg_table: list
+    n_train: int
+    n_test: int
+    test_cost_nominal: float
+    test_cost_final: float
+    rms_before: dict                 # channel -> held-out rms (SI)
+    rms_after: dict
+    noise: dict
+    timings: dict = field(default_factory=dict)
+    parts: list = field(default_factory=list)   # [(Candidate, theta)] of the final model
+    noise_ms: float = 1.0            # expected held-out mean square of a perfect model (noise variances)
+    n_test_obs: int = 0
+
+    @property
+    def gap_shrink_pct(self) -> float:
+        """Shrink of the gap proper: the held-out mean square above the noise-only expectation."""
+        floor = self.noise_ms * self.n_test_obs
+        before = self.test_cost_nominal - floor
+        if before <= 0:
+            return 0.0
+        after = max(self.test_cost_final - floor, 0.0)
+        return 100.0 * (1.0 - np.sqrt(after / before))
+
+    @property
+    def shrink_pct(self) -> float:
+        """Held-out weighted rms reduction, %."""
+        if self.test_cost_nominal <= 0:
+            return 0.0
+        return 100.0 * (1.0 - np.sqrt(self.test_cost_final / self.test_cost_nominal))
+
+    @property
+    def top(self) -> str:
+        return self.named[0] if self.named else ("none" if self.verdict == "no effect" else "unexplained")
+
+    def is_ambiguous(self, effect: str) -> bool:
+        return any(effect in (a, b) for a, b, _ in self.ambiguous)
+
+
+def _pair_structural(a: str, b: str) -> bool:
+    return any({a, b} == p for p in STRUCTURAL_PAIRS)
+
+
+class Diagnoser:
+    def __init__(self, data: GapData, params, options=None, seg_len_s: float | None = None,
+                 fit_budget_s: float = FIT_BUDGET_S, max_iter: int = 10, dt: float | None = DIAG_DT):
+        t0 = time.perf_counter()
+        self.data = data
+        self.engine = Engine(data, params, options, dt=dt)
+        if seg_len_s is None:
+            self.seg_len_s, self.seg_table = self.engine.choose_segment_length()
+        else:
+            self.engine.set_segments(seg_len_s)
+            self.seg_len_s, self.seg_table = self.engine.seg_len_s, []
+        self.train, self.test = self.engine.split(fit_budget_s)
+        self.max_iter = max_iter
+        self.timings = {"segments_s": time.perf_counter() - t0}
+        self.library = [c for c in library(data.stand, data.channels) if c.n_params and c.relevant(self.engine.ctx)]
+
+    # ------------------------------------------------------------------------------------------------
+    def _cases(self, parts_fixed, cands, Theta):
+        out = []
+        for th in np.atleast_2d(Theta):
+            parts, i = [], 0
+            for c in cands:
+                parts.append((c, th[i:i + c.n_params]))
+                i += c.n_params
+            out.append(build_case(list(parts_fixed) + parts, self.engine.ctx))
+        return out
+
+    def cost(self, parts, seg) -> float:
+        r = self.engine.residuals([build_case(parts, self.engine.ctx)], seg)[0]
+        return float(r @ r)
+
+    def fit_candidate(self, accepted, cand: Candidate) -> tuple:
+        """Joint fit of the accepted effects (warm) and cand on the training segments."""
+        cands = [c for c, _ in accepted] + [cand]
+        lo = np.concatenate([c.lo for c in cands])
+        hi = np.concatenate([c.hi for c in cands])
+        warm = np.concatenate([th for _, th in accepted]) if accepted else np.zeros(0)
+        starts = np.array([np.concatenate([warm, s]) for s in cand.starts()])
+        eng = self.engine
+        res = fit(lambda Th: eng.residuals(self._cases([], cands, Th), self.train), lo, hi, starts,
+                  max_iter=self.max_iter, nch=len(eng.channels))
+        parts, i = [], 0
+        for c in cands:
+            parts.append((c, res.theta[i:i + c.n_params]))
+            i += c.n_params
+        return parts, res
+
+    def run(self) -> Diagnosis:
+        eng = self.engine
+        t0 = time.perf_counter()
+        n_test_obs = eng.n_finite(self.test)
+        accepted: list = []
+        j_cur = self.cost([], self.test)
+        j_nom = j_cur
+        rounds, acc_fits, groups, ambiguous, named = [], [], [], [], []
+        used_effects: set = set()
+        for _ in range(MAX_EFFECTS):
+            fits = []
+            for cand in self.library:
+                if cand.effect in used_effects:
+                    continue
+                parts, res = self.fit_candidate(accepted, cand)
+                j_test = self.cost(parts, self.test)
+                k_eff = int(res.identified[-cand.n_params:].sum()) if cand.n_params else 0
+                gain = (j_cur - j_test) / j_cur if j_cur > 0 else 0.0
+                score = gain - PENALTY * k_eff
+                th = res.theta[-cand.n_params:]
+                ci = res.ci95[-cand.n_params:]
+                fits.append((EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
+                                       tuple(p.unit for p in cand.params), th, ci, res.cost, j_test, gain, score,
+                                       k_eff, res.n_eval), parts, res))
+            fits.sort(key=lambda f: -f[0].score)
+            rounds.append([f[0] for f in fits])
+            if not fits:
+                break
+            best, parts, res = fits[0]
+            if not (best.score >= ACCEPT and (j_cur - best.test_cost) >= SIGNIF * max(best.n_params, 1)):
+                break
+            group = [best.effect]
+            for other, _, _ in fits[1:]:
+                if other.effect in group:
+                    continue
+                tie = TIE_STRUCTURAL if _pair_structural(best.effect, other.effect) else TIE
+                if other.gain > 0 and other.gain >= tie * best.gain:
+                    group.append(other.effect)
+                    ambiguous.append((best.effect, other.effect,
+                                      f"held-out reduction {100 * other.gain:.0f}% vs {100 * best.gain:.0f}%: "
+                                      f"the data do not tell them apart"))
+            groups.append(group)
+            for e in group:
+                if e not in named:
+                    named.append(e)
+            used_effects.update(group)
+            accepted = parts
+            acc_fits.append(best)
+            j_cur = best.test_cost
+        self.timings["fit_s"] = time.perf_counter() - t0
+        if acc_fits:
+            verdict = "effect"
+        else:
+            verdict = "no effect" if j_nom / max(n_test_obs, 1) <= NOISE_LEVEL * eng.noise_ms else "unexplained"
+        before = self._rms(build_case([], eng.ctx))
+        after = self._rms(build_case(accepted, eng.ctx))
+        return Diagnosis(verdict=verdict, named=named, groups=groups, ambiguous=ambiguous, accepted=acc_fits,
+                         rounds=rounds, seg_len_s=self.seg_len_s, seg_table=self.seg_table,
+                         n_train=len(self.train), n_test=len(self.test), test_cost_nominal=j_nom,
+                         test_cost_final=j_cur, rms_before=before, rms_after=after, noise=dict(self.data.noise),
+                         timings=dict(self.timings), parts=accepted, noise_ms=eng.noise_ms,
+                         n_test_obs=n_test_obs)
+
+    def _rms(self, case) -> dict:
+        _, r, _ = self.engine.residual_rows(case, self.test)
+        return {c: float(np.sqrt(np.nanmean(r[:, j] ** 2))) for j, c in enumerate(self.engine.channels)}
+
+
+def diagnose(data: GapData, params, options=None, **kw) -> Diagnosis:
+    """The whole diagnosis of one log (see module docstring)."""
+    return Diagnoser(data, params, options, **kw).run()

@@ -1,0 +1,532 @@
+"""Replay a log's inputs through the model, segment by segment (multiple shooting), for many hypotheses at once.
+
+Each segment starts from the measured state at its first instant (a local cubic fit over the rows around it:
+values for the measured channels, derivatives for unmeasured rates and velocities), the fast unmeasured states
+(flybar tip-path plane, collective, inflow) at their quasi-steady values, and runs the log's commands for
+`seg_len_s`. All segments of all hypotheses of one call go into one compiled `heli_sitl.sim.simulate_batch`.
+
+Residual = (measured - predicted) / sigma_channel at every log row inside a segment; angles are wrapped.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from numba import njit
+
+from heli_sitl.dynamics.flybar import averaged_rates
+from heli_sitl.gap.candidates import Case
+from heli_sitl.gap.data import ANGLES, NOISE_FLOOR, GapData
+from heli_sitl.model import SimOptions, derivative
+from heli_sitl.params import PV, HeliParams, to_vector
+from heli_sitl.sim import simulate_batch
+from heli_sitl.state import N_STATE, S, zero_state
+
+INIT_BEFORE_S = 0.15   # the local fit for a segment's initial state uses rows in [t0 - before, t0 + after]
+INIT_AFTER_S = 0.30    # (after > before: a sensor-latency hypothesis evaluates it up to 0.15 s later)
+QUIET_BEFORE_S = 0.03  # the same for a channel at its noise floor: a near-interpolating fit
+QUIET_AFTER_S = 0.18
+Z_UNMEASURED = -10.0   # height used when the log has no z (out of ground effect and contact)
+SEG_LADDER_S = (20.0, 10.0, 5.0, 3.0, 2.0, 1.0)
+
+
+@dataclass
+class Context:
+    """What a candidate may look at: params, stand, options, measured channels."""
+    params: HeliParams
+    base_options: SimOptions
+    stand: str
+    channels_all: tuple
+
+
+def wrap(a):
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _fill_nan(y: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(y)
+    if ok.all():
+        return y
+    idx = np.arange(len(y))
+    return np.interp(idx, idx[ok], y[ok])
+
+
+@njit(cache=True)
+def _lin2_run(Ad, Bd, u, x, xs):
+    for k in range(u.shape[0]):
+        xs[k, 0] = x[0]
+        xs[k, 1] = x[1]
+        a = Ad[0, 0] * x[0] + Ad[0, 1] * x[1] + Bd[0] * u[k]
+        b = Ad[1, 0] * x[0] + Ad[1, 1] * x[1] + Bd[1] * u[k]
+        x[0] = a
+        x[1] = b
+
+
+@njit(cache=True)
+def _flybar_run(t, rates, drates, delta, omega, p1c, a1, a2, p2):
+    """Integrate the averaged flybar (RK2, 4 substeps per row) with the body rates interpolated linearly."""
+    n = t.shape[0]
+    out = np.zeros((n, 2))
+    # start at the quasi-steady point of the first row
+    fa = 0.0
+    fc = 0.0
+    for _ in range(400):
+        ad, cd = averaged_rates(fa, fc, rates[0, 0], rates[0, 1], rates[0, 2], drates[0, 0], drates[0, 1],
+                                delta[0, 1], delta[0, 2], omega, p1c, a1, a2, p2)
+        fa += 0.004 * ad
+        fc += 0.004 * cd
+    out[0, 0] = fa
+    out[0, 1] = fc
+    for k in range(n - 1):
+        dt = (t[k + 1] - t[k]) / 4.0
+        for j in range(4):
+            f0 = j / 4.0
+            fm = (j + 0.5) / 4.0
+            pm = rates[k, 0] + fm * (rates[k + 1, 0] - rates[k, 0])
+            qm = rates[k, 1] + fm * (rates[k + 1, 1] - rates[k, 1])
+            rm = rates[k, 2] + fm * (rates[k + 1, 2] - rates[k, 2])
+            p0 = rates[k, 0] + f0 * (rates[k + 1, 0] - rates[k, 0])
+            q0 = rates[k, 1] + f0 * (rates[k + 1, 1] - rates[k, 1])
+            r0 = rates[k, 2] + f0 * (rates[k + 1, 2] - rates[k, 2])
+            ad, cd = averaged_rates(fa, fc, p0, q0, r0, drates[k, 0], drates[k, 1], delta[k, 1], delta[k, 2],
+                                    omega, p1c, a1, a2, p2)
+            ad2, cd2 = averaged_rates(fa + 0.5 * dt * ad, fc + 0.5 * dt * cd, pm, qm, rm, drates[k, 0], drates[k, 1],
+                                      delta[k, 1], delta[k, 2], omega, p1c, a1, a2, p2)
+            fa += dt * ad2
+            fc += dt * cd2
+        out[k + 1, 0] = fa
+        out[k + 1, 1] = fc
+    return out
+
+
+def _euler_rates_to_body(phi, theta, dphi, dtheta, dpsi):
+    p = dphi - dpsi * np.sin(theta)
+    q = dtheta * np.cos(phi) + dpsi * np.sin(phi) * np.cos(theta)
+    r = -dtheta * np.sin(phi) + dpsi * np.cos(phi) * np.cos(theta)
+    return p, q, r
+
+
+class Engine:
+    """The compiled replay of one log under hypotheses (Cases)."""
+
+    def __init__(self, data: GapData, params: HeliParams, options: SimOptions | None = None,
+                 dt: float | None = None):
+        self.data = data
+        self.params = params
+        opt = options or SimOptions(flybar="averaged")
+        self.options = opt.replace(stand=data.stand, **({} if dt is None else {"dt": dt}))
+        self.h = self.options.step_s
+        self.ctx = Context(params, self.options, data.stand, data.channels)
+        t = data.t_s
+        self.n_grid = int(math.floor(t[-1] / self.h + 1e-9)) + 1
+        self.t_grid = np.arange(self.n_grid) * self.h
+        rows = np.searchsorted(t, self.t_grid + 1e-9, side="right") - 1
+        self.u_grid = data.delta[np.clip(rows, 0, None)]
+        self.thr_grid = None if data.throttle is None else data.throttle[np.clip(rows, 0, None)]
+        self.channels = data.channels
+        self.ch_idx = np.array([S[c] for c in self.channels])
+        self.sigma = np.array([data.noise[c] for c in self.channels])
+        self.is_angle = np.array([c in ANGLES for c in self.channels])
+        self.meas = np.column_stack([data.meas[c] for c in self.channels])   # (N, nch)
+        self._fast_cache: dict = {}
+        self._coll_cache: dict = {}
+        self.noise_ms = 1.0
+        # store every k-th step when the rows sit on multiples of k steps (a uniform log): less to copy
+        k = max(1, int(round(data.dt_row_s / self.h)))
+        on_grid = np.allclose(t / (k * self.h), np.round(t / (k * self.h)), atol=1e-6)
+        self.every = k if on_grid else 1
+        self.set_segments(None)
+
+    # ------------------------------------------------------------------------------------------------
+    # segments
+    # ------------------------------------------------------------------------------------------------
+    def set_segments(self, seg_len_s: float | None) -> None:
+        """Lay out equal segments of seg_len_s (None: the whole log as one segment, open-loop replay)."""
+        total = self.n_grid - 1
+        lg = total if seg_len_s is None else max(1, min(total, int(round(seg_len_s / self.h))))
+        lg = max(self.every, lg - lg % self.every)
+        nseg = max(1, total // lg)
+        self.seg_len_s = lg * self.h
+        self.lg = lg
+        self.starts = np.arange(nseg) * lg
+        t = self.data.t_s
+        t0 = self.t_grid[self.starts]
+        # rows inside each segment: t0 < t <= t0 + lg h, with a finite measurement in some channel
+        r_lo = np.searchsorted(t, t0 + 1e-9, side="right")
+        r_hi = np.searchsorted(t, t0 + lg * self.h + 1e-9, side="right")
+        seg_rows = [np.arange(a, b) for a, b in zip(r_lo, r_hi)]
+        self.seg_rows = seg_rows
+        self._init_fit(t0)
+
+    def _init_fit(self, t0: np.ndarray) -> None:
+        """Cubic fit per segment and channel of the rows around t0: coefficients (nseg, nch, 4), t from t0."""
+        t = self.data.t_s
+        nseg, nch = len(t0), len(self.channels)
+        coef = np.zeros((nseg, nch, 4))
+        quiet = [self.sigma[j] <= 1.5 * NOISE_FLOOR[c] for j, c in enumerate(self.channels)]
+        self.quiet = np.array(quiet, dtype=bool)
+        for i, ts in enumerate(t0):
+            a = np.searchsorted(t, ts - INIT_BEFORE_S - 1e-9)
+            b = np.searchsorted(t, ts + INIT_AFTER_S + 1e-9, side="right")
+            aq = np.searchsorted(t, ts - QUIET_BEFORE_S - 1e-9)
+            bq = np.searchsorted(t, ts + QUIET_AFTER_S + 1e-9, side="right")
+            for j in range(nch):
+                # a noise-free channel: near-interpolating cubic on the closest rows; a noisy one: smoothing
+                lo, hi = (aq, bq) if quiet[j] else (a, b)
+                tt = t[lo:hi] - ts
+                y = self.meas[lo:hi, j]
+                ok = np.isfinite(y)
+                n = int(ok.sum())
+                if n == 0:
+                    # no sample nearby: the nearest finite sample
+                    fin = np.nonzero(np.isfinite(self.meas[:, j]))[0]
+                    k = fin[np.argmin(np.abs(t[fin] - ts))]
+                    coef[i, j, 0] = self.meas[k, j]
+                    continue
+                deg = min(3, n - 1)
+                c = np.polynomial.polynomial.polyfit(tt[ok], y[ok], deg)
+                coef[i, j, :deg + 1] = c
+        self.init_coef = coef
+
+    def split(self, fit_budget_s: float | None = None, stride: int = 2):
+        """Training and held-out segment indices: alternate segments (even: train, odd: held out), so both
+        cover the whole flight. fit_budget_s caps the training time (evenly thinned) for long logs."""
+        n = len(self.starts)
+        idx = np.arange(n)
+        train, test = idx[idx % stride == 0], idx[idx % stride != 0]
+        if n == 1:
+            train = test = idx
+        if fit_budget_s is not None:
+            cap = max(2, int(fit_budget_s / self.seg_len_s))
+            if len(train) > cap:
+                train = train[np.linspace(0, len(train) - 1, cap).round().astype(int)]
+        return train, test
+
+    # ------------------------------------------------------------------------------------------------
+    # a hypothesis -> simulator inputs
+    # ------------------------------------------------------------------------------------------------
+    def pvec(self, case: Case) -> np.ndarray:
+        ch = dict(case.overrides)
+        for k, s in case.scales.items():
+            ch[k] = ch.get(k, getattr(self.params, k)) * s
+        p = self.params.replace(**ch) if ch else self.params
+        return to_vector(p)
+
+    def sim_options(self, case: Case) -> SimOptions:
+        return self.options.replace(**case.options) if case.options else self.options
+
+    def inputs(self, case: Case) -> np.ndarray:
+        """The command each RK4 step sees: offsets, servo filters, transport delay (G, 4)."""
+        u = self.u_grid + case.input_offset
+        h = self.h
+        for spec in case.servo:
+            if spec[0] == "lag1":
+                a = math.exp(-h / max(spec[1], 1e-6))
+                b, den = np.array([0.0, 1.0 - a]), np.array([1.0, -a])
+            else:
+                key = ("lag2", spec[1], spec[2])
+                if key not in self._fast_cache:
+                    wn, zeta = spec[1], spec[2]
+                    num, dd, _ = signal.cont2discrete(([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn]), h, method="zoh")
+                    if len(self._fast_cache) > 256:
+                        self._fast_cache = {k: v for k, v in self._fast_cache.items() if k[0] != "lag2"}
+                    self._fast_cache[key] = (np.ravel(num), np.ravel(dd))
+                b, den = self._fast_cache[key]
+            zi = signal.lfilter_zi(b, den)[:, None] * u[0][None, :]
+            u, _ = signal.lfilter(b, den, u, axis=0, zi=zi)
+        if case.delay_s > 0.0:
+            s = case.delay_s / h
+            n = int(math.floor(s))
+            f = s - n
+            idx0 = np.clip(np.arange(len(u)) - n, 0, None)
+            idx1 = np.clip(idx0 - 1, 0, None)
+            u = (1.0 - f) * u[idx0] + f * u[idx1]
+        return u
+
+    def _fast_states(self, opt: SimOptions, seg: np.ndarray, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
+        """Quasi-steady flybar tilt (A, C) and inflow of the nominal model at each segment start (cached per
+        option set): Newton on d/dt = 0 for these states, the measured ones held."""
+        key = (opt, tuple(seg))
+        if key in self._fast_cache:
+            return self._fast_cache[key]
+        pv = to_vector(self.params)
+        idx = []
+        if opt.flybar == "averaged":
+            idx += [S["fb_a"], S["fb_c"]]
+        if opt.inflow == "dynamic":
+            idx += [S["lambda_i"]]
+        out = np.zeros((len(seg), len(idx)))
+        if idx:
+            for i in range(len(seg)):
+                x = x0[i].copy()
+                if opt.inflow == "dynamic":
+                    x[S["lambda_i"]] = 0.04
+                for _ in range(4):
+                    f0 = derivative(pv, opt, x, u0[i])[0][idx]
+                    if np.max(np.abs(f0)) < 1e-9:
+                        break
+                    J = np.empty((len(idx), len(idx)))
+                    for j, k in enumerate(idx):
+                        xp = x.copy()
+                        dx = 1e-6
+                        xp[k] += dx
+                        J[:, j] = (derivative(pv, opt, xp, u0[i])[0][idx] - f0) / dx
+                    try:
+                        x[idx] -= np.linalg.solve(J, f0)
+                    except np.linalg.LinAlgError:
+                        break
+                out[i] = x[idx]
+        self._fast_cache[key] = (idx, out)
+        return self._fast_cache[key]
+
+    def initial_states(self, case: Case, seg: np.ndarray, u: np.ndarray, opt: SimOptions) -> np.ndarray:
+        """(len(seg), N_STATE) initial states for these segments under this hypothesis."""
+        tau = case.latency_s
+        c = self.init_coef[seg]                                   # (ns, nch, 4)
+        powers = np.array([1.0, tau, tau ** 2, tau ** 3])
+        dpow = np.array([0.0, 1.0, 2.0 * tau, 3.0 * tau ** 2])
+        val = c @ powers                                          # (ns, nch)
+        der = c @ dpow
+        t_eval = self.t_grid[self.starts[seg]] + tau
+        for j in np.nonzero(self.quiet)[0]:
+            # a noise-free channel: its own samples, interpolated (no smoothing across a kink)
+            ok = np.isfinite(self.meas[:, j])
+            val[:, j] = np.interp(t_eval, self.data.t_s[ok], self.meas[ok, j])
+        ch = {name: j for j, name in enumerate(self.channels)}
+        for name, b in case.bias.items():
+            if name in ch:
+                val[:, ch[name]] -= b
+        ns = len(seg)
+        x0 = np.tile(zero_state(self.params.omega_rad_s), (ns, 1))
+        x0[:, S["z"]] = Z_UNMEASURED
+        for name, j in ch.items():
+            x0[:, S[name]] = val[:, j]
+        for pos, vel in (("x", "vx"), ("y", "vy"), ("z", "vz")):
+            if vel not in ch and pos in ch:
+                x0[:, S[vel]] = der[:, ch[pos]]
+        if not all(r in ch for r in ("p", "q", "r")):
+            g = lambda n: der[:, ch[n]] if n in ch else np.zeros(ns)   # noqa: E731
+            p_, q_, r_ = _euler_rates_to_body(x0[:, S["phi"]], x0[:, S["theta"]], g("phi"), g("theta"), g("psi"))
+            for name, v in (("p", p_), ("q", q_), ("r", r_)):
+                if name not in ch:
+                    x0[:, S[name]] = v
+        if self.data.stand != "free":
+            # the rig holds everything but its free axis: rates of the held axes are zero
+            free = {"roll": ("phi", "p"), "pitch": ("theta", "q"), "yaw": ("psi", "r"), "heave": ("z", "vz")}
+            for name in ("phi", "theta", "psi", "p", "q", "r", "vx", "vy", "vz"):
+                if name not in free[self.data.stand] and name not in ch:
+                    x0[:, S[name]] = 0.0
+        u0 = u[self.starts[seg]]
+        pv = self.pvec(case)
+        # collective pitch (eq. 19) and governed rotor speed: linear filters of the command history, exact
+        th, thd = self._collective_history(u[:, 0], pv)
+        x0[:, S["theta_o"]] = th[self.starts[seg]]
+        x0[:, S["theta_o_dot"]] = thd[self.starts[seg]]
+        if opt.rotor == "governor":
+            x0[:, S["omega_rotor"]] = self._governor_history(u[:, 0], pv)[self.starts[seg]]
+        # flybar tip-path plane: its averaged equation driven by the measured body rates
+        if opt.flybar == "averaged":
+            fb = self._flybar_history()
+            x0[:, S["fb_a"]] = fb[seg, 0]
+            x0[:, S["fb_c"]] = fb[seg, 1]
+        if opt.inflow == "dynamic":
+            idx, fast = self._fast_states(opt, seg, x0, u0)
+            x0[:, idx] = fast
+        return x0
+
+    def _collective_history(self, d_o: np.ndarray, pv: np.ndarray):
+        """theta_o, theta_o' at every grid step from eq. 19 (linear, driven by delta_o alone), ZOH-exact."""
+        k4, k5, k6 = pv[PV["k4"]], pv[PV["k5"]], pv[PV["k6"]]
+        key = (k4, k5, k6, float(d_o[0]), float(d_o.sum()), float(d_o[::7] @ d_o[::7]), float(d_o[-1]))
+        hit = self._coll_cache.get(key)
+        if hit is not None:
+            return hit
+        dkey = ("disc", k4, k5, k6)
+        disc = self._fast_cache.get(dkey)
+        if disc is None:
+            A = np.array([[0.0, 1.0], [-k6, -k5]])
+            B = np.array([[0.0], [k4]])
+            Ad, Bd, _, _, _ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), self.h, method="zoh")
+            disc = self._fast_cache[dkey] = (Ad, Bd[:, 0].copy())
+        xs = np.empty((len(d_o), 2))
+        x = np.array([k4 / k6 * d_o[0], 0.0])
+        _lin2_run(disc[0], disc[1], np.ascontiguousarray(d_o), x, xs)
+        if len(self._coll_cache) > 64:
+            self._coll_cache.clear()
+        self._coll_cache[key] = (xs[:, 0], xs[:, 1])
+        return xs[:, 0], xs[:, 1]
+
+    def _governor_history(self, d_o: np.ndarray, pv: np.ndarray) -> np.ndarray:
+        """Rotor speed at every grid step: first-order approach to throttle Omega_nom - droop K_m delta_o."""
+        thr = 1.0 if self.thr_grid is None else self.thr_grid
+        target = np.maximum(thr * pv[PV["omega_nom"]] - pv[PV["droop"]] * np.maximum(pv[PV["k_m"]] * d_o, 0.0), 0.0)
+        a = math.exp(-self.h / pv[PV["tau_spool"]])
+        w, _ = signal.lfilter([0.0, 1.0 - a], [1.0, -a], target, zi=[a * target[0]])
+        return w
+
+    def _flybar_history(self) -> np.ndarray:
+        """(nseg, 2) averaged flybar (A, C) at each segment start, integrating its equation (heli_sitl.dynamics.
+        flybar.averaged_rates) over the log with the measured (or angle-derived) body rates."""
+        key = ("flybar", tuple(self.starts), self.lg)
+        hit = self._fast_cache.get(key)
+        if hit is not None:
+            return hit
+        t = self.data.t_s
+        ch = {name: j for j, name in enumerate(self.channels)}
+        rates = np.zeros((len(t), 3))
+        for i, name in enumerate(("p", "q", "r")):
+            if name in ch:
+                rates[:, i] = _fill_nan(self.meas[:, ch[name]])
+        if not all(n in ch for n in ("p", "q", "r")):
+            ang = {n: (_fill_nan(self.meas[:, ch[n]]) if n in ch else np.zeros(len(t))) for n in ANGLES}
+            der = {n: np.gradient(a, t) for n, a in ang.items()}
+            pr = _euler_rates_to_body(ang["phi"], ang["theta"], der["phi"], der["theta"], der["psi"])
+            for i, name in enumerate(("p", "q", "r")):
+                if name not in ch:
+                    rates[:, i] = pr[i]
+        if self.data.stand != "free":
+            keep = {"roll": 0, "pitch": 1, "yaw": 2, "heave": None}[self.data.stand]
+            for i in range(3):
+                if i != keep:
+                    rates[:, i] = 0.0
+        dr = np.gradient(rates, t, axis=0)
+        p = self.params
+        ac = _flybar_run(t, rates, dr, self.u_grid[np.clip(np.searchsorted(self.t_grid, t), 0, self.n_grid - 1)],
+                         p.omega_rad_s, p.p1_coef, p.alpha1, p.alpha2, p.p2_per_m)
+        t0 = self.t_grid[self.starts]
+        out = np.column_stack([np.interp(t0, t, ac[:, 0]), np.interp(t0, t, ac[:, 1])])
+        self._fast_cache[key] = out
+        return out
+
+    # ------------------------------------------------------------------------------------------------
+    # simulate and compare
+    # ------------------------------------------------------------------------------------------------
+    def simulate_cases(self, cases: list[Case], seg: np.ndarray):
+        """Simulate every case on segments seg. Returns X (len(cases), ns, lg+1, N_STATE)."""
+        ns = len(seg)
+        lg = self.lg
+        by_opt: dict = {}
+        for i, c in enumerate(cases):
+            by_opt.setdefault(self.sim_options(c), []).append(i)
+        nr = lg // self.every + 1
+        X = np.empty((len(cases), ns, nr, N_STATE))
+        win = self.starts[seg][:, None] + np.arange(lg)[None, :]          # (ns, lg) grid indices
+        for opt, members in by_opt.items():
+            m = len(members)
+            delta = np.empty((m, ns, lg, 4))
+            x0 = np.empty((m, ns, N_STATE))
+            pv = np.empty((m, ns, len(to_vector(self.params))))
+            wind = np.empty((m, ns, 1, 3))
+            for a, i in enumerate(members):
+                c = cases[i]
+                u = self.inputs(c)
+                delta[a] = u[win]
+                x0[a] = self.initial_states(c, seg, u, opt)
+                pv[a] = self.pvec(c)[None, :]
+                wind[a] = np.asarray(c.wind_ned, dtype=float)[None, None, :]
+            thr = None
+            if self.thr_grid is not None:
+                thr = np.broadcast_to(self.thr_grid[win][None], (m, ns, lg)).reshape(m * ns, lg)
+            pv_, x0_, d_ = pv.reshape(m * ns, -1), x0.reshape(m * ns, N_STATE), delta.reshape(m * ns, lg, 4)
+            w_ = None if not np.any(wind) else wind.reshape(m * ns, 1, 3)
+            if m * ns == 1:
+                # simulate_batch with a single vehicle hands numba a read-only aux array: run two
+                pv_, x0_, d_ = (np.concatenate([a, a]) for a in (pv_, x0_, d_))
+                w_ = None if w_ is None else np.concatenate([w_, w_])
+                thr = None if thr is None else np.concatenate([thr, thr])
+            xs, _ = simulate_batch(pv_, opt, x0_, d_, wind_ned=w_, throttle=thr, every=self.every)
+            X[members] = xs[:m * ns].reshape(m, ns, nr, N_STATE)
+        return X
+
+    def _rows(self, seg):
+        rows = [self.seg_rows[i] for i in seg]
+        segpos = np.concatenate([np.full(len(r), k) for k, r in enumerate(rows)]) if rows else np.zeros(0, int)
+        return np.concatenate(rows) if rows else np.zeros(0, int), segpos
+
+    def predict(self, cases: list[Case], seg: np.ndarray, X=None):
+        """Predicted measurements at the segments' rows: (rows (R,), pred (P, R, nch))."""
+        if X is None:
+            X = self.simulate_cases(cases, seg)
+        rows, segk = self._rows(seg)
+        t = self.data.t_s[rows]
+        t0 = self.t_grid[self.starts[seg]][segk]
+        P = len(cases)
+        pred = np.empty((P, len(rows), len(self.channels)))
+        for a, c in enumerate(cases):
+            nr = self.lg // self.every
+            pos = np.clip((t - c.latency_s - t0) / (self.h * self.every), 0.0, nr)
+            i0 = np.minimum(np.floor(pos).astype(int), nr - 1)
+            f = (pos - i0)[:, None]
+            xa = X[a][segk, i0][:, self.ch_idx]
+            xb = X[a][segk, i0 + 1][:, self.ch_idx]
+            pr = (1.0 - f) * xa + f * xb
+            for name, b in c.bias.items():
+                if name in self.channels:
+                    pr[:, self.channels.index(name)] += b
+            pred[a] = pr
+        return rows, pred
+
+    def residuals(self, cases: list[Case], seg: np.ndarray) -> np.ndarray:
+        """Weighted residuals (P, R*nch), NaN measurements as 0 (same length for every case)."""
+        rows, pred = self.predict(cases, seg)
+        meas = self.meas[rows][None]
+        r = meas - pred
+        r[..., self.is_angle] = wrap(r[..., self.is_angle])
+        r = r / self.sigma
+        r = np.where(np.isfinite(r), r, 0.0)
+        return r.reshape(len(cases), -1)
+
+    def residual_rows(self, case: Case, seg: np.ndarray):
+        """(rows, residual (R, nch) unweighted, NaN kept, prediction (R, nch)) for the analysis and report."""
+        rows, pred = self.predict([case], seg)
+        r = self.meas[rows] - pred[0]
+        r[:, self.is_angle] = wrap(r[:, self.is_angle])
+        return rows, r, pred[0]
+
+    def n_finite(self, seg) -> int:
+        rows, _ = self._rows(seg)
+        return int(np.isfinite(self.meas[rows]).sum())
+
+    # ------------------------------------------------------------------------------------------------
+    def choose_segment_length(self, ladder=SEG_LADDER_S, min_segments: int = 4, limit: float = 3.0,
+                              seed: int = 0):
+        """Multiple shooting: the longest segment length (s) over which the nominal model's prediction is still
+        determined by the data, i.e. re-drawing the measurement noise (sigma per channel) changes the
+        predictions, through the segments' initial states, by less than `limit` sigma rms in every channel (the
+        predictability horizon: short for unstable free flight, long on stands). Returns (seg_len_s, table of
+        (length, worst ratio))."""
+        rng = np.random.default_rng(seed)
+        table = []
+        cands = [L for L in ladder if self.data.duration_s / L >= min_segments]
+        if not cands:
+            cands = [self.data.duration_s / min_segments]
+        choice = None
+        meas0 = self.meas
+        for L in cands:
+            self.set_segments(L)
+            seg = np.arange(len(self.starts))
+            _, pred0 = self.predict([Case()], seg)
+            self.meas = meas0 + rng.standard_normal(meas0.shape) * self.sigma
+            self._init_fit(self.t_grid[self.starts])
+            self._fast_cache = {}
+            _, pred1 = self.predict([Case()], seg)
+            self.meas = meas0
+            self._init_fit(self.t_grid[self.starts])
+            self._fast_cache = {}
+            d = pred1[0] - pred0[0]
+            d[:, self.is_angle] = wrap(d[:, self.is_angle])
+            ratio = np.sqrt(np.nanmean((d / self.sigma) ** 2, axis=0))
+            worst = float(np.max(ratio))
+            # expected weighted mean square of a perfect model: measurement noise plus the initial-state part
+            self.noise_ms = float(1.0 + np.mean(ratio ** 2))
+            table.append((self.seg_len_s, worst))
+            if worst < limit:
+                choice = L
+                break
+        if choice is None:
+            choice = min(table, key=lambda lw: lw[1])[0]
+        self.set_segments(choice)
+        return self.seg_len_s, table
