@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import re
 import time
+import zlib
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -74,16 +75,28 @@ CORE_VIEWS: dict[str, tuple[str, ...]] = {
     "rates": ("/state/rates",),
     "position": ("/state/position",),
     "velocity": ("/state/velocity",),
-    "flybar": ("/flybar/**",),
-    "commands": ("/commands/**", "/rotor/theta_o"),
+    "flybar": ("/flybar/**",),                      # xi_max (0..2 pi) is there but hidden: click its legend entry
+    "commands": ("/commands/delta_o", "/commands/delta_psi", "/rotor/theta_o"),   # rad
+    "cyclic": ("/commands/delta_phi", "/commands/delta_theta"),                     # m of swashplate travel
     "thrust": ("/rotor/thrust", "/rotor/tail_thrust"),
     "moments": ("/rotor/moments",),
 }
+HIDDEN = {"flybar/xi_max"}   # series logged but not shown by default (their scale would flatten the others)
 VIEW_3D = "3D"
 BODY_COLOR = (40, 170, 255)
 ROTOR_COLOR = (255, 200, 0)
 
 _EXTRA_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z0-9_.\-]+)+$")
+
+
+# colours of extra channels: a fixed palette, picked by a stable hash of the name (same name, same colour)
+EXTRA_PALETTE = ((255, 99, 71), (50, 205, 50), (30, 144, 255), (255, 215, 0), (218, 112, 214), (0, 206, 209),
+                 (255, 140, 0), (154, 205, 50), (100, 149, 237), (255, 105, 180), (60, 179, 113), (210, 180, 140))
+
+
+def extra_color(name: str) -> tuple[int, int, int]:
+    """The series colour of an extra channel (stable across runs: crc32 of the name picks the palette entry)."""
+    return EXTRA_PALETTE[zlib.crc32(name.encode()) % len(EXTRA_PALETTE)]
 
 
 def extra_group(name: str) -> str:
@@ -100,8 +113,8 @@ def default_blueprint(extra_groups=()) -> rrb.Blueprint:
     series += [rrb.TimeSeriesView(name=g, origin="/", contents=[f"/{g}/**"]) for g in sorted(set(extra_groups))]
     view3d = rrb.Spatial3DView(
         name=VIEW_3D, origin="/world", line_grid=rrb.LineGrid3D(visible=True, spacing=0.5),
-        eye_controls=rrb.EyeControls3D(position=(-2.2, -1.6, -1.6), look_target=(0.0, 0.0, 0.0),
-                                       eye_up=(0.0, 0.0, -1.0), tracking_entity="/world/heli"))
+        # an orbital camera that follows the helicopter (an explicit eye position would stop the tracking)
+        eye_controls=rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, tracking_entity="/" + HELI))
     return rrb.Blueprint(
         rrb.Horizontal(view3d, rrb.Grid(*series, grid_columns=2), column_shares=[2, 3]),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
@@ -287,6 +300,8 @@ class Recorder:
                     f"(letters, digits, _ . -), e.g. 'rc/ch1_us', and not be one of the recorder's own paths")
             buf = self._extra[name] = ([], [])
             self.extra_groups.add(extra_group(name))
+            self._stream.log(name, rr.SeriesLines(names=[name.split("/", 1)[1]], colors=[extra_color(name)]),
+                             static=True)
         return buf
 
     def _after_append(self, t_last: float, t_first: float | None = None) -> None:
@@ -359,7 +374,8 @@ class Recorder:
         p = self.params
         st.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
         for path, (names, colors) in SERIES.items():
-            st.log(path, rr.SeriesLines(names=list(names), colors=list(colors)), static=True)
+            st.log(path, rr.SeriesLines(names=list(names), colors=list(colors),
+                                        visible_series=[path not in HIDDEN] * len(names)), static=True)
         # body (FRD, relative to the CG): fuselage box, tail boom, tail rotor, skids. Sizes not in the paper
         # are drawing choices; rotor radius, L_T, hub height and skid points come from the params.
         st.log("world/heli/body", rr.Boxes3D(centers=[[0.02, 0.0, 0.0]], half_sizes=[[0.22, 0.07, 0.09]],

@@ -136,6 +136,8 @@ class HeadlessViewer:
     def open(self, path) -> "object":
         """Open a .rrd and wait until it is loaded; returns the viewer state."""
         path = Path(path).resolve()
+        if self.client.get_state().recordings:
+            self.client.close("all")   # one recording (and its blueprint) at a time
         self.client.open(str(path))
         deadline = time.monotonic() + self.timeout_s
         while True:
@@ -161,29 +163,36 @@ class HeadlessViewer:
             self.client.set_time(timeline, duration=t, play_state="paused")
         return t
 
-    def screenshot(self, view_id: str | None = None, tries: int = 12) -> bytes:
-        """A PNG of one view (or the whole window), once two successive pictures are identical."""
-        prev = None
-        png = b""
-        for _ in range(tries):
+    def screenshot(self, view_id: str | None = None, settle: bool = True, tries: int = 12) -> bytes:
+        """A PNG of one view (or the whole window); with settle, once two successive pictures are identical
+        (at most `tries` pictures, then the last one)."""
+        prev, taken, waits = None, 0, 0
+        while True:
             try:
                 png = self.client.take_screenshot(view_id)
-            except ConnectionError:  # the view is not laid out yet
-                time.sleep(0.2)
+            except ConnectionError as exc:  # the view is not laid out yet
+                waits += 1
+                if waits > 50:
+                    raise ViewerError(f"no screenshot of view {view_id}: {exc}") from None
+                time.sleep(0.1)
                 continue
-            if png == prev:
+            taken += 1
+            if not settle or png == prev or taken >= tries:
                 return png
             prev = png
-        if not png:
-            raise ViewerError(f"no screenshot of view {view_id} after {tries} tries")
-        return png
 
-    def views(self, shots: bool = True) -> list[ViewShot]:
-        """Every view of the current blueprint with its reports and (if shots) its settled screenshot."""
+    def views(self, shots: bool = True, names=None) -> list[ViewShot]:
+        """Every view of the current blueprint (or those named) with its reports and (if shots) a screenshot.
+
+        The whole window is settled first (two identical pictures in a row), then each view is taken once."""
         out = []
+        if shots:
+            self.screenshot(None)
         for v in self.client.get_state().views:
+            if names is not None and v.name not in names:
+                continue
             out.append(ViewShot(v.view_id, v.view_class, v.name, v.origin, list(v.reports),
-                                self.screenshot(v.view_id) if shots else b""))
+                                self.screenshot(v.view_id, settle=False) if shots else b""))
         # reports are filled in when a view is drawn: read them again after the screenshots
         if shots:
             again = {v.view_id: v for v in self.client.get_state().views}
