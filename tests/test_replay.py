@@ -10,7 +10,6 @@ import pytest
 
 from heli_sitl.logs.dataflash import DataFlashWriter, dataflash_input_streams, write_dataflash_rc
 from heli_sitl.logs.flightlog import DELTA_COLS, read_flight_log, write_flight_log
-from heli_sitl.logs.streams import LogFormatError
 from heli_sitl.logs.tlog import TlogWriter, mavlink2, read_tlog, tlog_input_streams
 from heli_sitl.logs.ulog import ulog_input_streams, write_ulog_rc
 from heli_sitl.model import SimOptions
@@ -208,6 +207,28 @@ def test_tlog_actuator_replay_equals_live(tmp_path):
     assert np.array_equal(res.x, live)
 
 
+def test_rc_override_layered_on_rc_channels(tmp_path):
+    """RC_CHANNELS_OVERRIDE: a set channel overrides RC_CHANNELS, UINT16_MAX keeps the previous override,
+    0 releases channel 1-8 back to the radio."""
+    mav = mavlink2.MAVLink(None)
+    path = tmp_path / "ov.tlog"
+    rc = [1500, 1500, 1500, 1500, 1000, 1000, 1000, 1000]
+    with TlogWriter(path) as w:
+        for k in range(4):
+            w.write(mavlink2.MAVLink_rc_channels_message(k, 8, *rc, *([65535] * 10), 255).pack(mav), 100_000 * k)
+        w.write(mavlink2.MAVLink_rc_channels_override_message(1, 1, 1600, 65535, *([65535] * 6), *([0] * 10))
+                .pack(mav), 50_000)
+        w.write(mavlink2.MAVLink_rc_channels_override_message(1, 1, 65535, 1400, *([65535] * 6), *([0] * 10))
+                .pack(mav), 150_000)
+        w.write(mavlink2.MAVLink_rc_channels_override_message(1, 1, 0, 65535, *([65535] * 6), *([0] * 10))
+                .pack(mav), 250_000)
+    sched = load_schedule(path, source="rc")
+    assert np.allclose(sched.t_s, [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3])
+    assert sched.rc_us[:, 0].tolist() == [1500, 1600, 1600, 1600, 1600, 1500, 1500]
+    assert sched.rc_us[:, 1].tolist() == [1500, 1500, 1500, 1400, 1400, 1400, 1400]
+    assert sched.delta[1, 1] == pytest.approx(0.2 * 0.008) and sched.delta[5, 1] == 0.0   # 8 mm throw, 100 us
+
+
 def test_dataflash_replay_equals_live(tmp_path):
     t_us, pwm = rc_rows(seed=3)
     t_us = t_us - T0_US + 5_000_000            # boot-relative microseconds
@@ -222,6 +243,9 @@ def test_ulog_replay_equals_live(tmp_path):
     t_us, pwm = rc_rows(seed=4)
     t_us = t_us - T0_US + 3_000_000
     write_ulog_rc(tmp_path / "rc.ulg", t_us, input_rc_us=pwm[:, :8])
+    stream = ulog_input_streams(tmp_path / "rc.ulg")["rc_us"]          # read back by pyulog
+    assert np.array_equal(stream.values[:, :8], pwm[:, :8]) and np.isnan(stream.values[:, 8:]).all()
+    assert np.array_equal(np.round(stream.t_s * 1e6), t_us - t_us[0])
     res = replay(load_schedule(tmp_path / "rc.ulg"), P, OPT, x0=TRIM.state)
     assert np.array_equal(res.x, live_run((t_us - t_us[0]) * 1e-6, rc_command(pwm)))
 
