@@ -491,7 +491,7 @@ class Engine:
         return int(np.isfinite(self.meas[rows]).sum())
 
     # ------------------------------------------------------------------------------------------------
-    def choose_segment_length(self, ladder=SEG_LADDER_S, min_segments: int = 4, limit: float = 3.0,
+    def choose_segment_length(self, ladder=SEG_LADDER_S, min_segments: int = 8, limit: float = 3.0,
                               seed: int = 0):
         """Multiple shooting: the longest segment length (s) over which the nominal model's prediction is still
         determined by the data, i.e. re-drawing the measurement noise (sigma per channel) changes the

@@ -1,0 +1,291 @@
+"""The gap report: Markdown and HTML with PNG plots (matplotlib, Agg), a JSON summary, and a .rrd holding the
+measured, nominal and corrected trajectories (heli_sitl.recording.Recorder).
+
+Files written into the report folder: report.md, report.html, diagnosis.json, gap.rrd, and PNGs:
+overlay.png (measured / nominal / corrected), residuals.png, spectra.png, regimes.png, freq_response.png,
+xcorr.png.
+"""
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from heli_sitl.gap.candidates import build_case
+from heli_sitl.gap.data import STATE_TO_OUTPUT
+from heli_sitl.gap.diagnose import Diagnosis
+from heli_sitl.gap.residuals import WhereAnalysis
+
+
+def _fmt(v, d=4):
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    return f"{v:.{d}g}"
+
+
+def summary_dict(dg: Diagnosis, where: WhereAnalysis | None = None, source: str = "") -> dict:
+    out = {
+        "log": source, "verdict": dg.verdict, "named": dg.named, "groups": dg.groups,
+        "ambiguous": [{"a": a, "b": b, "why": w} for a, b, w in dg.ambiguous],
+        "segment_length_s": dg.seg_len_s, "segment_choice": [[float(a), float(b)] for a, b in dg.seg_table],
+        "n_train_segments": dg.n_train, "n_test_segments": dg.n_test,
+        "heldout_rms_before": dg.rms_before, "heldout_rms_after": dg.rms_after,
+        "shrink_pct": dg.shrink_pct, "gap_shrink_pct": dg.gap_shrink_pct,
+        "heldout_ms_nominal": dg.test_cost_nominal / max(dg.n_test_obs, 1),
+        "heldout_ms_final": dg.test_cost_final / max(dg.n_test_obs, 1), "noise_only_ms": dg.noise_ms,
+        "effects": [{"candidate": f.candidate, "effect": f.effect, "heldout_reduction": f.gain, "score": f.score,
+                     "params": {n: {"value": v, "ci95": c, "unit": u} for n, (v, c, u) in f.params_dict().items()}}
+                    for f in dg.accepted],
+        "ranking_round1": [{"candidate": f.candidate, "effect": f.effect, "heldout_reduction": f.gain,
+                            "score": f.score, "n_params": f.n_params} for f in (dg.rounds[0] if dg.rounds else [])],
+        "timings_s": dg.timings,
+    }
+    if where is not None:
+        out["where"] = {"rms": where.rms, "rms_over_noise": where.rms_weighted, "band_power": where.band_power,
+                        "bands_hz": [list(b) for b in where.bands_hz],
+                        "xcorr_top": [{k: v for k, v in x.items() if k not in ("lags_s", "values")}
+                                      for x in where.xcorr[:8]],
+                        "regimes": {k: {"edges": v["edges"].tolist(), "rms_over_noise": v["rms_weighted"].tolist(),
+                                        "count": v["count"].tolist()} for k, v in where.regimes.items()},
+                        "notes": where.notes}
+    return json.loads(json.dumps(out, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else float(o)))
+
+
+def _plots(diag, dg: Diagnosis, where: WhereAnalysis, out: Path) -> list:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    eng = diag.engine
+    seg = np.arange(len(eng.starts))
+    rows, r_nom, p_nom = eng.residual_rows(build_case([], eng.ctx), seg)
+    _, r_cor, p_cor = eng.residual_rows(build_case(dg.parts, eng.ctx), seg)
+    t = eng.data.t_s[rows]
+    chans = eng.channels
+    imgs = []
+    n = len(chans)
+    ncol = 2 if n > 1 else 1
+    nrow = int(np.ceil(n / ncol))
+    # overlay
+    fig, axs = plt.subplots(nrow, ncol, figsize=(11, 2.2 * nrow), squeeze=False, sharex=True)
+    for j, c in enumerate(chans):
+        ax = axs[j // ncol][j % ncol]
+        ax.plot(eng.data.t_s, eng.meas[:, j], ".", ms=1.5, color="0.4", label="measured")
+        for piece in np.split(np.arange(len(rows)), np.nonzero(np.diff(rows) != 1)[0] + 1):
+            ax.plot(t[piece], p_nom[piece, j], color="tab:red", lw=0.8)
+            ax.plot(t[piece], p_cor[piece, j], color="tab:green", lw=0.8)
+        ax.set_ylabel(STATE_TO_OUTPUT.get(c, c), fontsize=8)
+    axs[0][0].plot([], [], color="tab:red", label="nominal")
+    axs[0][0].plot([], [], color="tab:green", label="corrected")
+    axs[0][0].legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"measured vs replay, {dg.seg_len_s:.1f} s segments")
+    fig.tight_layout()
+    fig.savefig(out / "overlay.png", dpi=90)
+    plt.close(fig)
+    imgs.append(("overlay.png", "Measured (dots), nominal (red) and corrected (green) multiple-shooting replay"))
+    # residuals
+    fig, axs = plt.subplots(nrow, ncol, figsize=(11, 2.0 * nrow), squeeze=False, sharex=True)
+    for j, c in enumerate(chans):
+        ax = axs[j // ncol][j % ncol]
+        ax.plot(t, r_nom[:, j], ".", ms=1.5, color="tab:red")
+        ax.plot(t, r_cor[:, j], ".", ms=1.5, color="tab:green")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_ylabel(f"res {c}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "residuals.png", dpi=90)
+    plt.close(fig)
+    imgs.append(("residuals.png", "Residual measured - simulated: nominal (red), corrected (green)"))
+    # spectra
+    if where.spectrum:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for j, (c, (f, psd)) in enumerate(where.spectrum.items()):
+            ax.semilogy(f[1:], psd[1:] / eng.sigma[chans.index(c)] ** 2 + 1e-30, label=c, lw=0.9)
+        for lo, _ in where.bands_hz[1:]:
+            ax.axvline(lo, color="0.7", lw=0.5)
+        ax.set_xlabel("Hz")
+        ax.set_ylabel("residual PSD / sigma^2 (1/Hz)")
+        ax.legend(fontsize=7, ncol=3)
+        fig.tight_layout()
+        fig.savefig(out / "spectra.png", dpi=90)
+        plt.close(fig)
+        imgs.append(("spectra.png", "Residual spectra (nominal), normalised by each channel's noise variance"))
+    # regimes
+    if where.regimes:
+        k = len(where.regimes)
+        fig, axs = plt.subplots(1, k, figsize=(3.2 * k, 3), squeeze=False)
+        for a, (name, reg) in enumerate(where.regimes.items()):
+            ax = axs[0][a]
+            e = reg["edges"]
+            mids = 0.5 * (e[:-1] + e[1:])
+            ax.bar(range(len(mids)), reg["rms_weighted"], color="tab:blue")
+            ax.set_xticks(range(len(mids)), [f"{m:.3g}" for m in mids], fontsize=7)
+            ax.set_title(name, fontsize=8)
+            ax.set_ylabel("rms residual / sigma", fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "regimes.png", dpi=90)
+        plt.close(fig)
+        imgs.append(("regimes.png", "Residual by flight regime (quartile bins)"))
+    # frequency responses
+    if where.freq_response:
+        k = len(where.freq_response)
+        fig, axs = plt.subplots(3, k, figsize=(3.3 * k, 6.5), squeeze=False, sharex=True)
+        for a, fr in enumerate(where.freq_response):
+            f = fr["f_hz"]
+            m = (f > 0) & (f < 10)
+            axs[0][a].loglog(f[m], fr["gain_meas"][m], color="k", label="measured")
+            axs[0][a].loglog(f[m], fr["gain_sim"][m], color="tab:red", label="nominal")
+            axs[0][a].set_title(f"{fr['input']} -> {fr['output']}", fontsize=8)
+            axs[1][a].semilogx(f[m], fr["phase_meas_deg"][m], color="k")
+            axs[1][a].semilogx(f[m], fr["phase_sim_deg"][m], color="tab:red")
+            axs[2][a].semilogx(f[m], fr["coherence"][m], color="tab:blue")
+            axs[2][a].set_ylim(0, 1.05)
+            axs[2][a].set_xlabel("Hz")
+        axs[0][0].legend(fontsize=7)
+        axs[0][0].set_ylabel("gain")
+        axs[1][0].set_ylabel("phase deg")
+        axs[2][0].set_ylabel("coherence")
+        fig.tight_layout()
+        fig.savefig(out / "freq_response.png", dpi=90)
+        plt.close(fig)
+        imgs.append(("freq_response.png", "Frequency response, measured vs nominal replay, with coherence"))
+    if where.xcorr:
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        for x in where.xcorr[:5]:
+            ax.plot(x["lags_s"], x["values"], label=f"{x['input']} x res {x['channel']}")
+        ax.axvline(0, color="k", lw=0.5)
+        ax.set_xlabel("lag s (positive: residual after the input change)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "xcorr.png", dpi=90)
+        plt.close(fig)
+        imgs.append(("xcorr.png", "Cross-correlation of residual changes with input changes (top five pairs)"))
+    return imgs, (rows, p_nom, p_cor)
+
+
+def _rrd(diag, dg, preds, path: Path) -> str | None:
+    try:
+        from heli_sitl.recording import Recorder
+    except ImportError:
+        return "heli_sitl.recording is missing: no .rrd written"
+    from heli_sitl.state import N_OUT, N_STATE, S
+    eng = diag.engine
+    rows, p_nom, p_cor = preds
+    n = len(eng.data.t_s)
+    x = np.zeros((n, N_STATE))
+    x[:, S["omega_rotor"]] = eng.params.omega_rad_s
+    x[:, S["z"]] = -1.0
+    for j, c in enumerate(eng.channels):
+        v = eng.meas[:, j].copy()
+        ok = np.isfinite(v)
+        x[:, S[c]] = np.interp(np.arange(n), np.nonzero(ok)[0], v[ok]) if ok.any() else 0.0
+    extra = {}
+    for j, c in enumerate(eng.channels):
+        for name, src in (("nominal", p_nom), ("corrected", p_cor)):
+            col = np.full(n, np.nan)
+            col[rows] = src[:, j]
+            extra[f"gap_{name}/{c}"] = col
+        extra[f"gap_measured/{c}"] = eng.meas[:, j]
+    with Recorder(path, app_id="heli_sitl_gap", recording_id="gap", params=eng.params) as rec:
+        rec.log_block(eng.data.t_s, x, np.zeros((n, N_OUT)), eng.data.delta, extra=extra)
+    return None
+
+
+def _md_table(header, rows):
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def write_report(diag, dg: Diagnosis, where: WhereAnalysis, folder, source: str = "") -> dict:
+    """Write the report folder; returns the summary dict (also in diagnosis.json)."""
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    imgs, preds = _plots(diag, dg, where, out)
+    rrd_note = _rrd(diag, dg, preds, out / "gap.rrd")
+    summ = summary_dict(dg, where, source)
+    summ["rrd"] = None if rrd_note else "gap.rrd"
+    (out / "diagnosis.json").write_text(json.dumps(summ, indent=2) + "\n")
+    blocks = []
+    H = lambda lvl, t: blocks.append(("h", lvl, t))          # noqa: E731
+    P = lambda t: blocks.append(("p", t))                      # noqa: E731
+    T = lambda h, r: blocks.append(("table", h, r))            # noqa: E731
+    H(1, f"Sim-to-real gap: {source or 'log'}")
+    eng = diag.engine
+    P(f"Stand: **{eng.data.stand}**; {len(eng.data.t_s)} rows over {eng.data.duration_s:.1f} s; channels "
+      f"{', '.join(eng.channels)}. Replay: averaged flybar, RK4 step {eng.h * 1000:.0f} ms, "
+      f"multiple shooting in **{dg.seg_len_s:.1f} s** segments ({dg.n_train} used for fitting, {dg.n_test} held out).")
+    H(2, "Which effect")
+    if dg.verdict == "effect":
+        P("Named: **" + "**, then **".join(" / ".join(g) for g in dg.groups) + "**.")
+    elif dg.verdict == "no effect":
+        P("**No effect**: the nominal model explains the log to within the sensor noise "
+          f"(held-out mean square {summ['heldout_ms_nominal']:.2f} noise variances, noise-only expectation "
+          f"{dg.noise_ms:.2f}).")
+    else:
+        P("**Unexplained**: the nominal residual is above the noise "
+          f"({summ['heldout_ms_nominal']:.2f} vs {dg.noise_ms:.2f} noise variances) but no candidate pays.")
+    for a, b, why in dg.ambiguous:
+        P(f"Ambiguous: **{a}** and **{b}** ({why}).")
+    if dg.accepted:
+        T(["step", "candidate", "effect", "held-out reduction", "parameter", "value", "95% CI +-", "unit"],
+          [[i + 1, f.candidate, f.effect, f"{100 * f.gain:.1f}%", n, _fmt(v), _fmt(c, 2), u]
+           for i, f in enumerate(dg.accepted) for n, (v, c, u) in f.params_dict().items()])
+    H(2, "How far")
+    P(f"Held-out rms shrink **{dg.shrink_pct:.1f}%** (weighted, all channels); the gap above the noise floor "
+      f"shrinks **{dg.gap_shrink_pct:.1f}%**.")
+    T(["channel", "noise sigma", "held-out rms before", "after", "shrink"],
+      [[c, _fmt(dg.noise[c], 3), _fmt(dg.rms_before[c]), _fmt(dg.rms_after[c]),
+        f"{100 * (1 - dg.rms_after[c] / dg.rms_before[c]):.1f}%" if dg.rms_before[c] > 0 else "-"]
+       for c in eng.channels])
+    if dg.rounds:
+        H(3, "Candidate ranking (first round)")
+        T(["candidate", "effect", "params", "held-out reduction", "score"],
+          [[f.candidate, f.effect, f.n_params, f"{100 * f.gain:.1f}%", f"{f.score:.3f}"] for f in dg.rounds[0]])
+    H(2, "Where")
+    T(["channel", "rms", "rms / sigma"] + [f"{lo:g}-{hi:g} Hz" for lo, hi in where.bands_hz],
+      [[c, _fmt(where.rms[c]), f"{where.rms_weighted[c]:.2f}"]
+       + [f"{100 * b:.0f}%" for b in where.band_power.get(c, [np.nan] * len(where.bands_hz))] for c in eng.channels])
+    for name, reg in where.regimes.items():
+        e = reg["edges"]
+        T([name, "rms / sigma", "rows"],
+          [[f"{e[i]:.3g}..{e[i + 1]:.3g}", f"{reg['rms_weighted'][i]:.2f}", int(reg["count"][i])]
+           for i in range(len(e) - 1)])
+    if where.xcorr:
+        P("Cross-correlation of residual changes with input changes (positive lag: the residual follows the "
+          "input; its lag estimates a delay):")
+        T(["input", "channel", "peak lag s", "peak"],
+          [[x["input"], x["channel"], f"{x['peak_lag_s']:.3f}", f"{x['peak']:.2f}"] for x in where.xcorr[:8]])
+    for note in where.notes:
+        P(note)
+    if rrd_note:
+        P(rrd_note)
+    else:
+        P("Trajectories: `gap.rrd` (entities gap_measured/*, gap_nominal/*, gap_corrected/*).")
+    for f, cap in imgs:
+        blocks.append(("img", f, cap))
+    md, ht = [], ["<html><head><meta charset='utf-8'><title>gap report</title></head><body>"]
+    for b in blocks:
+        if b[0] == "h":
+            md.append("#" * b[1] + " " + b[2] + "\n")
+            ht.append(f"<h{b[1]}>{html.escape(b[2])}</h{b[1]}>")
+        elif b[0] == "p":
+            md.append(b[1] + "\n")
+            t = html.escape(b[1])
+            while "**" in t:
+                t = t.replace("**", "<b>", 1).replace("**", "</b>", 1)
+            ht.append(f"<p>{t}</p>")
+        elif b[0] == "table":
+            md.append(_md_table(b[1], b[2]) + "\n")
+            ht.append("<table border='1' cellspacing='0' cellpadding='3'><tr>"
+                      + "".join(f"<th>{html.escape(str(h))}</th>" for h in b[1]) + "</tr>"
+                      + "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>"
+                                for r in b[2]) + "</table>")
+        else:
+            md.append(f"![{b[2]}]({b[1]})\n")
+            ht.append(f"<figure><img src='{b[1]}'><figcaption>{html.escape(b[2])}</figcaption></figure>")
+    ht.append("</body></html>")
+    (out / "report.md").write_text("\n".join(md))
+    (out / "report.html").write_text("\n".join(ht))
+    return summ
