@@ -364,10 +364,10 @@ def _pilot(m: Mission, params, options, trim, x0):
     design_keys = {"att_wn", "att_zeta", "yaw_wn", "yaw_zeta", "alt_wn", "pos_wn"}
     limit_keys = set(PilotGains.__dataclass_fields__)
     _check_keys(m, "pilot.gains", gk, design_keys | limit_keys)
-    gains = design_gains(params, options, delay_s=delay, **{k: float(v) for k, v in gk.items()})
     if trim is None:
         from heli_sitl.sim import hover_trim
         trim = hover_trim(params, options)
+    gains = design_gains(params, options, delay_s=delay, trim=trim, **{k: float(v) for k, v in gk.items()})
     pilot = Pilot(params, options, gains=gains, delay_s=delay, stick_noise=noise,
                   rng=np.random.default_rng([m.seed, 7]), trim=trim)
     targets = []

@@ -101,13 +101,33 @@ def thrust_slope(p) -> float:
     return p.thrust_coef * p.omega_rad_s ** 2 * p.b_tip_loss ** 3 / 3.0 * (p.k4_per_s2 / p.k6_per_s2)
 
 
+def model_thrust_slope(p, options, trim) -> float:
+    """dT/d delta_o at the trim from the model itself (heli_sitl.model.derivative): the vertical acceleration
+    per unit of theta_o, times m and the static gain K4/K6 of eq. 19. With momentum inflow this is lower than
+    :func:`thrust_slope` (the inflow grows with the thrust)."""
+    from heli_sitl.model import derivative
+    x = np.array(trim.state, dtype=float)
+    h = 1e-5
+    xp, xm = x.copy(), x.copy()
+    xp[S["theta_o"]] += h
+    xm[S["theta_o"]] -= h
+    # quasi-static inflow: the altitude loop is much slower than the inflow lag (tau_inflow 0.05 s)
+    opts = options.replace(stand="free", ground=False,
+                           inflow="uniform" if options.inflow == "dynamic" else options.inflow)
+    dvz = (derivative(p, opts, xp, trim.delta)[0][S["vz"]] - derivative(p, opts, xm, trim.delta)[0][S["vz"]]) / (2 * h)
+    tilt = math.cos(x[S["phi"]]) * math.cos(x[S["theta"]])
+    return float(-dvz * p.m_kg / tilt * (p.k4_per_s2 / p.k6_per_s2))
+
+
 def design_gains(p, options=None, *, att_wn: float = 6.0, att_zeta: float = 0.8, yaw_wn: float = 5.0,
                  yaw_zeta: float = 0.9, alt_wn: float = 1.5, pos_wn: float = 0.7, delay_s: float = 0.0,
-                 **limits) -> PilotGains:
+                 trim=None, **limits) -> PilotGains:
     """Gains placing each loop's poles (rad/s, damping) on the reduced plants named in the module docstring.
 
     ``delay_s`` lowers the bandwidths (attitude wn <= 0.6/delay_s, the others in proportion) so the pilot keeps
-    about 30 deg of phase margin with the delay. ``limits`` override the PilotGains limit fields.
+    about 30 deg of phase margin with the delay. ``trim`` (with ``options``): take the thrust slope from the model
+    at that trim (:func:`model_thrust_slope`, right for any inflow option) instead of eq. 20 with lambda held.
+    ``limits`` override the PilotGains limit fields.
     """
     flybar = getattr(options, "flybar", "averaged") if options is not None else "averaged"
     if delay_s > 0.0:
@@ -130,7 +150,8 @@ def design_gains(p, options=None, *, att_wn: float = 6.0, att_zeta: float = 0.8,
     fields = dict(roll_kp=roll_kp, roll_kd=roll_kd, pitch_kp=pitch_kp, pitch_kd=pitch_kd, yaw_kp=yaw_kp,
                   yaw_kd=yaw_kd, yaw_ki=yaw_ki, alt_k1=alt_k1, alt_k2=alt_k2, alt_ki=0.3 * alt_wn * alt_k2,
                   pos_k1=pos_k1, pos_k2=pos_k2, pos_ki=0.2 * pos_wn * pos_k2,
-                  thrust_slope_n_per_rad=thrust_slope(p),
+                  thrust_slope_n_per_rad=(model_thrust_slope(p, options, trim) if trim is not None and options
+                                          is not None else thrust_slope(p)),
                   yaw_ff=p.k_m_n_m_per_rad / p.m_delta_psi_n_m_per_rad)
     unknown = set(limits) - set(PilotGains.__dataclass_fields__)
     if unknown:
@@ -166,14 +187,14 @@ class Pilot:
             raise ValueError("Pilot: stick_noise > 0 needs rng (a seeded numpy Generator)")
         self.params = params
         self.options = options
-        self.gains = gains if gains is not None else design_gains(params, options, delay_s=delay_s)
+        if trim is None:
+            from heli_sitl.sim import hover_trim  # the core model; imported only when a trim is needed
+            trim = hover_trim(params, options)
+        self.gains = gains if gains is not None else design_gains(params, options, delay_s=delay_s, trim=trim)
         self.delay_s = float(delay_s)
         self.stick_noise = float(stick_noise)
         self.rng = rng
         self._ground_alt = params.skid_z_m   # CG height above z = 0 with the skids resting on the ground
-        if trim is None:
-            from heli_sitl.sim import hover_trim  # the core model; imported only when a trim is needed
-            trim = hover_trim(params, options)
         self.reset(trim)
 
     # ----------------------------------------------------------------------------------------------------

@@ -174,3 +174,22 @@ def test_bad_arguments():
     pl.command(1.0, TRIM.state)
     with pytest.raises(ValueError, match="time went backwards"):
         pl.command(0.5, TRIM.state)
+
+
+def test_thrust_slope_from_model_matches_momentum_theory():
+    """Eq. 20 with lambda held: the model's slope equals the closed form; with momentum inflow
+    (lambda_i = sqrt(T / (2 rho A)) / (Omega R)) it drops to slope / (1 + k B^2/2 dlambda/dT), dlambda/dT = lambda/2T."""
+    from heli_sitl.pilot import model_thrust_slope
+    assert model_thrust_slope(P, AVG, TRIM) == pytest.approx(thrust_slope(P), rel=1e-6)
+    opt = SimOptions(flybar="averaged", inflow="uniform")
+    trim = hover_trim(P, opt)
+    k = P.thrust_coef * P.omega_rad_s ** 2
+    thrust = P.m_kg * P.g_m_s2
+    lam = np.sqrt(thrust / (2 * P.rho_kg_m3 * P.disc_area_m2)) / (P.omega_rad_s * P.r_m)
+    expect = thrust_slope(P) / (1 + k * P.b_tip_loss ** 2 / 2 * lam / (2 * thrust))
+    assert model_thrust_slope(P, opt, trim) == pytest.approx(expect, rel=0.01)
+    # and the pilot flown with it climbs and holds under momentum inflow
+    sim = Simulator(P, opt)
+    pilot = Pilot(P, opt, trim=trim)
+    xs = fly(sim, pilot, ground_state(P, opt), 8.0, [(0.0, dict(pos_ned=(0.0, 0.0, -1.0), psi=0.0))])
+    assert -xs[-1, S["z"]] == pytest.approx(1.0, abs=0.05)
