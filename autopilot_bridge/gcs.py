@@ -242,9 +242,14 @@ class GcsBridge:
     def publish(self, frame: Frame) -> None:
         if not self.link.connected:
             return
-        for m in self.telemetry_messages(frame):
-            if self.link.send(m):
-                self.counters.telemetry_sent += 1
+        msgs = self.telemetry_messages(frame)
+        if not msgs:
+            return
+        self.link.begin_batch()          # one datagram per frame (MAVLink parsers read several per datagram)
+        for m in msgs:
+            self.link.send(m)
+        if self.link.end_batch():
+            self.counters.telemetry_sent += len(msgs)
 
 
 def _neutral_sticks() -> np.ndarray:

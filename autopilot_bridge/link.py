@@ -199,6 +199,8 @@ class MavLink:
         self.send_timeout_s = float(send_timeout_s)
         self.stale_partial_s = float(stale_partial_s)
         self._partial_since: float | None = None
+        self._batch: list | None = None
+        self._next_accept_t = -1e300
         self.clock = clock
         self.wall_clock = wall_clock
         self.counters = LinkCounters()
@@ -326,6 +328,8 @@ class MavLink:
             r, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
         except (OSError, ValueError):
             return False
+        if self._listen is not None and self._listen in r:
+            self._next_accept_t = -1e300           # a client is knocking: accept at the next poll
         return bool(r)
 
     def _recv_chunks(self) -> list[bytes]:
@@ -333,7 +337,10 @@ class MavLink:
         budget = self.max_rx_bytes
         ep = self.endpoint
         if ep.scheme == "tcpin":
-            self._accept()
+            now = self.clock()
+            if now >= self._next_accept_t:      # accept() costs a syscall and an exception when idle
+                self._next_accept_t = now + 0.02
+                self._accept()
         elif ep.scheme == "tcp" and self._peer.sock is None:
             self._try_connect()
         if self._udp is not None:
@@ -459,7 +466,27 @@ class MavLink:
             c.rx_bad_other += 1
             self._reset_codec()
 
+    def begin_batch(self) -> None:
+        """Collect the following sends and write them with one system call at end_batch() (one frame's
+        messages in one TCP segment / fewer wake-ups of the peer)."""
+        self._batch = []
+
+    def end_batch(self) -> bool:
+        batch, self._batch = self._batch, None
+        if not batch:
+            return True
+        n = len(batch)
+        before = self.counters.tx_dropped
+        self._write_now(b"".join(batch), n)
+        return self.counters.tx_dropped == before
+
     def _write(self, buf: bytes) -> None:
+        if self._batch is not None:
+            self._batch.append(buf)
+            return
+        self._write_now(buf, 1)
+
+    def _write_now(self, buf: bytes, n_msgs: int) -> None:
         c = self.counters
         if self._udp is not None:
             if self._peer.addr is None:
@@ -468,18 +495,18 @@ class MavLink:
             try:
                 self._udp.sendto(buf, self._peer.addr)
             except OSError:
-                c.tx_dropped += 1
+                c.tx_dropped += n_msgs
                 return
         else:
             s = self._peer.sock
             if s is None:
-                c.tx_dropped += 1
+                c.tx_dropped += n_msgs
                 return
             if not self._send_tcp(s, buf):  # timeout (peer stopped reading), reset, broken pipe
-                c.tx_dropped += 1
+                c.tx_dropped += n_msgs
                 self._drop_peer()
                 return
-        c.tx_msgs += 1
+        c.tx_msgs += n_msgs
         c.tx_bytes += len(buf)
 
     def _send_tcp(self, s: socket.socket, buf: bytes) -> bool:
@@ -513,6 +540,9 @@ class MavLink:
             if not self.connected:
                 self.counters.tx_dropped += 1
                 return False
+        if self._batch is not None:
+            self.mav.send(msg)
+            return True
         before = self.counters.tx_msgs
         self.mav.send(msg)
         return self.counters.tx_msgs > before

@@ -32,7 +32,7 @@ import numpy as np
 from autopilot_bridge.link import MavLink, RateLimiter, mavlink2
 from heli_sitl.frames import ned_to_geodetic, quat_from_euler
 from heli_sitl.loop import Command, Frame
-from heli_sitl.state import S
+from heli_sitl.state import O, S
 
 DEFAULT_URI = "tcpin:127.0.0.1:4560"
 FIELDS_IMU_BARO_MAG = 0x1BFF
@@ -43,6 +43,22 @@ G0 = 9.80665
 UINT16_MAX = 65535
 MODE_FLAG_ARMED = 128          # MAV_MODE_FLAG_SAFETY_ARMED
 LOCKSTEP_FLAG = 1              # HIL_ACTUATOR_CONTROLS.flags bit 0
+
+
+_X, _Y, _Z, _VX, _VY, _VZ = S["x"], S["y"], S["z"], S["vx"], S["vy"], S["vz"]
+_PHI, _THETA, _PSI, _P, _Q, _R = S["phi"], S["theta"], S["psi"], S["p"], S["q"], S["r"]
+_SF = (O["sf_x"], O["sf_y"], O["sf_z"])
+_MG = 1000.0 / G0
+
+
+def _clamp(v: float, lim: float) -> float:
+    return lim if v > lim else (-lim if v < -lim else v)
+
+
+def _specific_force(step) -> list:
+    """True specific force (FRD m/s^2) of the step (ground truth for HIL_STATE_QUATERNION)."""
+    out = step.out
+    return [float(out[i]) for i in _SF]
 
 
 def _i16(v: float) -> int:
@@ -202,13 +218,13 @@ class Px4HilBridge:
     # -------------------------------------------------------------------------------- outgoing
     def encode_sensor(self, frame: Frame):
         imu = frame.imu
-        a = np.clip(np.asarray(imu.accel_frd, dtype=float), -ACCEL_CLIP_M_S2, ACCEL_CLIP_M_S2)
-        g = np.clip(np.asarray(imu.gyro_frd, dtype=float), -GYRO_CLIP_RAD_S, GYRO_CLIP_RAD_S)
-        mg = imu.mag_frd_gauss
+        ax, ay, az = (_clamp(v, ACCEL_CLIP_M_S2) for v in imu.accel_frd.tolist())
+        gx, gy, gz = (_clamp(v, GYRO_CLIP_RAD_S) for v in imu.gyro_frd.tolist())
+        mx, my, mz = imu.mag_frd_gauss.tolist()
         return self.link.mav.hil_sensor_encode(
-            frame.time_usec, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
-            float(mg[0]), float(mg[1]), float(mg[2]), float(imu.abs_pressure_hpa), float(imu.diff_pressure_hpa),
-            float(imu.pressure_alt_m), float(imu.temperature_c), self.fields_updated, 0)
+            frame.time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, float(imu.abs_pressure_hpa),
+            float(imu.diff_pressure_hpa), float(imu.pressure_alt_m), float(imu.temperature_c),
+            self.fields_updated, 0)
 
     def encode_gps(self, frame: Frame):
         g = frame.gps
@@ -221,17 +237,16 @@ class Px4HilBridge:
             _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), cog, int(g.satellites), 0, 0)
 
     def encode_state(self, frame: Frame):
-        x = frame.state
-        phi, theta, psi = float(x[S["phi"]]), float(x[S["theta"]]), float(x[S["psi"]])
-        q = quat_from_euler(phi, theta, psi)
-        lat, lon, alt = ned_to_geodetic(float(x[S["x"]]), float(x[S["y"]]), float(x[S["z"]]), *self.home)
-        vn, ve, vd = float(x[S["vx"]]), float(x[S["vy"]]), float(x[S["vz"]])
-        sf = frame.step.specific_force_b if hasattr(frame.step, "specific_force_b") else frame.imu.accel_frd
+        x = frame.state.tolist()
+        q = quat_from_euler(x[_PHI], x[_THETA], x[_PSI]).tolist()
+        lat, lon, alt = ned_to_geodetic(x[_X], x[_Y], x[_Z], *self.home)
+        vn, ve, vd = x[_VX], x[_VY], x[_VZ]
+        sf = frame.imu.accel_frd.tolist() if frame.step is None else _specific_force(frame.step)
         spd = math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0
         return self.link.mav.hil_state_quaternion_encode(
-            frame.time_usec, [float(v) for v in q], float(x[S["p"]]), float(x[S["q"]]), float(x[S["r"]]),
+            frame.time_usec, q, x[_P], x[_Q], x[_R],
             _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
-            _u16(spd), _u16(spd), _i16(sf[0] / G0 * 1000), _i16(sf[1] / G0 * 1000), _i16(sf[2] / G0 * 1000))
+            _u16(spd), _u16(spd), _i16(sf[0] * _MG), _i16(sf[1] * _MG), _i16(sf[2] * _MG))
 
     def encode_rc(self, t_s: float, pwm) -> object:
         ch = [UINT16_MAX] * 18
@@ -253,6 +268,7 @@ class Px4HilBridge:
                            system_status=mavlink2.MAV_STATE_ACTIVE)
         if frame.time_usec <= h.last_sensor_usec:  # never: the loop's time is strictly increasing
             raise RuntimeError(f"HIL_SENSOR time_usec {frame.time_usec} not after {h.last_sensor_usec}")
+        link.begin_batch()      # one write per frame: all of this frame's messages, HIL_SENSOR last
         if frame.gps is not None and link.send(self.encode_gps(frame)):
             self.counters.gps_sent += 1
         if h.state_interval_us > 0 and frame.time_usec >= h.next_state_us:
@@ -264,7 +280,8 @@ class Px4HilBridge:
             if pwm is not None and link.send(self.encode_rc(frame.t_s, pwm)):
                 self.counters.rc_sent += 1
         # HIL_SENSOR last: the autopilot answers it, everything else of this frame is already there
-        if link.send(self.encode_sensor(frame)):
+        link.send(self.encode_sensor(frame))
+        if link.end_batch() and link.connected:
             self.counters.sensors_sent += 1
             h.last_sensor_usec = frame.time_usec
             h.n_sent += 1
