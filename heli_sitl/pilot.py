@@ -160,6 +160,14 @@ def design_gains(p, options=None, *, att_wn: float = 6.0, att_zeta: float = 0.8,
     return PilotGains(**fields)
 
 
+_X, _Y, _Z, _VX, _VY, _VZ = S["x"], S["y"], S["z"], S["vx"], S["vy"], S["vz"]
+_PHI, _THETA, _PSI, _P, _Q, _R = S["phi"], S["theta"], S["psi"], S["p"], S["q"], S["r"]
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else (hi if v > hi else v)
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -204,10 +212,11 @@ class Pilot:
             self.trim = trim
         ts = np.asarray(self.trim.state, dtype=float)
         self._delta_trim = np.asarray(self.trim.delta, dtype=float).copy()
+        self._d0 = self._delta_trim.tolist()
         self._att_trim = (float(ts[S["phi"]]), float(ts[S["theta"]]))
         self._t_prev: float | None = None
         self._i_alt = 0.0
-        self._i_pos = np.zeros(2)
+        self._i_pos = (0.0, 0.0)
         self._i_yaw = 0.0
         self._noise = np.zeros(4)
         self._queue: deque = deque()
@@ -320,11 +329,12 @@ class Pilot:
     def _law(self, t: float, x: np.ndarray, dt: float) -> np.ndarray:
         g = self.gains
         grav = self.params.g_m_s2
-        phi, theta, psi = x[S["phi"]], x[S["theta"]], x[S["psi"]]
-        p_rate, q_rate, r_rate = x[S["p"]], x[S["q"]], x[S["r"]]
-        alt = -x[S["z"]]
-        climb = -x[S["vz"]]
-        d0 = self._delta_trim
+        xl = x.tolist()      # scalar Python maths below: about 4x faster than numpy on 4-vectors
+        phi, theta, psi = xl[_PHI], xl[_THETA], xl[_PSI]
+        p_rate, q_rate, r_rate = xl[_P], xl[_Q], xl[_R]
+        alt = -xl[_Z]
+        climb = -xl[_VZ]
+        d0 = self._d0
         phi0, theta0 = self._att_trim
         near_ground = alt < self._ground_alt + g.ground_margin_m
         alt_ref = self._alt
@@ -338,23 +348,26 @@ class Pilot:
             phi_ref, theta_ref = self._att
         elif self._pos is not None and not near_ground:
             c, s = math.cos(psi), math.sin(psi)
-            e_n, e_e = self._pos[0] - x[S["x"]], self._pos[1] - x[S["y"]]
-            v_cmd = g.pos_k1 * np.array([e_n, e_e])
-            sp = float(np.hypot(*v_cmd))
+            vn = g.pos_k1 * (self._pos[0] - xl[_X])
+            ve = g.pos_k1 * (self._pos[1] - xl[_Y])
+            sp = math.hypot(vn, ve)
             if sp > g.max_speed_m_s:
-                v_cmd *= g.max_speed_m_s / sp
-            v_err = v_cmd - np.array([x[S["vx"]], x[S["vy"]]])
-            self._i_pos = np.clip(self._i_pos + v_err * integrate, -1.0, 1.0)
-            a_ne = g.pos_k2 * v_err + g.pos_ki * self._i_pos
-            an = float(np.hypot(*a_ne))
-            if an > g.max_accel_m_s2:
-                a_ne *= g.max_accel_m_s2 / an
-            a_fwd = c * a_ne[0] + s * a_ne[1]
-            a_right = -s * a_ne[0] + c * a_ne[1]
+                vn, ve = vn * g.max_speed_m_s / sp, ve * g.max_speed_m_s / sp
+            en, ee = vn - xl[_VX], ve - xl[_VY]
+            i_n = _clip(self._i_pos[0] + en * integrate, -1.0, 1.0)
+            i_e = _clip(self._i_pos[1] + ee * integrate, -1.0, 1.0)
+            self._i_pos = (i_n, i_e)
+            an = g.pos_k2 * en + g.pos_ki * i_n
+            ae = g.pos_k2 * ee + g.pos_ki * i_e
+            amag = math.hypot(an, ae)
+            if amag > g.max_accel_m_s2:
+                an, ae = an * g.max_accel_m_s2 / amag, ae * g.max_accel_m_s2 / amag
+            a_fwd = c * an + s * ae
+            a_right = -s * an + c * ae
             theta_ref = theta0 - a_fwd / grav
             phi_ref = phi0 + a_right / grav
-        phi_ref = float(np.clip(phi_ref, -g.max_tilt_rad, g.max_tilt_rad))
-        theta_ref = float(np.clip(theta_ref, -g.max_tilt_rad, g.max_tilt_rad))
+        phi_ref = _clip(phi_ref, -g.max_tilt_rad, g.max_tilt_rad)
+        theta_ref = _clip(theta_ref, -g.max_tilt_rad, g.max_tilt_rad)
         if landing:
             phi_ref, theta_ref = phi0, theta0
 
@@ -368,10 +381,10 @@ class Pilot:
         else:
             # flare: the allowed sink rate shrinks near the ground (0.1 m/s at touchdown)
             sink = min(g.max_descent_m_s, 0.1 + 0.3 * max(0.0, alt - self._ground_alt))
-            climb_cmd = float(np.clip(g.alt_k1 * (alt_ref - alt), -sink, g.max_climb_m_s))
+            climb_cmd = _clip(g.alt_k1 * (alt_ref - alt), -sink, g.max_climb_m_s)
             c_err = climb_cmd - climb
-            self._i_alt = float(np.clip(self._i_alt + c_err * integrate, -2.0, 2.0))
-            a_up = float(np.clip(g.alt_k2 * c_err + g.alt_ki * self._i_alt, -g.max_accel_m_s2, g.max_accel_m_s2))
+            self._i_alt = _clip(self._i_alt + c_err * integrate, -2.0, 2.0)
+            a_up = _clip(g.alt_k2 * c_err + g.alt_ki * self._i_alt, -g.max_accel_m_s2, g.max_accel_m_s2)
             m = self.params.m_kg
             tilt = max(0.5, math.cos(phi) * math.cos(theta))
             tilt0 = math.cos(phi0) * math.cos(theta0)
@@ -385,17 +398,17 @@ class Pilot:
 
         # --- heading (eq. 25), with the eq. 23 motor torque fed forward ------------------------------------
         e_psi = _wrap(self._psi - psi)
-        r_cmd = float(np.clip(g.yaw_kp / max(g.yaw_kd, 1e-9) * e_psi, -g.yaw_rate_max_rad_s,
-                              g.yaw_rate_max_rad_s)) if g.yaw_kd > 0 else 0.0
-        self._i_yaw = float(np.clip(self._i_yaw + e_psi * integrate, -1.0, 1.0))  # frozen on the ground
+        self._i_yaw = _clip(self._i_yaw + e_psi * integrate, -1.0, 1.0)  # frozen on the ground
         if g.yaw_kd > 0:
+            # PD as a rate command (limited) and rate feedback
+            r_cmd = _clip(g.yaw_kp / g.yaw_kd * e_psi, -g.yaw_rate_max_rad_s, g.yaw_rate_max_rad_s)
             yaw_fb = g.yaw_kd * (r_cmd - r_rate)
         else:
-            yaw_fb = g.yaw_kp * e_psi
+            yaw_fb = g.yaw_kp * e_psi     # K_g already damps enough (yaw_kd = 0 by design)
         d_psi = d0[3] + g.yaw_ff * (d_o - d0[0]) + yaw_fb + g.yaw_ki * self._i_yaw
-        return np.array([d_o, d_phi, d_theta, d_psi])
+        return [d_o, d_phi, d_theta, d_psi]
 
-    def _limit(self, d: np.ndarray) -> np.ndarray:
+    def _limit(self, d) -> np.ndarray:
         g = self.gains
         return np.array([min(max(d[0], g.collective_min_rad), g.collective_max_rad),
                          min(max(d[1], -g.cyclic_max_m), g.cyclic_max_m),
@@ -419,7 +432,7 @@ class Pilot:
             a = math.exp(-dt / self.gains.noise_tau_s) if dt > 0 else (0.0 if not self._queue else 1.0)
             w = self.rng.standard_normal(4)
             self._noise = a * self._noise + math.sqrt(max(0.0, 1.0 - a * a)) * w
-            d = d + self.stick_noise * self.gains.half_travel * self._noise
+            d = np.asarray(d) + self.stick_noise * self.gains.half_travel * self._noise
         d = self._limit(d)
         if self.delay_s <= 0.0:
             return d
