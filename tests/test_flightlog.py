@@ -115,3 +115,11 @@ def test_writer_rejects_bad_input_and_leaves_no_file(tmp_path):
     with pytest.raises(FlightLogError, match=r"column 'z_m': shape \(2,\)"):
         write_flight_log(p, [0.0, 1.0, 2.0], d, {"z_m": np.zeros(2)})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_spreadsheet_export_bom_and_crlf(tmp_path):
+    p = tmp_path / "x.csv"
+    p.write_bytes("\ufefft_s,rc1_us, rc2_us \r\n0,1500,1400\r\n0.02,1510,1400\r\n".encode("utf-8"))
+    log = read_flight_log(p)
+    assert np.array_equal(log.t_s, [0.0, 0.02]) and np.array_equal(log.inputs["rc1_us"], [1500.0, 1510.0])
+    assert np.array_equal(log.inputs["rc2_us"], [1400.0, 1400.0])      # names are stripped

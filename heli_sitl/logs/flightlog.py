@@ -153,7 +153,7 @@ def read_flight_log(path: str | Path) -> FlightLog:
     path = Path(path)
     src = str(path)
     try:
-        fh = open(path, newline="")
+        fh = open(path, newline="", encoding="utf-8-sig")  # a BOM (spreadsheet export) is dropped
     except OSError as exc:
         raise FlightLogError(f"{src}: cannot open: {exc.strerror}") from None
     with fh:
