@@ -75,8 +75,8 @@ def arx_fit(u: np.ndarray, y: np.ndarray, n: int, nb: int, nk: int, ts: float) -
     scale = np.abs(phi).max(axis=0)
     scale[scale == 0] = 1.0
     phin = phi / scale
-    sv = np.linalg.svd(phin, compute_uv=False)
-    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
+    ev = np.linalg.eigvalsh(phin.T @ phin)          # squared singular values (a small matrix: cheap)
+    cond = float(np.sqrt(ev[-1] / ev[0])) if ev[0] > 0 else np.inf
     if not np.isfinite(cond) or cond > 1e10:
         raise SysidDataError(f"regressors are (nearly) rank deficient (condition {cond:.3g}): the input does not "
                              "excite the model's order; use a richer input or a lower order")

@@ -138,6 +138,23 @@ def minreal(tf: TF, tol: float = 1e-6) -> TF:
     return TF(gain * np.poly(keep_z).real if keep_z else [gain], np.poly(p).real if p else [1.0], tf.dt)
 
 
+def expm_small(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small matrix: scaling and squaring with a degree-18 Taylor series (relative
+    error ~1e-14 here). Pure numpy: scipy's expm calls threaded LAPACK, which costs milliseconds per tiny
+    matrix on a loaded machine, and the output-error fit calls c2d hundreds of times."""
+    n1 = float(np.abs(a).sum(axis=0).max())
+    s = max(0, int(np.ceil(np.log2(n1 / 0.25)))) if n1 > 0 else 0
+    x = a / 2.0 ** s
+    e = np.eye(a.shape[0])
+    term = np.eye(a.shape[0])
+    for k in range(1, 19):
+        term = term @ x / k
+        e = e + term
+    for _ in range(s):
+        e = e @ e
+    return e
+
+
 def c2d(tf: TF, ts: float) -> TF:
     """ZOH discretisation: expm of the augmented matrix (see the module docstring)."""
     if tf.dt is not None:
@@ -150,13 +167,48 @@ def c2d(tf: TF, ts: float) -> TF:
     n = a.shape[0]
     m = np.zeros((n + 1, n + 1))
     m[:n, :n], m[:n, n:] = a, b
-    e = sla.expm(m * ts)
+    e = expm_small(m * ts)
     return _ss2tf(e[:n, :n], e[:n, n:], c, d, ts)
+
+
+def logm_small(a: np.ndarray) -> np.ndarray:
+    """Principal logarithm of a small real matrix with no eigenvalue on the closed negative real axis, by
+    inverse scaling and squaring: Denman-Beavers square roots until A^(1/2^k) is near I, then
+    log = 2^k * 2 artanh((A - I)(A + I)^-1) as a series. Real in, real out; pure numpy (see expm_small)."""
+    n = a.shape[0]
+    eye = np.eye(n)
+    y = a.astype(float).copy()
+    k = 0
+    while np.abs(y - eye).sum(axis=0).max() > 0.2:
+        if k > 60:
+            raise D2CError("d2c: matrix logarithm did not converge (eigenvalue near the negative real axis?)")
+        z = eye.copy()
+        for _ in range(100):                      # Denman-Beavers: y -> sqrt(A), z -> A^-1/2
+            y_next = 0.5 * (y + np.linalg.inv(z))
+            z = 0.5 * (z + np.linalg.inv(y))
+            done = np.abs(y_next - y).max() <= 1e-15 * max(1.0, np.abs(y_next).max())
+            y = y_next
+            if done:
+                break
+        k += 1
+    zz = (y - eye) @ np.linalg.inv(y + eye)
+    z2 = zz @ zz
+    term = zz.copy()
+    acc = zz.copy()
+    for j in range(1, 40):
+        term = term @ z2
+        acc = acc + term / (2 * j + 1)
+        if np.abs(term).max() < 1e-18:
+            break
+    return 2.0 ** (k + 1) * acc
 
 
 def _real_log_block(m: np.ndarray, ts: float, what: str) -> np.ndarray:
     """Real principal logarithm of the augmented matrix m, divided by ts; error if it is not real."""
-    lg = np.asarray(sla.logm(m))
+    try:
+        lg = logm_small(m)
+    except (np.linalg.LinAlgError, D2CError):
+        lg = np.asarray(sla.logm(m))
     scale = max(1.0, float(np.abs(lg).max()))
     if np.iscomplexobj(lg):
         if np.abs(lg.imag).max() > 1e-9 * scale:

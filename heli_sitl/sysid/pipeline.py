@@ -154,8 +154,20 @@ def _oe_linear(hd: TF, uf: np.ndarray, yf: np.ndarray, ones_f: np.ndarray):
     (response to the filtered constant ones_f), by least squares over all points. Returns (residual, x0, offset)."""
     forced = forced_response(hd, uf)
     basis = np.column_stack([free_response_basis(hd, yf.size), forced_response(hd, ones_f)])
-    coef = np.linalg.lstsq(basis, yf - forced, rcond=None)[0]
+    coef = _small_lstsq(basis, yf - forced)
     return yf - forced - basis @ coef, coef[:-1], float(coef[-1])
+
+
+def _small_lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Least squares for a tall matrix with few columns: scaled normal equations (a k x k solve, cheap),
+    falling back to lstsq when they are ill-conditioned."""
+    sc = np.sqrt(np.einsum("ij,ij->j", a, a))
+    sc[sc == 0] = 1.0
+    an = a / sc
+    g = an.T @ an
+    if np.linalg.cond(g) < 1e10:
+        return np.linalg.solve(g, an.T @ b) / sc
+    return np.linalg.lstsq(a, b, rcond=None)[0]
 
 
 def _oe_fit(build, theta0, logmask, uf, yf, ones_f, ts):
@@ -187,7 +199,8 @@ def _oe_fit(build, theta0, logmask, uf, yf, ones_f, ts):
     return unpack(sol.x), sol
 
 
-def identify_flybar(axis: str, u, y, p: HeliParams, fs_hz: float = 50.0, theta0=None) -> AxisResult:
+def identify_flybar(axis: str, u, y, p: HeliParams, fs_hz: float = 50.0, theta0=None,
+                    paper: AxisResult | None = None) -> AxisResult:
     """The physical structure with the flybar lag (roll/pitch), by output error; see the module docstring.
     theta0: start values (default: from the paper-structure ARX where it is usable, else the params' nominal)."""
     uh, yh, trims = _prepare(u, y, fs_hz)
@@ -197,7 +210,7 @@ def identify_flybar(axis: str, u, y, p: HeliParams, fs_hz: float = 50.0, theta0=
     uf, yf = pf.apply(uh, yh, fs_hz)
     ones_f = pf.input.apply(np.ones_like(uh), fs_hz) if pf.input else np.ones_like(uh)
     if theta0 is None:
-        theta0 = _start_from_arx(axis, uh, yh, p, fs_hz, nominal)
+        theta0 = _start_from_arx(axis, uh, yh, p, fs_hz, nominal, paper)
     theta, sol = _oe_fit(build, np.asarray(theta0, float), logmask, uf, yf, ones_f, ts)
     hc = build(theta)
     hd = c2d(hc, ts)
@@ -216,10 +229,10 @@ def identify_flybar(axis: str, u, y, p: HeliParams, fs_hz: float = 50.0, theta0=
                       rms_all)
 
 
-def _start_from_arx(axis, uh, yh, p, fs_hz, nominal):
+def _start_from_arx(axis, uh, yh, p, fs_hz, nominal, paper=None):
     """Start values from the paper pipeline where it gives a usable (stable, right-signed) model."""
     try:
-        r = identify_paper(axis, uh, yh, p, fs_hz)
+        r = paper if paper is not None else identify_paper(axis, uh, yh, p, fs_hz)
     except (SysidDataError, D2CError, np.linalg.LinAlgError):
         return nominal
     ph = r.physical
@@ -247,7 +260,10 @@ def identify(axis: str, u, y, p: HeliParams, structure: str = "both", fs_hz: flo
     for s in todo:
         if s not in STRUCTURES:
             raise ValueError(f"structure must be one of {STRUCTURES} or 'both', got {s!r}")
-        out[s] = identify_paper(axis, u, y, p, fs_hz) if s == "paper" else identify_flybar(axis, u, y, p, fs_hz)
+        if s == "paper":
+            out[s] = identify_paper(axis, u, y, p, fs_hz)
+        else:
+            out[s] = identify_flybar(axis, u, y, p, fs_hz, paper=out.get("paper"))
     return out
 
 
