@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 import time
@@ -58,6 +59,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "loopback")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s of sim time")
     p.add_argument("--status-hz", type=float, default=2.0, help="status line refresh rate (0: off)")
+    p.add_argument("--rt-priority", type=int, default=0,
+                   help="run the loop under SCHED_FIFO with this priority (Linux, root or CAP_SYS_NICE); "
+                        "keeps real-time jitter low on a busy machine")
 
 
 class ServeError(ValueError):
@@ -195,6 +199,11 @@ def main(args) -> int:
         print(f"heli-sitl serve: {exc}", file=sys.stderr)
         return 2
     loop = served.loop
+    if args.rt_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+        except (PermissionError, AttributeError, OSError) as exc:
+            print(f"heli-sitl serve: --rt-priority refused ({exc}); using the default scheduler", file=sys.stderr)
     status = StatusLine(served, args.status_hz) if args.status_hz > 0 else None
     if status is not None:
         loop.on_frame = status.maybe_print
