@@ -22,7 +22,7 @@ def sessions(p):
 
 @pytest.fixture(scope="module")
 def results(p, sessions):
-    return {ax: identify(ax, s.u, s.y_meas, p) for ax, s in sessions.items()}
+    return {ax: identify(ax, s.u, s.y_meas, p, delta_o_rad=float(s.delta[0, 0])) for ax, s in sessions.items()}
 
 
 def test_session_is_deterministic_and_noisy_as_polhemus(p, sessions):
@@ -43,12 +43,23 @@ def test_flybar_structure_recovers_the_sim_values(p, results):
     assert y["i_zz_kg_m2"] == pytest.approx(tr["yaw"]["i_zz_kg_m2"], rel=0.10)
     assert y["k_g_n_m_s_per_rad"] == pytest.approx(tr["yaw"]["k_g_n_m_s_per_rad"], rel=0.10)
     assert y["pole_per_s"] == pytest.approx(tr["yaw"]["pole_per_s"], rel=0.05)
+    assert y["k_m_n_m_per_deg"] == pytest.approx(p.k_m_n_m_per_deg, rel=0.02)     # from the yaw trim
     assert results["roll"]["flybar"].physical["pole_abs"] == pytest.approx(tr["roll"]["pole_abs"], rel=0.10)
     assert results["heave"]["flybar"].physical["k3_per_s2"] == pytest.approx(tr["heave"]["k3_per_s2"], rel=0.05)
     # Table I: the output-error fit leaves the sensor noise
     for ax, r in results.items():
         noise = POLHEMUS_POS_RMS_M if ax == "heave" else POLHEMUS_ANGLE_RMS_RAD
         assert r["flybar"].rms_all == pytest.approx(noise, rel=0.15), ax
+
+
+def test_rotating_flybar_session(p):
+    """One case against the rotating-frame flybar (dt 1 ms): the averaged-flybar structure still recovers I_xx."""
+    from heli_sitl.model import SimOptions
+    s = stand_session(p, "roll", 40.0, np.random.default_rng(5), options=SimOptions(flybar="rotating", stand="roll",
+                                                                                     dt=0.001))
+    r = identify("roll", s.u, s.y_meas, p)["flybar"]
+    assert r.physical["i_xx_kg_m2"] == pytest.approx(0.137, rel=0.10)
+    assert r.rms_all == pytest.approx(POLHEMUS_ANGLE_RMS_RAD, rel=0.15)
 
 
 def test_paper_structure_bias_is_measured(p, results):

@@ -15,7 +15,8 @@ import sys
 import numpy as np
 
 STRUCT_CHOICES = ("flybar", "paper")
-PARAM_KEYS = {"roll": ("i_xx_kg_m2",), "pitch": ("i_yy_kg_m2",), "yaw": ("i_zz_kg_m2", "k_g_n_m_s_per_rad"),
+PARAM_KEYS = {"roll": ("i_xx_kg_m2",), "pitch": ("i_yy_kg_m2",),
+              "yaw": ("i_zz_kg_m2", "k_g_n_m_s_per_rad", "k_m_n_m_per_deg"),
               "heave": ("k1_per_s", "k2_per_s2")}
 
 
@@ -66,7 +67,9 @@ def _load_log(path, axis_arg):
     y = log.outputs[out_col]
     if axis == "heave":
         y = -y          # height up
-    return axis, u, y, 1.0 / ts
+    d_o = log.inputs.get("delta_o_rad")
+    d_o = float(np.mean(d_o)) if d_o is not None and axis == "yaw" else None
+    return axis, u, y, 1.0 / ts, d_o
 
 
 def main(args) -> int:
@@ -87,8 +90,8 @@ def main(args) -> int:
     out_json: dict = {}
     try:
         if args.log:
-            axis, u, y, fs = _load_log(args.log, args.axis)
-            res = identify(axis, u, y, p, fs_hz=fs)
+            axis, u, y, fs, d_o = _load_log(args.log, args.axis)
+            res = identify(axis, u, y, p, fs_hz=fs, delta_o_rad=d_o)
             for st, r in res.items():
                 identified.setdefault(axis, {}).setdefault(st, []).append(r.physical)
             out_json[axis] = {st: r.summary() for st, r in res.items()}

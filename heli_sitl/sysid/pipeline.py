@@ -251,8 +251,11 @@ def _start_from_arx(axis, uh, yh, p, fs_hz, nominal, paper=None):
     return nominal
 
 
-def identify(axis: str, u, y, p: HeliParams, structure: str = "both", fs_hz: float = 50.0) -> dict:
-    """Both structures (or one) for one axis: {'paper': AxisResult, 'flybar': AxisResult}."""
+def identify(axis: str, u, y, p: HeliParams, structure: str = "both", fs_hz: float = 50.0,
+             delta_o_rad: float | None = None) -> dict:
+    """Both structures (or one) for one axis: {'paper': AxisResult, 'flybar': AxisResult}.
+    delta_o_rad (yaw only): the collective held during the session; then K_m follows from the yaw trim,
+    K_m delta_o = M_delta_psi delta_psi_trim (section 4.2, eq. 23: the motor torque the tail cancels)."""
     if axis not in AXIS_NAMES:
         raise ValueError(f"axis must be one of {AXIS_NAMES}, got {axis!r}")
     todo = STRUCTURES if structure == "both" else (structure,)
@@ -264,6 +267,12 @@ def identify(axis: str, u, y, p: HeliParams, structure: str = "both", fs_hz: flo
             out[s] = identify_paper(axis, u, y, p, fs_hz)
         else:
             out[s] = identify_flybar(axis, u, y, p, fs_hz, paper=out.get("paper"))
+    if axis == "yaw" and delta_o_rad:
+        for r in out.values():
+            # equilibrium tail pitch: eq. 29's mean, corrected by the fitted input offset where there is one
+            psi_trim = r.trims["input"] - r.trims.get("input_offset_fit", 0.0)
+            r.physical["delta_psi_trim_rad"] = psi_trim
+            r.physical["k_m_n_m_per_deg"] = p.m_delta_psi_n_m_per_deg * psi_trim / delta_o_rad
     return out
 
 
@@ -296,7 +305,7 @@ def truth(p: HeliParams, axis: str) -> dict:
                 "pole_im": float(abs(pol.imag)), "pole_abs": float(abs(pol)), "steady_rate_gain": ax.m_delta / ax.damping}
     if axis == "yaw":
         return {"i_zz_kg_m2": p.i_zz_kg_m2, "k_g_n_m_s_per_rad": p.k_g_n_m_s_per_rad,
-                "pole_per_s": p.k_g_n_m_s_per_rad / p.i_zz_kg_m2}
+                "pole_per_s": p.k_g_n_m_s_per_rad / p.i_zz_kg_m2, "k_m_n_m_per_deg": p.k_m_n_m_per_deg}
     # inflow "none" (lambda = 0, the paper's simulation): thrust does not depend on the climb speed and the
     # drag is quadratic, so the linear K1 and K2 of eq. 33 are zero; ground effect is off by default
     return {"k1_per_s": 0.0, "k2_per_s2": 0.0, "k3_per_s2": heave_k3(p), "k3k4_per_s4": heave_k3(p) * p.k4_per_s2,

@@ -20,7 +20,7 @@ from .simplify import simplify_paper
 KEYS = {
     "roll": ("i_xx_kg_m2", "pole_per_s", "pole_abs"),
     "pitch": ("i_yy_kg_m2", "pole_per_s", "pole_abs"),
-    "yaw": ("i_zz_kg_m2", "k_g_n_m_s_per_rad", "pole_per_s"),
+    "yaw": ("i_zz_kg_m2", "k_g_n_m_s_per_rad", "pole_per_s", "k_m_n_m_per_deg"),
     "heave": ("k1_per_s", "k2_per_s2", "k3_per_s2", "k5_per_s", "k6_per_s2"),
 }
 
@@ -41,7 +41,7 @@ def recovery(p: HeliParams, axes, seeds, duration_s: float = 40.0, options=None,
     for axis in axes:
         for seed in seeds:
             s = stand_session(p, axis, duration_s, np.random.default_rng(seed), options=options)
-            res = identify(axis, s.u, s.y_meas, p)
+            res = identify(axis, s.u, s.y_meas, p, delta_o_rad=float(np.mean(s.delta[:, 0])))
             for name, r in res.items():
                 rows.append(_row(axis, name, seed, r, p))
             if axis not in first or keep_sessions:
@@ -129,7 +129,7 @@ def table2(p: HeliParams, axis: str, seed: int = 0, total_s: float = 600.0, n_se
     rows = []
     for i in range(n_sections):
         sl = slice(i * n, (i + 1) * n)
-        res = identify(axis, s.u[sl], s.y_meas[sl], p)
+        res = identify(axis, s.u[sl], s.y_meas[sl], p, delta_o_rad=float(np.mean(s.delta[sl, 0])))
         for name, r in res.items():
             rows.append(_row(axis, name, i, r, p))
     return rows
