@@ -148,3 +148,78 @@ def test_garbage_into_every_port_during_a_lockstep_flight():
     assert gc.rx_rejects > 10_000 and gc.rx_rejected >= 1       # the stranger's datagrams are refused
     assert ac.rx_bad_magic > 1000 and ac.rx_bad_size > 1000 and ac.rx_packets == 0
     assert s.extra["gcs"].counters.rc_override_msgs == 0         # no malformed override got through
+
+
+# ------------------------------------------------------------------------------------------- link safety
+from autopilot_bridge.link import LinkError, load_signing_key, parse_uri  # noqa: E402
+
+
+@pytest.mark.parametrize("uri, msg", [
+    ("udp:127.0.0.1:1", "unknown scheme"), ("tcpin:127.0.0.1", "SCHEME:HOST:PORT"),
+    ("udpout:127.0.0.1:x", "not an integer"), ("tcpin:127.0.0.1:70000", "out of range"),
+    ("udpout:127.0.0.1:0", "port 0"), ("tcp::5760", "empty host"),
+])
+def test_bad_uris_are_named(uri, msg):
+    with pytest.raises(LinkError, match=msg):
+        parse_uri(uri)
+
+
+def test_binding_beyond_loopback_requires_signing(tmp_path):
+    with pytest.raises(LinkError, match="requires MAVLink 2 signing"):
+        MavLink("udpin:0.0.0.0:0")
+    with pytest.raises(LinkError, match="requires MAVLink 2 signing"):
+        MavLink("tcpin:0.0.0.0:0")
+    with pytest.raises(LinkError, match="allow_remote"):
+        ArduPilotJsonBridge(ArduPilotSwash("H3_120"), host="0.0.0.0", port=0)
+    key = tmp_path / "key"
+    key.write_text("ab" * 32 + "\n")
+    with MavLink("udpin:0.0.0.0:0", signing_key=load_signing_key(str(key))) as link:
+        assert link.local_port > 0
+    # serve refuses as well, naming the reason
+    with pytest.raises(LinkError, match="0.0.0.0"):
+        build("--gcs", "udpin:0.0.0.0:0")
+
+
+def test_signing_key_files(tmp_path):
+    hexkey = tmp_path / "hex"
+    hexkey.write_text("00" * 31 + "ff")
+    assert load_signing_key(str(hexkey)) == bytes(31) + b"\xff"
+    phrase = tmp_path / "phrase"
+    phrase.write_text("correct horse\n")
+    import hashlib
+    assert load_signing_key(str(phrase)) == hashlib.sha256(b"correct horse").digest()   # MAVProxy's rule
+    with pytest.raises(LinkError, match="empty"):
+        (tmp_path / "e").write_text("  \n")
+        load_signing_key(str(tmp_path / "e"))
+    with pytest.raises(LinkError, match="missing.key"):
+        load_signing_key(str(tmp_path / "missing.key"))
+
+
+def test_signed_link_accepts_signed_and_counts_unsigned_and_wrong_key():
+    key = bytes(range(32))
+    clock = [1.7e9]
+    srv = MavLink("udpin:127.0.0.1:0", signing_key=key, wall_clock=lambda: clock[0])
+    good = MavLink(f"udpout:127.0.0.1:{srv.local_port}", signing_key=key, system_id=255,
+                   wall_clock=lambda: clock[0])
+    plain = MavLink(f"udpout:127.0.0.1:{srv.local_port}", system_id=255)
+    wrong = MavLink(f"udpout:127.0.0.1:{srv.local_port}", signing_key=bytes(32), system_id=255,
+                    wall_clock=lambda: clock[0])
+    try:
+        for link in (good, plain, wrong, good):
+            link.heartbeat(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID)
+            time.sleep(0.01)
+        got = []
+        for _ in range(20):
+            got += srv.poll()
+            time.sleep(0.005)
+        assert [m.get_type() for m in got] == ["HEARTBEAT", "HEARTBEAT"]
+        assert all(m._signed for m in got)
+        assert srv.counters.rx_bad_signature == 2 and srv.counters.rx_msgs == 2
+        # and what the signed server sends is signed: the plain client drops nothing, sees the signature flag
+        srv.heartbeat(mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_GENERIC)
+        time.sleep(0.02)
+        back = good.poll()
+        assert back and back[0]._signed
+    finally:
+        for link in (srv, good, plain, wrong):
+            link.close()
