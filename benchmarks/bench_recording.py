@@ -4,9 +4,9 @@
 
 Real-time mode: one Recorder.log per 4 ms frame (250 Hz), the wall clock advancing with sim time (injected,
 so blocks go out every 0.25 s as they would live). Prints medians over the repeats of: microseconds per logged
-step (amortised: buffering plus the block sends), the ratio to the 4 ms budget, the cost of one block send,
-the worst single log() call (the frame that sends a block), log_block per row (the replay path), the model's
-own step for scale, and for comparison per-sample rr.log of the same channels.
+step (amortised: buffering plus the block sends), the ratio to the 4 ms budget, the distribution of single
+log() calls with the block's sends spread over frames (default) and sent at once, log_block per row (the
+replay path), the model's own step for scale, and for comparison per-sample rr.log of the same channels.
 """
 from __future__ import annotations
 
@@ -56,12 +56,12 @@ def make_run(seconds: float):
     return p, traj.t[1:], traj.x[1:], traj.y[1:], delta, model_us
 
 
-def bench_log(p, t, x, y, d, folder: Path, k: int):
+def bench_log(p, t, x, y, d, folder: Path, k: int, sends_per_log: int = 2):
     clock = SimClock()
     extra_names = ["rc/ch1_us", "rc/ch2_us", "rc/ch3_us", "rc/ch4_us", "link/rx_bad"]
     per_call = np.empty(t.size)
     t_start = time.perf_counter()
-    rec = Recorder(folder / f"log{k}.rrd", params=p, clock=clock)
+    rec = Recorder(folder / f"log{k}_{sends_per_log}.rrd", params=p, clock=clock, sends_per_log=sends_per_log)
     t_open = time.perf_counter() - t_start
     tick = time.perf_counter
     for i in range(t.size):
@@ -107,28 +107,32 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     p, t, x, y, d, model_us = make_run(args.seconds)
-    per_step, worst, block_ms, blk_row, opens, closes = [], [], [], [], [], []
+    per_step, p50, p99, worst, p99_0, worst_0, blk_row, opens, closes = ([] for _ in range(9))
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         for k in range(args.repeats):
             per_call, blocks, t_open, t_close = bench_log(p, t, x, y, d, folder, k)
             per_step.append(per_call.mean() * 1e6)
+            p50.append(np.median(per_call) * 1e6)
+            p99.append(np.percentile(per_call, 99) * 1e6)
             worst.append(per_call.max() * 1e3)
-            # the calls that sent a block are the slowest `blocks` ones
-            big = np.sort(per_call)[-blocks:] if blocks else np.zeros(1)
-            block_ms.append(np.median(big) * 1e3)
+            at_once, _, _, _ = bench_log(p, t, x, y, d, folder, k, sends_per_log=0)
+            p99_0.append(np.percentile(at_once, 99) * 1e6)
+            worst_0.append(at_once.max() * 1e3)
             blk_row.append(bench_block(p, t, x, y, d, folder, k))
             opens.append(t_open * 1e3)
             closes.append(t_close * 1e3)
         rrlog = bench_rr_log(t, x, folder, min(t.size, 250))
-        size_mb = (folder / "log0.rrd").stat().st_size / 1e6
+        size_mb = (folder / "log0_2.rrd").stat().st_size / 1e6
     med = float(np.median(per_step))
     print(f"recording benchmark: {t.size} frames of {STEP_S * 1e3:.0f} ms ({args.seconds:g} s sim), "
           f"{len(SERIES)} series + 2 transforms + 5 extra channels, {args.repeats} repeats (medians)")
     print(f"  Recorder.log per step (amortised):  {med:8.1f} us   = {med / (STEP_S * 1e6) * 100:5.2f} % of the "
           f"4 ms budget (target <= 10 %)")
-    print(f"  one block send (every 0.25 s):      {np.median(block_ms):8.2f} ms  "
-          f"(worst single log() call {np.median(worst):.2f} ms)")
+    print(f"  single log() call, sends spread 2 per call:  median {np.median(p50):.1f} us, "
+          f"p99 {np.median(p99):.0f} us, max {np.median(worst):.2f} ms")
+    print(f"  single log() call, block sent at once:       p99 {np.median(p99_0):.0f} us, "
+          f"max {np.median(worst_0):.2f} ms")
     print(f"  log_block per row (replay path):    {np.median(blk_row):8.2f} us")
     print(f"  open / close of a recording:        {np.median(opens):8.1f} ms / {np.median(closes):.1f} ms")
     print(f"  model step (averaged flybar), scale:{model_us:8.2f} us   -> logging / model = {med / model_us:.1f}x")

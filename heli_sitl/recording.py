@@ -104,13 +104,25 @@ def extra_group(name: str) -> str:
     return name.split("/", 1)[0]
 
 
-def default_blueprint(extra_groups=()) -> rrb.Blueprint:
+def default_blueprint(extra_channels=()) -> rrb.Blueprint:
     """The recording's default layout: the 3D helicopter on the left, a grid of time-series views on the right.
 
-    One view per entry of CORE_VIEWS, plus one per extra group (rc, sensors, actuators, link, ...)."""
+    One view per entry of CORE_VIEWS, plus one per group of the extra channels (names like 'rc/ch1_us', or bare
+    group names 'rc'): rc, sensors, actuators, link, ... An extra channel under one of the recorder's own
+    groups ('commands/throttle') goes to a view named 'commands+' that shows just the extra channels."""
+    own = {path.split("/", 1)[0] for path in SERIES}
+    groups: dict[str, list[str]] = {}
+    for name in extra_channels:
+        groups.setdefault(extra_group(name), []).append(name)
     series = [rrb.TimeSeriesView(name=name, origin="/", contents=list(contents))
               for name, contents in CORE_VIEWS.items()]
-    series += [rrb.TimeSeriesView(name=g, origin="/", contents=[f"/{g}/**"]) for g in sorted(set(extra_groups))]
+    for g in sorted(groups):
+        if g in own:
+            paths = sorted({f"/{n}" for n in groups[g] if "/" in n})
+            if paths:
+                series.append(rrb.TimeSeriesView(name=f"{g}+", origin="/", contents=paths))
+        else:
+            series.append(rrb.TimeSeriesView(name=g, origin="/", contents=[f"/{g}/**"]))
     view3d = rrb.Spatial3DView(
         name=VIEW_3D, origin="/world", line_grid=rrb.LineGrid3D(visible=True, spacing=0.5),
         # an orbital camera that follows the helicopter (an explicit eye position would stop the tracking)
@@ -142,12 +154,14 @@ class Recorder:
     fresh random one). block_s: sim time per send block, s. params: HeliParams for the 3D geometry (rotor radius,
     tail boom, skids; default: params/ikarus_eco.toml). block_wall_s: the most wall time a sample waits in the
     buffer, s. clock: wall clock in seconds (injected; default time.monotonic). tilt_gain: magnification of the
-    flybar tilt drawn in 3D (the series are never scaled).
+    flybar tilt drawn in 3D (the series are never scaled). sends_per_log: log() sends a finished block's
+    entities this many per call (about 25 send_columns spread over a few frames instead of one frame taking
+    a few ms); 0 sends a block at once. log_block, flush and close always send everything.
     """
 
     def __init__(self, path, app_id: str = "heli_sitl", recording_id: str | None = None, block_s: float = 0.25,
                  params=None, *, block_wall_s: float = 0.25, clock: Callable[[], float] = time.monotonic,
-                 tilt_gain: float = 5.0):
+                 tilt_gain: float = 5.0, sends_per_log: int = 2):
         if not (block_s > 0 and math.isfinite(block_s)):
             raise RecordingError(f"Recorder: block_s must be a positive number of seconds, got {block_s!r}")
         if not (block_wall_s > 0 and math.isfinite(block_wall_s)):
@@ -162,6 +176,8 @@ class Recorder:
         self.block_s = float(block_s)
         self.block_wall_s = float(block_wall_s)
         self.tilt_gain = float(tilt_gain)
+        self.sends_per_log = max(0, int(sends_per_log))
+        self._jobs: list = []
         self._clock = clock
         self._stream = rr.RecordingStream(app_id, recording_id=recording_id)
         self._stream.set_log_time_enabled(False)
@@ -211,7 +227,7 @@ class Recorder:
                 if v == v:  # not NaN
                     self._extra_buf(name)[0].append(t)
                     self._extra[name][1].append(v)
-        self._after_append(t)
+        self._after_append(t, None, self.sends_per_log or None)
 
     def log_block(self, t_s, x, y, delta, extra: Mapping[str, np.ndarray] | None = None) -> None:
         """Many steps: t_s (N,), x (N, N_STATE), y (N, N_OUT), delta (N, 4), extra: name -> (N,) (NaN: no sample)."""
@@ -304,34 +320,49 @@ class Recorder:
                              static=True)
         return buf
 
-    def _after_append(self, t_last: float, t_first: float | None = None) -> None:
+    def _after_append(self, t_last: float, t_first: float | None = None, spread: int | None = None) -> None:
+        if self._jobs:
+            self._run_jobs(spread)
         now = self._clock()
         if self._block_t0 is None:
             self._block_t0 = t_last if t_first is None else t_first
             self._block_wall0 = now
         if t_last - self._block_t0 >= self.block_s or now - self._block_wall0 >= self.block_wall_s:
-            self._send()
+            self._send(spread)
 
     # --- sending --------------------------------------------------------------------------------------------
-    def _send(self) -> None:
+    def _send(self, spread: int | None = None) -> None:
+        """Turn the buffer into send jobs (copies: the buffer is reused at once) and run them: all of them, or
+        `spread` now and the rest `spread` per later log() call (the block's cost spread over a few frames)."""
+        self._run_jobs(None)  # a previous block's leftovers go first: time order per entity
         n = self._n
         if n == 0 and not any(b[0] for b in self._extra.values()):
             return
         if self._blueprint_groups is None:
             self._send_blueprint()
-        st = self._stream
+        jobs = self._jobs
         if n:
-            t = self._t[:n]
-            x = self._x[:n]
-            y = self._y[:n]
-            d = self._d[:n]
+            t = self._t[:n].copy()
+            x = self._x[:n].copy()
+            y = self._y[:n].copy()
+            d = self._d[:n].copy()
             idx = [rr.TimeColumn(TIMELINE, duration=t)]
             q_ib = _quat_wxyz(x[:, EULER])
+            # 3D: the body pose, and the rotor disc tilted like the flybar tip-path plane (section 3.6: the
+            # moments go with -A = -beta_max cos xi_max about x_B and -C about y_B)
+            g = self.tilt_gain
+            tilt = np.zeros((n, 3))
+            tilt[:, 0] = -g * y[:, O["fb_a"]]
+            tilt[:, 1] = -g * y[:, O["fb_c"]]
+            q_r = _quat_wxyz(tilt)
+            hub = np.tile([-self.params.l_r_m, 0.0, -self.params.h_r_m], (n, 1))
+            jobs.append((HELI, idx, "T", x[:, POS], q_ib[:, [1, 2, 3, 0]]))
+            jobs.append((ROTOR, idx, "T", hub, q_r[:, [1, 2, 3, 0]]))
             cols = {
+                "flybar/beta_max": y[:, O["beta_max"]], "flybar/a": y[:, O["fb_a"]], "flybar/c": y[:, O["fb_c"]],
+                "flybar/xi_max": y[:, O["xi_max"]], "flybar/beta": x[:, S["beta"]],
                 "state/position": x[:, POS], "state/velocity": x[:, VEL], "state/euler": x[:, EULER],
                 "state/quaternion": q_ib, "state/rates": x[:, RATES],
-                "flybar/beta": x[:, S["beta"]], "flybar/beta_max": y[:, O["beta_max"]],
-                "flybar/xi_max": y[:, O["xi_max"]], "flybar/a": y[:, O["fb_a"]], "flybar/c": y[:, O["fb_c"]],
                 "rotor/theta_o": y[:, O["theta_o"]], "rotor/thrust": y[:, O["thrust"]],
                 "rotor/tail_thrust": y[:, O["tail_thrust"]],
                 "rotor/moments": y[:, [O["m_phi"], O["m_theta"], O["m_psi"]]],
@@ -339,35 +370,32 @@ class Recorder:
                 "commands/delta_o": d[:, 0], "commands/delta_phi": d[:, 1],
                 "commands/delta_theta": d[:, 2], "commands/delta_psi": d[:, 3],
             }
-            for path, v in cols.items():
-                st.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=v))
-            # 3D: the body pose, and the rotor disc tilted like the flybar tip-path plane (section 3.6: the
-            # moments go with -A = -beta_max cos xi_max about x_B and -C about y_B)
-            st.send_columns(HELI, indexes=idx, columns=rr.Transform3D.columns(
-                translation=x[:, POS], quaternion=q_ib[:, [1, 2, 3, 0]]))
-            g = self.tilt_gain
-            tilt = np.zeros((n, 3))
-            tilt[:, 0] = -g * y[:, O["fb_a"]]
-            tilt[:, 1] = -g * y[:, O["fb_c"]]
-            q_r = _quat_wxyz(tilt)
-            hub = np.tile([-self.params.l_r_m, 0.0, -self.params.h_r_m], (n, 1))
-            st.send_columns(ROTOR, indexes=idx, columns=rr.Transform3D.columns(
-                translation=hub, quaternion=q_r[:, [1, 2, 3, 0]]))
+            jobs.extend((path, idx, "S", v, None) for path, v in cols.items())
             self.rows_sent += n
         for name, (bt, bv) in self._extra.items():
             if bt:
-                st.send_columns(name, indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(bt))],
-                                columns=rr.Scalars.columns(scalars=np.asarray(bv)))
+                jobs.append((name, [rr.TimeColumn(TIMELINE, duration=np.asarray(bt))], "S", np.asarray(bv), None))
                 bt.clear()
                 bv.clear()
         self.blocks_sent += 1
         self._n = 0
         self._block_t0 = None
         self._block_wall0 = None
+        self._run_jobs(spread)
+
+    def _run_jobs(self, k: int | None) -> None:
+        jobs, st = self._jobs, self._stream
+        m = len(jobs) if k is None else min(k, len(jobs))
+        for path, idx, kind, a, b in jobs[:m]:
+            if kind == "S":
+                st.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=a))
+            else:
+                st.send_columns(path, indexes=idx, columns=rr.Transform3D.columns(translation=a, quaternion=b))
+        del jobs[:m]
 
     def _send_blueprint(self) -> None:
         self._blueprint_groups = set(self.extra_groups)
-        self._stream.send_blueprint(default_blueprint(self._blueprint_groups), make_active=True, make_default=True)
+        self._stream.send_blueprint(default_blueprint(list(self._extra)), make_active=True, make_default=True)
 
     def _log_static(self) -> None:
         st = self._stream

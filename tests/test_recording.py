@@ -121,9 +121,13 @@ def test_log_block_equals_log(tmp_path, fig14_run):
     link = np.where(np.arange(500) % 50 == 0, np.arange(500) // 50, np.nan)  # a 5 Hz counter, NaN = no sample
     with Recorder(tmp_path / "a.rrd", params=p) as ra:
         ra.log_block(t, x, y, delta, extra={"link/rx_bad": link})
-    with Recorder(tmp_path / "b.rrd", params=p, clock=FrozenClock()) as rb:
+    with Recorder(tmp_path / "b.rrd", params=p, clock=FrozenClock()) as rb:   # sends spread, 2 per log()
         for k in range(500):
             rb.log(t[k], x[k], y[k], delta[k], extra={"link/rx_bad": link[k]})
+            if k in (63, 64):  # block 1 (t 0.004..0.256 s) is due at k = 63: 2 transforms, 19 series and
+                # the link channel; 2 of these 22 go out per log() call
+                assert rb.sends_per_log == 2
+                assert rb.blocks_sent == 1 and len(rb._jobs) == 2 + len(SERIES) + 1 - 2 * (k - 62)
     for ent in ("/flybar/beta_max", "/flybar/a", "/flybar/c", "/state/euler", "/commands/delta_theta",
                 "/rotor/thrust", "/rotor/moments", "/link/rx_bad"):
         ta, va, _ = read_column(tmp_path / "a.rrd", ent)
@@ -142,7 +146,8 @@ def test_blueprint_views_and_coordinates(tmp_path, fig14_run):
     path = tmp_path / "bp.rrd"
     with Recorder(path, params=p) as rec:
         rec.log_block(traj.t[1:], traj.x[1:], traj.y[1:], delta,
-                      extra={"rc/ch1_us": np.full(500, 1500.0), "actuators/0": np.zeros(500)})
+                      extra={"rc/ch1_us": np.full(500, 1500.0), "actuators/0": np.zeros(500),
+                             "commands/throttle": np.ones(500)})
     reader = RrdReader(str(path))
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
     views = {}
@@ -152,7 +157,7 @@ def test_blueprint_views_and_coordinates(tmp_path, fig14_run):
             views[b.column("ViewBlueprint:display_name").to_pylist()[-1][0]] = \
                 b.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
     expected = {VIEW_3D: "3D", **{name: "TimeSeries" for name in CORE_VIEWS}, "rc": "TimeSeries",
-                "actuators": "TimeSeries"}
+                "actuators": "TimeSeries", "commands+": "TimeSeries"}   # an extra under an own group: 'commands+'
     assert views == expected
     assert {"attitude", "rates", "position", "flybar", "commands"} <= set(views)
     # NED: the world is right-handed with z down

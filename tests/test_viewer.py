@@ -110,7 +110,7 @@ def control_rrd(tmp_path_factory):
     path = tmp_path_factory.mktemp("viewer") / "control.rrd"
     st = rr.RecordingStream("heli_sitl", recording_id="control")
     st.set_log_time_enabled(False)
-    st.save(str(path), default_blueprint=default_blueprint([e.split("/")[0] for e in EXTRAS]))
+    st.save(str(path), default_blueprint=default_blueprint(EXTRAS))
     t = np.arange(100) * 0.03
     st.send_columns("unrelated/series", indexes=[rr.TimeColumn("sim_time", duration=t)],
                     columns=rr.Scalars.columns(scalars=np.sin(t)))
