@@ -340,3 +340,35 @@ def test_actuator_map_from_toml_errors(tmp_path):
     a = np.radians([0, 120, 240])
     d, _ = m(np.r_[1.0, 0.0, np.cos(a)])
     assert d == pytest.approx([0.0, 0.0, 0.01, 0.0], abs=1e-12)
+
+
+def test_tlog_reads_mavlink1_and_signed_frames(tmp_path):
+    from pymavlink.dialects.v10 import ardupilotmega as mavlink1
+    v1 = mavlink1.MAVLink(None, srcSystem=1, srcComponent=1)
+    frame1 = mavlink1.MAVLink_rc_channels_raw_message(0, 0, *([1500] * 8), 255).pack(v1)
+    assert frame1[0] == 0xFE
+    v2 = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    v2.signing.secret_key = bytes(range(32))
+    v2.signing.link_id = 1
+    v2.signing.timestamp = 1
+    v2.signing.sign_outgoing = True
+    frame2 = mavlink2.MAVLink_rc_channels_message(0, 8, *([1600] * 8), *([65535] * 10), 255).pack(v2)
+    assert frame2[0] == 0xFD and frame2[2] & 0x01            # signed: 13-byte signature appended
+    plain = mavlink2.MAVLink_rc_channels_message(1, 8, *([1700] * 8), *([65535] * 10), 255).pack(mavlink2.MAVLink(None))
+    with TlogWriter(tmp_path / "mix.tlog") as w:
+        w.write(frame1, 10)
+        w.write(frame2, 20)
+        w.write(plain, 30)
+    data = read_tlog(tmp_path / "mix.tlog")
+    assert [m.get_type() for m in data.messages] == ["RC_CHANNELS_RAW", "RC_CHANNELS", "RC_CHANNELS"]
+    assert data.t_us == [10, 20, 30] and data.rejected == 0
+    rc = tlog_input_streams(tmp_path / "mix.tlog")["rc_us"]
+    assert rc.values[:, 0].tolist() == [1600.0, 1700.0]
+    with TlogWriter(tmp_path / "raw.tlog") as w:       # RC_CHANNELS_RAW alone is used as the RC input
+        w.write(frame1, 10)
+        w.write(mavlink1.MAVLink_rc_channels_raw_message(0, 0, *([1550] * 8), 255).pack(v1), 40)
+    rc = tlog_input_streams(tmp_path / "raw.tlog")["rc_us"]
+    assert rc.source == "RC_CHANNELS_RAW" and rc.values[:, 0].tolist() == [1500.0, 1550.0]
+    assert np.isnan(rc.values[:, 8:]).all()
+    with TlogWriter(tmp_path / "x.tlog") as w, pytest.raises(ValueError, match="not a MAVLink frame"):
+        w.write(b"\x00" * 12, 0)

@@ -9,7 +9,8 @@ bad CRC, an unknown message id or a truncated tail is a counted reject (``TlogDa
 the byte offset); garbage between records is skipped byte by byte until a record parses. A file holding no valid
 record is a :class:`LogFormatError` naming the file.
 
-Input streams for replay (:func:`tlog_input_streams`): RC_CHANNELS (rc_us, 18 channels, UINT16_MAX = absent),
+Input streams for replay (:func:`tlog_input_streams`): RC_CHANNELS (rc_us, 18 channels, UINT16_MAX = absent;
+without it RC_CHANNELS_RAW port 0, 8 channels),
 RC_CHANNELS_OVERRIDE (rc_override_us: UINT16_MAX = ignore -> NaN; 0 on channels 1-8 or UINT16_MAX-1 on 9-18 =
 release -> -1), HIL_ACTUATOR_CONTROLS (actuator_norm, 16) and SERVO_OUTPUT_RAW (servo_us, 16; port p shifts the
 channels by 8 p... ports above 0 are kept apart as a second stream: only port 0 is used).
@@ -203,6 +204,15 @@ def tlog_input_streams(path, data: TlogData | None = None) -> dict[str, InputStr
                 v[k, m.chancount:] = UINT16_MAX
         v[v == UINT16_MAX] = np.nan
         add("rc_us", "RC_CHANNELS", t, v)
+    else:
+        # older autopilots (and ArduPilot telemetry) send RC_CHANNELS_RAW: 8 channels, port 0 = channels 1-8
+        t, msgs = data.of_type("RC_CHANNELS_RAW")
+        keep = [i for i, m in enumerate(msgs) if m.port == 0]
+        if keep:
+            v = np.full((len(keep), 18), np.nan)
+            v[:, :8] = _rc_values([msgs[i] for i in keep], 8, "chan")
+            v[(v == 0) | (v == UINT16_MAX)] = np.nan
+            add("rc_us", "RC_CHANNELS_RAW", t[keep], v)
     t, msgs = data.of_type("RC_CHANNELS_OVERRIDE")
     if msgs:
         v = _rc_values(msgs, 18, "chan")
