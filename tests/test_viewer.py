@@ -180,20 +180,42 @@ def test_every_view_loads_and_draws_its_data(flight_rrd, control_rrd, tmp_path):
                 assert max(val.values()) < 0.2, (name, val)
 
 
+@pytest.fixture(scope="module")
+def mission_rrd(tmp_path_factory):
+    """A mission's recording, as a user makes it: `heli-sitl run missions/takeoff_hover_land.toml --rrd ...`."""
+    from heli_sitl.cli import main as cli_main
+    path = tmp_path_factory.mktemp("mission") / "takeoff_hover_land.rrd"
+    assert cli_main(["run", str(REPO / "missions" / "takeoff_hover_land.toml"), "--rrd", str(path)]) == 0
+    return path
+
+
 @pytest.mark.viewer
-def test_view_command_screenshot(flight_rrd, tmp_path):
+def test_view_command_renders_a_mission(mission_rrd, tmp_path):
+    """`heli-sitl view FILE --screenshot out.png --views DIR` on a mission: the window and every view drawn."""
     _need_viewer()
-    out = tmp_path / "doublets.png"
+    out = tmp_path / "mission.png"
+    views = tmp_path / "views"
     parser = __import__("argparse").ArgumentParser()
     view_cmd.add_arguments(parser)
-    rc = view_cmd.main(parser.parse_args([str(flight_rrd), "--screenshot", str(out), "--window-size", "1280x720"]))
+    rc = view_cmd.main(parser.parse_args([str(mission_rrd), "--screenshot", str(out), "--views", str(views),
+                                          "--window-size", "1600x900"]))
     assert rc == 0
     img = rgb(out.read_bytes())
-    assert img.shape == (720, 1280, 3)
+    assert img.shape == (900, 1600, 3)
     assert np.sum(colour_mask(img, SERIES["flybar/beta_max"][1][0])) > 100
     assert body_pixels(img) > 300
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    shutil.copy(out, SHOTS / "view_command_doublets.png")
+    files = sorted(views.glob("*.png"))
+    _keep({f.name: f.read_bytes() for f in files} | {"window.png": out.read_bytes()}, tmp_path, "mission")
+    names = {f.stem.split("_", 1)[1] for f in files}
+    assert names == {VIEW_3D, *CORE_VIEWS}          # no extra channels in a mission recording
+    for f in files:
+        name = f.stem.split("_", 1)[1]
+        im = rgb(f.read_bytes())
+        if name == VIEW_3D:
+            assert body_pixels(im) > 400 and rotor_pixels(im) > 150
+        else:
+            cov = {c: column_coverage(colour_mask(im, c)) for c in view_colours(name)}
+            assert max(cov.values()) > 0.3, (name, cov)
 
 
 def test_view_command_without_display_or_viewer(tmp_path, monkeypatch, capsys, flight_rrd):
