@@ -63,10 +63,14 @@ def test_rotating_flybar_session(p):
 
 
 def test_paper_structure_bias_is_measured(p, results):
-    # eq. 32 fitted the paper's way: the roll pole comes out too fast (> 1.2x the 6.84 of Table III),
-    # and the rms stays well above the sensor noise
+    # eq. 32 fitted the paper's way: the steady rate gain K/a comes out about half of the 181.5 rad/s per m,
+    # the two inertia estimates (from K and from a) disagree by more than 1.5x (the paper averaged them),
+    # the inertia is off by more than 15%, and the rms stays well above the sensor noise
     r = results["roll"]["paper"]
-    assert r.physical["pole_per_s"] > 1.2 * truth(p, "roll")["pole_per_s"]
+    ph = r.physical
+    assert ph["steady_rate_gain"] < 0.75 * truth(p, "roll")["steady_rate_gain"]
+    assert ph["i_xx_kg_m2_from_gain"] > 1.5 * ph["i_xx_kg_m2_from_pole"]
+    assert abs(ph["i_xx_kg_m2"] / 0.137 - 1) > 0.15
     assert r.rms > 2 * POLHEMUS_ANGLE_RMS_RAD
     assert any("moved to the origin" in n for n in r.notes)
 

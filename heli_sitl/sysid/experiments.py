@@ -6,8 +6,9 @@ they see (the true attitude or height, delayed by a reaction time), plus random 
 the stick, plus stick jitter; all randomness from the numpy Generator passed in. Gains come from the
 nominal model of eq. 32 (the pilot knows the helicopter roughly, not the simulator's truth).
 
-Measurement: the Polhemus sensor (section 4): 2 deg rms on phi, theta, psi and 0.5 in rms on x, y, z, white,
-from the same Generator (heli_sitl has no Polhemus model elsewhere).
+Measurement: the Polhemus sensor (section 4): 2 deg rms on phi, theta, psi and 0.5 in rms on x, y, z, white:
+heli_sitl.sensors.SensorSuite("polhemus", rng).polhemus(t, x) at 50 Hz, with a Generator drawn from the one
+passed in (so the pilot's and the sensor's random streams are independent but both seeded).
 
 Timing (flight log v1): row k's outputs are measured at t_k; its inputs hold from t_k to t_k+1.
 
@@ -24,6 +25,7 @@ import numpy as np
 
 from ..model import SimOptions
 from ..params import HeliParams
+from ..sensors import SensorSuite
 from ..sim import Simulator, hover_trim
 from ..state import S
 from .physical import cyclic_axis, heave_k3, yaw_tf
@@ -66,7 +68,7 @@ THROW = {"roll": 0.008, "pitch": 0.008, "yaw": math.radians(10.0), "heave": math
 STYLES = {
     "roll": PilotStyle(ref_amp=0.3, doublet_amp=3.0),
     "pitch": PilotStyle(ref_amp=0.3, doublet_amp=3.0),
-    "yaw": PilotStyle(ref_amp=0.8, doublet_amp=3.0, doublet_rate_hz=1.0),
+    "yaw": PilotStyle(ref_amp=0.8, doublet_amp=3.0, doublet_rate_hz=1.0, bandwidth_rad_s=4.0),
     "heave": PilotStyle(ref_amp=0.3, bandwidth_rad_s=2.0),
 }
 
@@ -159,10 +161,8 @@ class StandSession:
         """Write it as a flight-log v1 CSV (with the sidecar naming the stand)."""
         from ..logs.flightlog import write_flight_log
         inputs = {c: self.delta[:, i] for i, c in enumerate(DELTA_COLS)}
-        outputs = {AXES[self.axis][4]: self.y_meas}
-        for k, v in self.extra.items():
-            if k.endswith("_rad") or k.endswith("_m"):
-                outputs[k] = v
+        outputs = {k: v for k, v in self.extra.items() if k.endswith("_rad") or k.endswith("_m")}
+        outputs[AXES[self.axis][4]] = -self.y_meas if self.axis == "heave" else self.y_meas
         write_flight_log(path, self.t_s, inputs, outputs,
                          meta={"stand": self.options.stand, "params": self.params.source})
 
@@ -198,17 +198,27 @@ def stand_session(p: HeliParams, axis: str, duration_s: float, rng: np.random.Ge
     n = int(round(duration_s * FS_HZ))
     delta = np.tile(trim.delta, (n, 1))
     y_true = np.empty(n)
+    pose = np.empty((n, 6))
+    sensor = _polhemus(rng)
     x = sim.state
     for k in range(n):
         y, yd = _signed_output(axis, x)
         y_true[k] = y
+        pos, eul = sensor.polhemus(k / FS_HZ, x)
+        pose[k, :3], pose[k, 3:] = pos, eul
         delta[k, iu] = pilot(y, yd)
         x = sim.step(delta[k], n=steps).state
         if not np.all(np.isfinite(x)):
             raise RuntimeError(f"{axis} stand session diverged at t = {k / FS_HZ:.2f} s")
-    noise = POLHEMUS_POS_RMS_M if axis == "heave" else POLHEMUS_ANGLE_RMS_RAD
-    y_meas = y_true + noise * rng.standard_normal(n)
-    return StandSession(axis, np.arange(n) / FS_HZ, delta, y_meas, y_true, p, opts)
+    col = {"roll": 3, "pitch": 4, "yaw": 5, "heave": 2}[axis]
+    y_meas = -pose[:, 2] if axis == "heave" else pose[:, col].copy()
+    extra = {c: pose[:, i] for i, c in enumerate(("x_m", "y_m", "z_m", "phi_rad", "theta_rad", "psi_rad"))}
+    return StandSession(axis, np.arange(n) / FS_HZ, delta, y_meas, y_true, p, opts, extra=extra)
+
+
+def _polhemus(rng: np.random.Generator) -> SensorSuite:
+    """The Polhemus tracker of section 4 (sensors.py), 50 Hz, no latency, its own seeded stream."""
+    return SensorSuite("polhemus", rng=np.random.default_rng(int(rng.integers(2 ** 63))), polhemus_rate_hz=FS_HZ)
 
 
 def coupled_session(p: HeliParams, duration_s: float, rng: np.random.Generator,
@@ -227,11 +237,14 @@ def coupled_session(p: HeliParams, duration_s: float, rng: np.random.Generator,
     n = int(round(duration_s * FS_HZ))
     delta = np.tile(trim.delta, (n, 1))
     phi, theta = np.empty(n), np.empty(n)
+    meas = np.empty((n, 2))
+    sensor = _polhemus(rng)
     x = sim.state
     f_ext, m_ext = np.zeros(3), np.zeros(3)
     from ..frames import dcm_from_euler
     for k in range(n):
         phi[k], theta[k] = x[S["phi"]], x[S["theta"]]
+        meas[k] = sensor.polhemus(k / FS_HZ, x)[1][:2]
         delta[k, 1] = pr(x[S["phi"]], x[S["p"]])
         delta[k, 2] = pp(x[S["theta"]], x[S["q"]])
         for _ in range(steps):
@@ -247,7 +260,6 @@ def coupled_session(p: HeliParams, duration_s: float, rng: np.random.Generator,
         if not np.all(np.isfinite(x)):
             raise RuntimeError(f"coupled session diverged at t = {k / FS_HZ:.2f} s")
     t = np.arange(n) / FS_HZ
-    nr = POLHEMUS_ANGLE_RMS_RAD * rng.standard_normal((2, n))
-    roll = StandSession("roll", t, delta, phi + nr[0], phi, p, opts)
-    pitch = StandSession("pitch", t, delta, theta + nr[1], theta, p, opts)
+    roll = StandSession("roll", t, delta, meas[:, 0].copy(), phi, p, opts)
+    pitch = StandSession("pitch", t, delta, meas[:, 1].copy(), theta, p, opts)
     return roll, pitch
