@@ -196,17 +196,24 @@ def read_flight_log(path: str | Path) -> FlightLog:
     if not rows:
         raise FlightLogError(f"{src}: no data rows after the header (line {header_line})")
     ncol = len(header)
-    data = np.empty((len(rows), ncol))
     is_input = [name == TIME_COL or name in INPUT_COLS for name in header]
-    for k, (line, fields) in enumerate(rows):
+    for line, fields in rows:
         if len(fields) != ncol:
             what = "truncated" if len(fields) < ncol else "corrupt"
             raise FlightLogError(f"{src}:{line}: {what} row: {len(fields)} fields, the header has {ncol}")
-        for j, text in enumerate(fields):
-            v = _parse_number(text, src, line, header[j], allow_empty=not is_input[j])
-            if is_input[j] and not math.isfinite(v):
-                raise FlightLogError(f"{src}:{line}: column {header[j]!r}: value {text.strip()!r} is not finite")
-            data[k, j] = v
+    try:  # fast path: numpy parses every cell; any problem -> the slow path finds and names it
+        data = np.array([f for _, f in rows], dtype=float)
+        fast_ok = bool(np.all(np.isfinite(data[:, is_input])))
+    except ValueError:
+        fast_ok = False
+    if not fast_ok:
+        data = np.empty((len(rows), ncol))
+        for k, (line, fields) in enumerate(rows):
+            for j, text in enumerate(fields):
+                v = _parse_number(text, src, line, header[j], allow_empty=not is_input[j])
+                if is_input[j] and not math.isfinite(v):
+                    raise FlightLogError(f"{src}:{line}: column {header[j]!r}: value {text.strip()!r} is not finite")
+                data[k, j] = v
     it = header.index(TIME_COL)
     t = data[:, it].copy()
     bad = np.nonzero(np.diff(t) <= 0.0)[0]
@@ -301,8 +308,11 @@ def write_flight_log(path: str | Path, t_s, inputs: dict, outputs: dict | None =
             raise FlightLogError(f"{path}: input column {c!r} holds a non-finite value")
     table = np.column_stack(cols)
     lines = [",".join(names)]
-    for row in table:
-        lines.append(",".join("" if math.isnan(v) else format(v, ".17g") for v in row.tolist()))
+    row_fmt = ",".join(["%.17g"] * len(names))
+    lines += [row_fmt % tuple(row) for row in table.tolist()]
+    if np.isnan(table).any():   # a missing sample is an empty cell
+        lines = [lines[0]] + [",".join("" if c == "nan" else c for c in ln.split(",")) if "nan" in ln else ln
+                              for ln in lines[1:]]
     side = {"format": FORMAT, "stand": "free", "params": DEFAULT_PARAMS, "rc_map": None}
     if meta:
         side.update({k: v for k, v in meta.items() if not k.startswith("_")})
