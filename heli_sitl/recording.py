@@ -17,6 +17,7 @@ rerun-sdk 0.41 (pinned: .rrd files are tied to the SDK version).
 """
 from __future__ import annotations
 
+import atexit
 import math
 import re
 import time
@@ -197,6 +198,7 @@ class Recorder:
         self._block_t0: float | None = None
         self._block_wall0: float | None = None
         self._log_static()
+        atexit.register(self.close)  # a run that forgets close() still gets its last block and the footer
 
     # --- public ---------------------------------------------------------------------------------------------
     def log(self, t_s: float, x, y, delta, extra: Mapping[str, float] | None = None) -> None:
@@ -223,7 +225,10 @@ class Recorder:
         self._n = i + 1
         if extra:
             for name, v in extra.items():
-                v = float(v)
+                try:
+                    v = float(v)
+                except (TypeError, ValueError):
+                    raise RecordingError(f"Recorder.log: extra[{name!r}] must be a number, got {v!r}") from None
                 if v == v:  # not NaN
                     self._extra_buf(name)[0].append(t)
                     self._extra[name][1].append(v)
@@ -247,7 +252,10 @@ class Recorder:
             return
         ex = {}
         for name, v in (extra or {}).items():
-            v = np.asarray(v, dtype=float).reshape(-1)
+            try:
+                v = np.asarray(v, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise RecordingError(f"Recorder.log_block: extra[{name!r}] must be numbers") from None
             if v.shape != (n,):
                 raise RecordingError(f"Recorder.log_block: extra[{name!r}] has shape {v.shape}, expected ({n},)")
             ex[name] = v
@@ -282,6 +290,7 @@ class Recorder:
         self._stream.flush()
         self._stream.disconnect()
         self._closed = True
+        atexit.unregister(self.close)
 
     def __enter__(self) -> "Recorder":
         return self

@@ -249,6 +249,8 @@ def test_bad_input_is_named(tmp_path):
         rec.log(float("nan"), x, y, np.zeros(4))
     with pytest.raises(RecordingError, match="'state/euler'"):
         rec.log(0.0, x, y, np.zeros(4), extra={"state/euler": 1.0})
+    with pytest.raises(RecordingError, match=r"extra\['rc/ch1_us'\] must be a number, got 'high'"):
+        rec.log(0.0, x, y, np.zeros(4), extra={"rc/ch1_us": "high"})
     with pytest.raises(RecordingError, match="'ch1'"):
         rec.log(0.0, x, y, np.zeros(4), extra={"ch1": 1.0})
     with pytest.raises(RecordingError, match=r"extra\['rc/ch1_us'\] has shape \(3,\), expected \(2,\)"):
@@ -312,3 +314,28 @@ def test_sigkill_loses_at_most_half_a_second(tmp_path):
     assert t_last - 0.5 <= t_end <= t_last + 0.1, (t_last, t_end)
     assert np.allclose(v[:, 0], t_ns * 1e-9, atol=1e-9)        # what is there is right
     assert np.array_equal(np.diff(t_ns), np.full(t_ns.size - 1, 4_000_000))  # and has no holes
+
+
+FORGETFUL = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from heli_sitl.recording import Recorder
+    from heli_sitl.state import N_STATE, N_OUT, O
+    x, y = np.zeros(N_STATE), np.zeros(N_OUT)
+    rec = Recorder(sys.argv[1], block_s=10.0, block_wall_s=10.0)   # nothing sent before exit
+    for k in range(30):
+        y[O["beta_max"]] = k
+        rec.log(0.004 * k, x, y, np.zeros(4))
+    # no close(): the interpreter exits normally
+""")
+
+
+@pytest.mark.skipif(find_viewer() is None, reason="the rerun CLI (from the rerun-sdk wheel) is not installed")
+def test_normal_exit_without_close_keeps_everything(tmp_path):
+    path = tmp_path / "forgot.rrd"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    subprocess.run([sys.executable, "-c", FORGETFUL, str(path)], check=True, env=env, cwd=str(REPO), timeout=60)
+    _, v, _ = read_column(path, "/flybar/beta_max")
+    assert v[:, 0].tolist() == [float(k) for k in range(30)]
+    res = subprocess.run([find_viewer(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
