@@ -215,6 +215,15 @@ class Recorder:
         if x.shape != (N_STATE,) or y.shape != (N_OUT,) or d.shape != (4,):
             raise RecordingError(f"Recorder.log: expected x ({N_STATE},), y ({N_OUT},), delta (4,); "
                                  f"got {x.shape}, {y.shape}, {d.shape}")
+        ex = []
+        if extra:
+            for name, v in extra.items():
+                try:
+                    v = float(v)
+                except (TypeError, ValueError):
+                    raise RecordingError(f"Recorder.log: extra[{name!r}] must be a number, got {v!r}") from None
+                if v == v:  # not NaN
+                    ex.append((self._extra_buf(name), v))
         if self._n == self._cap:
             self._grow(2 * self._cap)
         i = self._n
@@ -223,15 +232,9 @@ class Recorder:
         self._y[i] = y
         self._d[i] = d
         self._n = i + 1
-        if extra:
-            for name, v in extra.items():
-                try:
-                    v = float(v)
-                except (TypeError, ValueError):
-                    raise RecordingError(f"Recorder.log: extra[{name!r}] must be a number, got {v!r}") from None
-                if v == v:  # not NaN
-                    self._extra_buf(name)[0].append(t)
-                    self._extra[name][1].append(v)
+        for (bt, bv), v in ex:
+            bt.append(t)
+            bv.append(v)
         self._after_append(t, None, self.sends_per_log or None)
 
     def log_block(self, t_s, x, y, delta, extra: Mapping[str, np.ndarray] | None = None) -> None:

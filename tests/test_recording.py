@@ -259,6 +259,7 @@ def test_bad_input_is_named(tmp_path):
     with pytest.raises(RecordingError, match=r"expected x \(2, 21\)"):
         rec.log_block([0.0, 0.1], np.zeros((3, N_STATE)), np.zeros((2, N_OUT)), np.zeros((2, 4)))
     rec.close()
+    assert rec.rows_sent == 0  # a refused call logs nothing, not even its valid parts
     rec.close()  # twice is fine
     with pytest.raises(RecordingError, match="after close"):
         rec.log(0.0, x, y, np.zeros(4))
