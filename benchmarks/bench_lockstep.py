@@ -69,7 +69,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--hover-s", type=float, default=10.0)
     ap.add_argument("--flybar", default="rotating", choices=("rotating", "averaged", "none"))
+    ap.add_argument("--fifo", action="store_true",
+                    help="sim and autopilot under SCHED_FIFO 10 (root): measures the code, not the other load")
     a = ap.parse_args(argv)
+    if a.fifo:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))   # inherited by the autopilot process
+        except (PermissionError, AttributeError, OSError) as exc:
+            print(f"  (SCHED_FIFO refused: {exc})")
     one_run(1.0, a.flybar, True)    # warm-up (compiled code, imports)
     for label, in_thread in (("autopilot in another process", False), ("autopilot in a thread (same process)", True)):
         rates, cpus, aps, n = [], [], [], 0
@@ -85,9 +92,9 @@ def main(argv=None) -> int:
             print(f"  CPU per step, sim + autopilot (one process): {statistics.median(cpus):.0f} us")
         else:
             c, apc = statistics.median(cpus), statistics.median(aps)
-            print(f"  CPU per step: sim {c:.0f} us, autopilot {apc:.0f} us -> CPU-bound ceiling "
-                  f"{1e6 / (c + apc):,.0f} steps/s = {1e6 / (c + apc) / 250:.1f}x (lockstep alternates them)")
-    print(f"  load average while measuring: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+            print(f"  CPU per step: sim {c:.0f} us, autopilot {apc:.0f} us")
+    sched = "SCHED_FIFO 10" if a.fifo and os.sched_getscheduler(0) == os.SCHED_FIFO else "default scheduler"
+    print(f"  {sched}; load average while measuring: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 
 
