@@ -205,3 +205,33 @@ def test_px4_restart_reconnects_without_restarting_the_sim():
     assert second.first_time_usec > first.last_time_usec      # time kept increasing across the restart
     assert px4.counters.reconnects == 1 and s.links[0].counters.connects == 2
     assert t_end >= second.last_time_usec
+
+
+def test_gcs_rc_reaches_px4_as_rc_channels():
+    """RC_CHANNELS_OVERRIDE from a ground station (sysid 255) goes out to PX4 as RC_CHANNELS (PX4's RC path)."""
+    gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs_sock.bind(("127.0.0.1", 0))
+    gcs_sock.settimeout(2.0)
+    s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs",
+              f"udpout:127.0.0.1:{gcs_sock.getsockname()[1]}")
+    try:
+        sock, mav = raw_client(s.extra["px4"].link.local_port)
+        for _ in range(3):
+            s.loop.step_frame()
+        _, sim_addr = gcs_sock.recvfrom(65536)
+        gmav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        gcs_sock.sendto(gmav.rc_channels_override_encode(1, 1, 1600, 1450, 1700, 1520, 1900, 65535, 65535,
+                                                         65535).pack(gmav), sim_addr)
+        time.sleep(0.02)
+        for _ in range(30):
+            s.loop.step_frame()
+        sock.settimeout(0.5)
+        got = recv_msgs(sock, mav, {"HIL_SENSOR", "RC_CHANNELS"}, 1000)
+        sock.close()
+    finally:
+        s.close()
+        gcs_sock.close()
+    rc = got["RC_CHANNELS"][-1]
+    assert (rc.chan1_raw, rc.chan2_raw, rc.chan3_raw, rc.chan4_raw, rc.chan5_raw) == (1600, 1450, 1700, 1520, 1900)
+    assert rc.chan6_raw == 1500 and rc.chan17_raw == 65535 and rc.chancount == 16   # neutral / unused
+    assert len(got["RC_CHANNELS"]) >= 5                                              # 50 Hz
