@@ -4,7 +4,7 @@ greedily while it pays (issue 6, points 3, 4 and 7).
 Score of a candidate = relative reduction of the held-out weighted sum of squares minus a complexity penalty per
 fitted parameter. A candidate is accepted when its score passes ACCEPT and its absolute reduction is
 statistically clear (SIGNIF per parameter, in units of the noise variance). Nothing accepted: "no effect" when the
-nominal residual is at the noise level, else "unexplained". Near-ties between effects of different classes (and,
+nominal residual is at the noise level, else "unexplained". Near-ties between effects of different classes (the runner-up leaves a held-out cost within TIE of the best's; and,
 more leniently, the structural pairs servo delay / sensor latency and input offset / sensor bias) are reported as
 ambiguous, naming both.
 """
@@ -23,8 +23,11 @@ from heli_sitl.gap.fit import fit
 PENALTY = 0.01        # per fitted parameter, in relative held-out reduction
 ACCEPT = 0.10         # relative held-out reduction (after penalty) a candidate must reach
 SIGNIF = 30.0         # absolute held-out reduction per parameter, in noise variances
-TIE = 0.85            # runner-up of another class within this fraction of the best's reduction: ambiguous
-TIE_STRUCTURAL = 0.6  # the same for the structural pairs
+TIE = 0.05            # runner-up of another class leaving a held-out cost within 5 % of the best's: ambiguous
+TIE_STRUCTURAL = 0.15 # the same for the structural pairs (servo delay / sensor latency, offset / bias)
+SCREEN_TRAIN_S = 12.0 # screening stage: training data per candidate, s
+SCREEN_TEST_S = 30.0  # screening stage: held-out data, s
+SCREEN_KEEP = 4       # candidates refitted on the full budget after the screening
 NOISE_LEVEL = 1.5     # nominal held-out mean square, relative to the noise-only expectation, below which the
                       # nominal model "fits" (engine.noise_ms: noise plus its effect through the initial states)
 MAX_EFFECTS = 3
@@ -46,6 +49,7 @@ class EffectFit:
     score: float
     n_params: int
     n_eval: int
+    screened: bool = False   # only screened (stage A), not refitted
 
     def params_dict(self) -> dict:
         return {n: (float(v), float(c), u) for n, v, c, u in zip(self.param_names, self.theta, self.ci95,
@@ -99,6 +103,12 @@ class Diagnosis:
         return any(effect in (a, b) for a, b, _ in self.ambiguous)
 
 
+def _thin(idx: np.ndarray, cap: int) -> np.ndarray:
+    if len(idx) <= cap:
+        return idx
+    return idx[np.linspace(0, len(idx) - 1, cap).round().astype(int)]
+
+
 def _pair_structural(a: str, b: str) -> bool:
     return any({a, b} == p for p in STRUCTURAL_PAIRS)
 
@@ -115,6 +125,8 @@ class Diagnoser:
             self.engine.set_segments(seg_len_s)
             self.seg_len_s, self.seg_table = self.engine.seg_len_s, []
         self.train, self.test = self.engine.split(fit_budget_s)
+        self.train_a = _thin(self.train, max(2, int(SCREEN_TRAIN_S / self.engine.seg_len_s)))
+        self.test_a = _thin(self.test, max(2, int(SCREEN_TEST_S / self.engine.seg_len_s)))
         self.max_iter = max_iter
         self.timings = {"segments_s": time.perf_counter() - t0}
         self.library = [c for c in library(data.stand, data.channels) if c.n_params and c.relevant(self.engine.ctx)]
@@ -134,15 +146,19 @@ class Diagnoser:
         r = self.engine.residuals([build_case(parts, self.engine.ctx)], seg)[0]
         return float(r @ r)
 
-    def fit_candidate(self, accepted, cand: Candidate) -> tuple:
-        """Joint fit of the accepted effects (warm) and cand on the training segments."""
+    def fit_candidate(self, accepted, cand: Candidate, train, warm=None) -> tuple:
+        """Joint fit of the accepted effects (warm) and cand on the training segments `train`. warm: parts of
+        an earlier fit of the same candidate to start from."""
         cands = [c for c, _ in accepted] + [cand]
         lo = np.concatenate([c.lo for c in cands])
         hi = np.concatenate([c.hi for c in cands])
-        warm = np.concatenate([th for _, th in accepted]) if accepted else np.zeros(0)
-        starts = np.array([np.concatenate([warm, s]) for s in cand.starts()])
+        if warm is not None:
+            starts = np.concatenate([th for _, th in warm])[None, :]
+        else:
+            w = np.concatenate([th for _, th in accepted]) if accepted else np.zeros(0)
+            starts = np.array([np.concatenate([w, s]) for s in cand.starts()])
         eng = self.engine
-        res = fit(lambda Th: eng.residuals(self._cases([], cands, Th), self.train), lo, hi, starts,
+        res = fit(lambda Th: eng.residuals(self._cases([], cands, Th), train), lo, hi, starts,
                   max_iter=self.max_iter, nch=len(eng.channels))
         parts, i = [], 0
         for c in cands:
@@ -157,25 +173,40 @@ class Diagnoser:
         accepted: list = []
         j_cur = self.cost([], self.test)
         j_nom = j_cur
+        j_cur_a = self.cost([], self.test_a)
         rounds, acc_fits, groups, ambiguous, named = [], [], [], [], []
         used_effects: set = set()
         for _ in range(MAX_EFFECTS):
+            pool = [c for c in self.library if c.effect not in used_effects]
+            if not pool:
+                break
+            # stage A (screening): every candidate on a small training subset, scored on a held-out subset
+            screened = []
+            for cand in pool:
+                parts, res = self.fit_candidate(accepted, cand, self.train_a)
+                j_a = self.cost(parts, self.test_a)
+                screened.append(((j_cur_a - j_a) / j_cur_a if j_cur_a > 0 else 0.0, cand, parts))
+            screened.sort(key=lambda s_: -s_[0])
+            # stage B: the best SCREEN_KEEP refitted on the full training budget, scored on all held-out data
             fits = []
-            for cand in self.library:
-                if cand.effect in used_effects:
-                    continue
-                parts, res = self.fit_candidate(accepted, cand)
+            for gain_a, cand, parts_a in screened[:SCREEN_KEEP]:
+                parts, res = self.fit_candidate(accepted, cand, self.train, warm=parts_a)
                 j_test = self.cost(parts, self.test)
                 k_eff = int(res.identified[-cand.n_params:].sum()) if cand.n_params else 0
                 gain = (j_cur - j_test) / j_cur if j_cur > 0 else 0.0
                 score = gain - PENALTY * k_eff
-                th = res.theta[-cand.n_params:]
-                ci = res.ci95[-cand.n_params:]
                 fits.append((EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
-                                       tuple(p.unit for p in cand.params), th, ci, res.cost, j_test, gain, score,
-                                       k_eff, res.n_eval), parts, res))
+                                       tuple(p.unit for p in cand.params), res.theta[-cand.n_params:],
+                                       res.ci95[-cand.n_params:], res.cost, j_test, gain, score, k_eff,
+                                       res.n_eval), parts, res))
             fits.sort(key=lambda f: -f[0].score)
-            rounds.append([f[0] for f in fits])
+            ranked = [f[0] for f in fits]
+            for gain_a, cand, _ in screened[SCREEN_KEEP:]:
+                ranked.append(EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
+                                        tuple(p.unit for p in cand.params), np.full(cand.n_params, np.nan),
+                                        np.full(cand.n_params, np.nan), np.nan, np.nan, gain_a,
+                                        gain_a - PENALTY * cand.n_params, cand.n_params, 0, screened=True))
+            rounds.append(ranked)
             if not fits:
                 break
             best, parts, res = fits[0]
@@ -186,10 +217,12 @@ class Diagnoser:
                 if other.effect in group:
                     continue
                 tie = TIE_STRUCTURAL if _pair_structural(best.effect, other.effect) else TIE
-                if other.gain > 0 and other.gain >= tie * best.gain:
+                # a tie: the other effect leaves a held-out cost within `tie` (relative) of the best's
+                if other.gain > 0 and other.test_cost <= best.test_cost * (1.0 + tie):
                     group.append(other.effect)
                     ambiguous.append((best.effect, other.effect,
-                                      f"held-out reduction {100 * other.gain:.0f}% vs {100 * best.gain:.0f}%: "
+                                      f"held-out cost left {other.test_cost / best.test_cost:.3f} x the best's "
+                                      f"(reductions {100 * other.gain:.0f}% vs {100 * best.gain:.0f}%): "
                                       f"the data do not tell them apart"))
             groups.append(group)
             for e in group:
@@ -199,6 +232,7 @@ class Diagnoser:
             accepted = parts
             acc_fits.append(best)
             j_cur = best.test_cost
+            j_cur_a = self.cost(accepted, self.test_a)
         self.timings["fit_s"] = time.perf_counter() - t0
         if acc_fits:
             verdict = "effect"

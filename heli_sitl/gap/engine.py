@@ -25,12 +25,14 @@ from heli_sitl.params import PV, HeliParams, to_vector
 from heli_sitl.sim import simulate_batch
 from heli_sitl.state import N_STATE, S, zero_state
 
-INIT_BEFORE_S = 0.15   # the local fit for a segment's initial state uses rows in [t0 - before, t0 + after]
+INIT_BEFORE_S = 0.15   # local fit window for a segment's initial state: [t0 - before, t0 + after]
 INIT_AFTER_S = 0.30    # (after > before: a sensor-latency hypothesis evaluates it up to 0.15 s later)
 QUIET_BEFORE_S = 0.03  # the same for a channel at its noise floor: a near-interpolating fit
 QUIET_AFTER_S = 0.18
 Z_UNMEASURED = -10.0   # height used when the log has no z (out of ground effect and contact)
 SEG_LADDER_S = (20.0, 10.0, 5.0, 3.0, 2.0, 1.0)
+SKIP_S = 0.2         # rows of a segment's first 0.2 s are not scored (errors-in-variables bias of the initial state)
+LEAD_IN_S = 0.5      # history before the first segment (about six flybar time constants)
 
 
 @dataclass
@@ -145,17 +147,21 @@ class Engine:
     # ------------------------------------------------------------------------------------------------
     def set_segments(self, seg_len_s: float | None) -> None:
         """Lay out equal segments of seg_len_s (None: the whole log as one segment, open-loop replay)."""
-        total = self.n_grid - 1
+        # a lead-in before the first segment: the filtered histories (flybar, servo, collective) settle
+        lead = int(round(LEAD_IN_S / self.h))
+        lead -= lead % self.every
+        total = self.n_grid - 1 - lead
         lg = total if seg_len_s is None else max(1, min(total, int(round(seg_len_s / self.h))))
         lg = max(self.every, lg - lg % self.every)
         nseg = max(1, total // lg)
         self.seg_len_s = lg * self.h
         self.lg = lg
-        self.starts = np.arange(nseg) * lg
+        self.starts = lead + np.arange(nseg) * lg
         t = self.data.t_s
         t0 = self.t_grid[self.starts]
-        # rows inside each segment: t0 < t <= t0 + lg h, with a finite measurement in some channel
-        r_lo = np.searchsorted(t, t0 + 1e-9, side="right")
+        # rows scored in each segment: t0 + skip < t <= t0 + lg h
+        skip = min(SKIP_S, 0.2 * self.seg_len_s)   # the first rows carry the initial-state noise: not scored
+        r_lo = np.searchsorted(t, t0 + skip + 1e-9, side="right")
         r_hi = np.searchsorted(t, t0 + lg * self.h + 1e-9, side="right")
         seg_rows = [np.arange(a, b) for a, b in zip(r_lo, r_hi)]
         self.seg_rows = seg_rows

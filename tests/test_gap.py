@@ -1,0 +1,212 @@
+"""heli_sitl.gap: bad input, the replay engine (timing, servo forms, delay), the fit, the residual analysis."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from heli_sitl.gap.candidates import Case, ServoDelay
+from heli_sitl.gap.data import GapData, GapInputError
+from heli_sitl.gap.engine import Engine
+from heli_sitl.gap.fit import fit
+from heli_sitl.gap.generator import generate
+from heli_sitl.params import load_params
+
+P = load_params()
+
+
+def _csv(path, header, rows):
+    path.write_text(",".join(header) + "\n" + "\n".join(",".join(f"{v:.6g}" for v in r) for r in rows) + "\n")
+    return path
+
+
+DELTA = ["delta_o_rad", "delta_phi_m", "delta_theta_m", "delta_psi_rad"]
+
+
+def _run_cli(argv, capsys):
+    from heli_sitl.cli import main
+    rc = main(argv)
+    cap = capsys.readouterr()
+    return rc, cap.out + cap.err
+
+
+# --------------------------------------------------------------------------------------------------------
+# bad input: a clear error naming what is missing or wrong
+# --------------------------------------------------------------------------------------------------------
+def test_log_without_inputs_is_refused(tmp_path, capsys):
+    p = _csv(tmp_path / "noin.csv", ["t_s", "phi_rad"], [[0.02 * k, 0.0] for k in range(300)])
+    rc, msg = _run_cli(["gap", str(p)], capsys)
+    assert rc == 2
+    assert "noin.csv" in msg and "no input columns" in msg
+    with pytest.raises(GapInputError, match="no inputs"):
+        GapData.from_arrays(np.arange(300) * 0.02, None, {"phi": np.zeros(300)})
+
+
+def test_log_without_outputs_is_refused(tmp_path, capsys):
+    p = _csv(tmp_path / "noout.csv", ["t_s"] + DELTA + ["battery_v"], [[0.02 * k, 0.02, 0, 0, 0.08, 11.1]
+                                                                      for k in range(300)])
+    rc, msg = _run_cli(["gap", str(p)], capsys)
+    assert rc == 2
+    assert "noout.csv" in msg and "no output column" in msg and "phi_rad" in msg
+
+
+def test_stand_log_without_its_axis_is_refused():
+    t = np.arange(400) * 0.02
+    with pytest.raises(GapInputError, match=r"no output column.*phi_rad, p_rad_s"):
+        GapData.from_arrays(t, np.zeros((400, 4)), {"theta_rad": np.zeros(400)}, stand="roll")
+
+
+def test_short_log_is_refused(tmp_path, capsys):
+    p = _csv(tmp_path / "short.csv", ["t_s"] + DELTA + ["phi_rad"], [[0.02 * k, 0.02, 0, 0, 0.08, 0.0]
+                                                                    for k in range(60)])
+    rc, msg = _run_cli(["gap", str(p)], capsys)
+    assert rc == 2
+    assert "too short: 60 rows over 1.18 s" in msg
+
+
+def test_gap_in_time_is_refused_with_its_place():
+    t = np.arange(500) * 0.02
+    t[300:] += 1.0
+    with pytest.raises(GapInputError, match=r"gap in time: 1.020 s between rows 299 and 300 \(t = 5.980 -> 7.000 s"):
+        GapData.from_arrays(t, np.zeros((500, 4)), {"phi": np.zeros(500)})
+
+
+def test_noise_estimate_of_white_noise():
+    from heli_sitl.gap.data import robust_noise
+    rng = np.random.default_rng(3)
+    y = np.sin(np.arange(5000) * 0.01) + 0.01 * rng.standard_normal(5000)
+    assert robust_noise(y) == pytest.approx(0.01, rel=0.05)
+
+
+# --------------------------------------------------------------------------------------------------------
+# the replay engine
+# --------------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def roll_log():
+    g = generate([], stand="roll", seed=4, duration_s=16.0, noise_scale=0.0)
+    return GapData.from_arrays(g.t_s, g.delta, g.meas, stand="roll")
+
+
+def test_nominal_replay_reproduces_the_flown_model(roll_log):
+    """Noise-free effect-free log: the multiple-shooting replay (10 ms RK4, flybar from the measured rates)
+    matches the 4 ms generator run to a small fraction of a degree."""
+    eng = Engine(roll_log, P, dt=0.01)
+    eng.set_segments(2.0)
+    _, r, _ = eng.residual_rows(Case(), np.arange(len(eng.starts)))
+    rms = np.sqrt(np.nanmean(r ** 2, axis=0))
+    spread = np.nanstd(eng.meas, axis=0)
+    assert rms[0] < 2e-4 and rms[0] < 0.01 * spread[0]      # phi, rad
+    assert rms[1] < 2e-3 and rms[1] < 0.02 * spread[1]      # p, rad/s
+
+
+def test_delay_is_a_shift_of_the_command(roll_log):
+    eng = Engine(roll_log, P, dt=0.01)
+    h = eng.h
+    u3 = eng.inputs(Case(delay_s=3 * h))
+    np.testing.assert_array_equal(u3[3:], eng.u_grid[:-3])
+    u25 = eng.inputs(Case(delay_s=2.5 * h))
+    np.testing.assert_allclose(u25[3:], 0.5 * (eng.u_grid[1:-2] + eng.u_grid[:-3]), atol=1e-15)
+
+
+def test_first_and_second_order_servo_step_responses():
+    t = np.arange(600) * 0.02
+    d = np.zeros((600, 4))
+    d[250:, 1] = 1e-3                                    # step at t = 5 s
+    data = GapData.from_arrays(t, d, {"phi": np.zeros(600)}, stand="roll")
+    eng = Engine(data, P, dt=0.01)
+    k = np.arange(1, 100)
+    i0 = int(round(5.0 / eng.h))
+    y1 = eng.inputs(Case(servo=[("lag1", 0.05)]))[i0 + k, 1] / 1e-3
+    np.testing.assert_allclose(y1, 1.0 - np.exp(-k * eng.h / 0.05), atol=1e-12)
+    wn, z = 20.0, 0.5
+    y2 = eng.inputs(Case(servo=[("lag2", wn, z)]))[i0 + k, 1] / 1e-3
+    wd = wn * math.sqrt(1 - z * z)
+    tt = k * eng.h
+    exact = 1 - np.exp(-z * wn * tt) * (np.cos(wd * tt) + z / math.sqrt(1 - z * z) * np.sin(wd * tt))
+    np.testing.assert_allclose(y2, exact, atol=1e-9)
+
+
+def test_fit_recovers_a_delay_with_its_interval(roll_log):
+    """Pseudo-measurements from an open-loop replay with a 47 ms delay plus white noise, refitted with 2 s
+    multiple-shooting segments: the batched LM finds the delay and the 95 % interval covers it."""
+    eng = Engine(roll_log, P, dt=0.01)
+    eng.set_segments(None)                  # one continuous open-loop replay makes the "measurements"
+    seg = np.arange(len(eng.starts))
+    rows, pred = eng.predict([Case(delay_s=0.047)], seg)
+    rng = np.random.default_rng(0)
+    meas = eng.meas.copy()
+    meas[rows] = pred[0] + rng.standard_normal(pred[0].shape) * np.array([0.003, 0.01])
+    data = GapData.from_arrays(roll_log.t_s, roll_log.delta, {"phi": meas[:, 0], "p": meas[:, 1]}, stand="roll")
+    eng = Engine(data, P, dt=0.01)
+    eng.set_segments(2.0)
+    seg = np.arange(len(eng.starts))
+    c = ServoDelay()
+    res = fit(lambda th: eng.residuals([Case(delay_s=float(x[0])) for x in th], seg), c.lo, c.hi, c.starts(),
+              nch=2)
+    assert res.theta[0] == pytest.approx(0.047, abs=0.003)
+    assert abs(res.theta[0] - 0.047) <= res.ci95[0] + 1e-4
+    assert 0 < res.ci95[0] < 0.01
+    r0 = eng.residuals([Case()], seg)[0]
+    assert res.cost < 0.5 * float(r0 @ r0)
+
+
+def test_segment_length_is_the_predictability_horizon():
+    """Free flight (unstable hover, integrating position): long segments are refused because re-drawing the
+    sensor noise moves the prediction by more than 3 sigma; the longest length under that is chosen."""
+    g = generate([], stand="free", seed=5, duration_s=41.0)
+    free = GapData.from_arrays(g.t_s, g.delta, g.meas, stand="free")
+    eng = Engine(free, P, dt=0.01)
+    L, table = eng.choose_segment_length()
+    assert L <= 3.0
+    assert table[-1][0] == pytest.approx(L) and table[-1][1] < 3.0
+    assert all(w >= 3.0 for _, w in table[:-1]) and len(table) >= 2
+    assert eng.noise_ms > 1.0
+
+
+# --------------------------------------------------------------------------------------------------------
+# where: cross-correlation lag of a delay, bands
+# --------------------------------------------------------------------------------------------------------
+def test_residual_xcorr_peak_estimates_a_delay():
+    from heli_sitl.gap.residuals import analyse
+    g = generate(["servo_delay"], stand="roll", seed=6, duration_s=24.0)
+    tau = g.truth["servo_delay"]["delay_s"]
+    data = GapData.from_arrays(g.t_s, g.delta, g.meas, stand="roll")
+    eng = Engine(data, P, dt=0.01)
+    eng.set_segments(3.0)
+    w = analyse(eng)
+    top = [x for x in w.xcorr if x["input"] == "delta_phi" and x["channel"] == "p"][0]
+    assert 0.0 < top["peak_lag_s"] <= tau + 0.04
+    assert abs(top["peak"]) > 0.3
+    for c in eng.channels:
+        assert sum(w.band_power[c]) == pytest.approx(1.0, abs=1e-9)
+    assert w.rms_weighted["p"] > 2.0        # the delay shows well above the noise
+
+
+def test_report_round_trip(tmp_path):
+    """Diagnose, write the report, read diagnosis.json and gap.rrd back."""
+    from rerun.chunk import RrdReader
+
+    from heli_sitl.gap.diagnose import Diagnoser
+    from heli_sitl.gap.report import write_report
+    from heli_sitl.gap.residuals import analyse
+    g = generate(["servo_delay"], stand="roll", seed=7, duration_s=20.0)
+    data = GapData.from_arrays(g.t_s, g.delta, g.meas, stand="roll")
+    d = Diagnoser(data, P)
+    dg = d.run()
+    summ = write_report(d, dg, analyse(d.engine), tmp_path, source="roll.csv")
+    js = json.loads((tmp_path / "diagnosis.json").read_text())
+    assert js["named"] == dg.named and "servo_delay" in js["named"]
+    assert js["effects"][0]["heldout_reduction"] > 0.5
+    assert summ["shrink_pct"] == pytest.approx(dg.shrink_pct)
+    md = (tmp_path / "report.md").read_text()
+    assert "servo_delay" in md and "overlay.png" in md
+    assert (tmp_path / "overlay.png").stat().st_size > 5000
+    r = RrdReader(str(tmp_path / "gap.rrd"))
+    seg = np.arange(len(d.engine.starts))
+    n_pred = len(d.engine._rows(seg)[0])
+    for ent in ("/gap_nominal/phi", "/gap_corrected/p", "/gap_measured/phi"):
+        chunks = r.stream().filter(content=ent, has_timeline="sim_time").to_chunks()
+        n = sum(c.num_rows for c in chunks)
+        assert n == (n_pred if "measured" not in ent else len(data.t_s))
