@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot_bridge.link import MavLink, RateLimiter, mavlink2
-from heli_sitl.frames import ned_to_geodetic, quat_from_euler
+from heli_sitl.frames import ned_to_geodetic
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import S
 

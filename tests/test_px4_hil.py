@@ -1,7 +1,6 @@
 """PX4 HIL bridge over a real TCP socket: message units, lockstep clock rule, a full flight, reconnect."""
 from __future__ import annotations
 
-import math
 import os
 import socket
 import time
