@@ -79,5 +79,17 @@ def test_log_errors_are_clear(yaw_log, tmp_path, capsys):
                      meta={"stand": "yaw"})
     assert main(["identify", str(short)]) == 2
     assert "too little data" in capsys.readouterr().err
+    # non-uniform time
+    jitter = tmp_path / "jitter.csv"
+    t = s.t_s.copy()
+    t[100:] += 0.005
+    write_flight_log(jitter, t, inputs, {"psi_rad": s.y_meas}, meta={"stand": "yaw"})
+    assert main(["identify", str(jitter)]) == 2
+    assert "not uniformly sampled" in capsys.readouterr().err
+    # no stand in the sidecar
+    nostand = tmp_path / "nostand.csv"
+    write_flight_log(nostand, s.t_s, inputs, {"psi_rad": s.y_meas}, meta={"stand": "free"})
+    assert main(["identify", str(nostand)]) == 2
+    assert "pass --axis" in capsys.readouterr().err
     assert main(["identify", "--simulate", "spin"]) == 2
     assert "unknown axis" in capsys.readouterr().err
