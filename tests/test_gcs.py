@@ -208,3 +208,29 @@ def test_mavproxy_headless_detects_a_helicopter(tmp_path):
     assert "Detected vehicle 1:1" in out, out
     assert "online system 1" in out, out
     assert "HEARTBEAT {type : 4," in out, out                  # MAV_TYPE_HELICOPTER as MAVProxy sees it
+
+
+def test_serve_command_runs_and_reports(tmp_path):
+    """`heli-sitl serve` as a user runs it: status line (sim time, real-time factor, link state, messages/s) on
+    stderr, counters at exit; a bad argument is a one-line error with exit status 2."""
+    c = GcsClient()
+    try:
+        r = subprocess.run([sys.executable, "-m", "heli_sitl.cli", "serve", "--gcs", f"udpout:127.0.0.1:{c.port}",
+                            "--duration", "1.5", "--status-hz", "4"], capture_output=True, text=True, timeout=60,
+                           cwd=Path(__file__).resolve().parent.parent)
+        c.drain()
+    finally:
+        c.close()
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.replace("\r", "\n").splitlines() if ln.startswith("t ")]
+    assert len(lines) >= 3
+    last = lines[-1]
+    assert "rtf  1.0" in last or "rtf  0.9" in last, last          # paced in real time
+    assert "gcs: up" in last and "out" in last and "/s" in last and "rej 0" in last
+    assert "stopped at t = 1.500 s after 375 frames" in r.stderr
+    assert len(c.of("HEARTBEAT")) >= 1 and c.of("HEARTBEAT")[0].type == mavlink2.MAV_TYPE_HELICOPTER
+    bad = subprocess.run([sys.executable, "-m", "heli_sitl.cli", "serve", "--gcs", "udpin:0.0.0.0:0",
+                          "--duration", "0.1"], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parent.parent)
+    assert bad.returncode == 2 and "requires MAVLink 2 signing" in bad.stderr
+    assert "Traceback" not in bad.stderr
