@@ -83,6 +83,17 @@ class HeadlessViewer:
         self.stop()
 
     def start(self) -> None:
+        """Start the viewer and connect; a port taken in between is retried on another free port."""
+        for attempt in range(3):
+            try:
+                self._start_once()
+                return
+            except ViewerError as exc:
+                if "address" not in str(exc).lower() or attempt == 2:
+                    raise
+                self.port = _free_port()
+
+    def _start_once(self) -> None:
         from rerun.experimental import ViewerClient
         import tempfile
         self._log = tempfile.TemporaryFile()
@@ -97,7 +108,9 @@ class HeadlessViewer:
         last = None
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                raise ViewerError(self._failure(f"the viewer exited with code {self.proc.returncode}"))
+                msg = self._failure(f"the viewer exited with code {self.proc.returncode}")
+                self.stop()
+                raise ViewerError(msg)
             try:
                 client = ViewerClient.connect(f"rerun+http://127.0.0.1:{self.port}/proxy")
                 client.get_state()
@@ -124,24 +137,32 @@ class HeadlessViewer:
             if self.proc.poll() is None:
                 self.proc.terminate()  # our own child, by its id
             try:
-                self.proc.wait(timeout=5)
+                self.proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
-                self.proc.wait(timeout=5)
+                self.proc.wait(timeout=10)
             self.proc = None
         if self._log is not None:
             self._log.close()
             self._log = None
 
     def open(self, path) -> "object":
-        """Open a .rrd and wait until it is loaded; returns the viewer state."""
+        """Open a .rrd and wait until it is loaded; returns the viewer state. Recordings open before are closed;
+        note that the viewer keeps an application's active blueprint across its recordings: to see a file's own
+        default blueprint, open it in a fresh viewer."""
         path = Path(path).resolve()
         if self.client.get_state().recordings:
             self.client.close("all")   # one recording (and its blueprint) at a time
         self.client.open(str(path))
         deadline = time.monotonic() + self.timeout_s
         while True:
-            st = self.client.get_state()
+            try:
+                st = self.client.get_state()
+            except (ConnectionError, TimeoutError):
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+                continue
             if not st.loading and st.recordings and any(r.timelines for r in st.recordings) and st.views:
                 return st
             if time.monotonic() > deadline:
@@ -170,7 +191,7 @@ class HeadlessViewer:
         while True:
             try:
                 png = self.client.take_screenshot(view_id)
-            except ConnectionError as exc:  # the view is not laid out yet
+            except (ConnectionError, TimeoutError) as exc:  # the view is not laid out yet, or a busy machine
                 waits += 1
                 if waits > 50:
                     raise ViewerError(f"no screenshot of view {view_id}: {exc}") from None
