@@ -18,7 +18,7 @@ import numpy as np
 from heli_sitl.params import load_params
 from heli_sitl.sysid.experiments import stand_session
 from heli_sitl.sysid.pipeline import identify, identify_flybar, identify_paper
-from heli_sitl.sysid.study import bias_decomposition, coupled_check, recovery, summarise, table2
+from heli_sitl.sysid.study import bias_decomposition, coupled_check, loop_study, recovery, summarise, table2
 
 
 def _median_time(fn, repeats):
@@ -84,6 +84,15 @@ def study(p):
                   f"{v['inertia_from_pole']:.4g} | {v['inertia_mean']:.4g} |")
         v = d["flybar"]
         print(f"| flybar | {v['gain']:.4g} | - | {v['inertia_from_gain']:.4g} | {v['inertia_from_a0']:.4g} (a0) | - |")
+    t0 = time.perf_counter()
+    ls = loop_study(p)
+    print(f"\n## closed-loop contribution: inertia error, mean +- std over 5 seeds ({time.perf_counter() - t0:.1f} s)")
+    print("| axis | loop | paper structure | flybar-aware |")
+    print("|---|---|---|---|")
+    for ax, d in ls.items():
+        for loop, v in d.items():
+            print(f"| {ax} | {loop} | {100 * v['paper'][0]:+.1f}% +- {100 * v['paper'][1]:.1f}% | "
+                  f"{100 * v['flybar'][0]:+.1f}% +- {100 * v['flybar'][1]:.1f}% |")
     models = {a: first[a][1] for a in ("roll", "pitch")}
     rms, _, _ = coupled_check(p, models, seed=0)
     print("\n## coupled check (Fig. 13), seed 0, 40 s")

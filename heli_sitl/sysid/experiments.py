@@ -59,6 +59,7 @@ class PilotStyle:
     sweep_s: float = 3.0
     jitter: float = 0.05              # stick jitter std, relative to the stick scale
     feedback: bool = True             # False: open loop (excitation only, no stabilisation)
+    sees_measured: bool = False       # True: the loop closes on the Polhemus output (an autopilot), not the truth
 
 
 # stick throws about trim (params/rc/mode2.toml: +-8 mm cyclic, tail -5..15 deg, collective -2..10 deg)
@@ -201,16 +202,20 @@ def stand_session(p: HeliParams, axis: str, duration_s: float, rng: np.random.Ge
     pose = np.empty((n, 6))
     sensor = _polhemus(rng)
     x = sim.state
+    col = {"roll": 3, "pitch": 4, "yaw": 5, "heave": 2}[axis]
+    sign = -1.0 if axis == "heave" else 1.0
     for k in range(n):
         y, yd = _signed_output(axis, x)
         y_true[k] = y
         pos, eul = sensor.polhemus(k / FS_HZ, x)
         pose[k, :3], pose[k, 3:] = pos, eul
+        if pilot.style.sees_measured:     # measured value, rate by backward difference of the measurements
+            y = sign * pose[k, col]
+            yd = (y - sign * pose[k - 1, col]) * FS_HZ if k else 0.0
         delta[k, iu] = pilot(y, yd)
         x = sim.step(delta[k], n=steps).state
         if not np.all(np.isfinite(x)):
             raise RuntimeError(f"{axis} stand session diverged at t = {k / FS_HZ:.2f} s")
-    col = {"roll": 3, "pitch": 4, "yaw": 5, "heave": 2}[axis]
     y_meas = -pose[:, 2] if axis == "heave" else pose[:, col].copy()
     extra = {c: pose[:, i] for i, c in enumerate(("x_m", "y_m", "z_m", "phi_rad", "theta_rad", "psi_rad"))}
     return StandSession(axis, np.arange(n) / FS_HZ, delta, y_meas, y_true, p, opts, extra=extra)

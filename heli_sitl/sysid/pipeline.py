@@ -16,8 +16,9 @@ Two structures per axis:
 
 Why the paper's structure is biased (measured in docs/sysid.md): (1) a second-order model of a third-order
 system; (2) an output-only prefilter adds the filter's pole to the identified model; (3) equation-error least
-squares puts the output noise in the regressors, and with closed-loop data the input is correlated with the
-past output. Output error with a filter on both signals has neither (2) nor (3).
+squares puts the output noise in the regressors; (4) closed-loop data correlate the input with the past
+output (measured to be a minor contributor with pilot-like gains: study.loop_study). Output error with a
+filter on both signals has neither (2) nor (3).
 """
 from __future__ import annotations
 

@@ -118,6 +118,32 @@ def bias_decomposition(p: HeliParams, axis: str, seed: int = 0, duration_s: floa
     return out
 
 
+LOOPS = {"open loop": dict(feedback=False), "closed on the truth (pilot)": dict(),
+         "closed on the measurement (autopilot)": dict(sees_measured=True)}
+
+
+def loop_study(p: HeliParams, axes=("roll", "pitch", "yaw"), seeds=range(5), duration_s: float = 40.0):
+    """The closed-loop contribution to the bias: the same pilot excitation flown open loop, closed on the
+    true attitude (a human watching the helicopter) and closed on the Polhemus output (an autopilot).
+    Returns {axis: {loop: {structure: (mean relative error, std relative)}}} of the inertia."""
+    import dataclasses
+    from .experiments import STYLES
+    key = {"roll": "i_xx_kg_m2", "pitch": "i_yy_kg_m2", "yaw": "i_zz_kg_m2"}
+    out = {}
+    for axis in axes:
+        t = truth(p, axis)[key[axis]]
+        out[axis] = {}
+        for name, kw in LOOPS.items():
+            style = dataclasses.replace(STYLES[axis], **kw)
+            vals = {"paper": [], "flybar": []}
+            for seed in seeds:
+                s = stand_session(p, axis, duration_s, np.random.default_rng(seed), style=style)
+                for st, r in identify(axis, s.u, s.y_meas, p).items():
+                    vals[st].append(r.physical[key[axis]] / t - 1.0)
+            out[axis][name] = {st: (float(np.mean(v)), float(np.std(v, ddof=1))) for st, v in vals.items()}
+    return out
+
+
 def _ikey(axis):
     return "i_xx_kg_m2" if axis == "roll" else "i_yy_kg_m2"
 
@@ -151,4 +177,5 @@ def coupled_check(p: HeliParams, models: dict, seed: int = 0, duration_s: float 
     return rms_out, (roll, pitch), sims
 
 
-__all__ = ["recovery", "summarise", "bias_decomposition", "table2", "coupled_check", "KEYS", "StandSession"]
+__all__ = ["recovery", "summarise", "bias_decomposition", "table2", "coupled_check", "loop_study", "KEYS",
+           "StandSession"]
