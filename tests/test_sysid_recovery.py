@@ -62,6 +62,22 @@ def test_rotating_flybar_session(p):
     assert r.rms_all == pytest.approx(POLHEMUS_ANGLE_RMS_RAD, rel=0.15)
 
 
+def test_autopilot_loop_on_the_measurement(p, sessions):
+    """Loop closed on the Polhemus output instead of the truth: the input now carries the sensor noise
+    through the loop gain, and the flybar-aware structure still recovers I_xx."""
+    import dataclasses
+    from heli_sitl.sysid.experiments import STYLES
+    style = dataclasses.replace(STYLES["roll"], sees_measured=True)
+    s = stand_session(p, "roll", 40.0, np.random.default_rng(11), style=style)
+    from heli_sitl.sysid.experiments import StandPilot
+    kp = StandPilot(p, "roll", np.random.default_rng(0), style).kp
+    # same seed, same excitation: the input differs by the loop gain times the 2 deg sensor noise
+    d = s.u - sessions["roll"].u
+    assert np.std(d) == pytest.approx(kp * POLHEMUS_ANGLE_RMS_RAD, rel=0.25)
+    r = identify("roll", s.u, s.y_meas, p)["flybar"]
+    assert r.physical["i_xx_kg_m2"] == pytest.approx(0.137, rel=0.10)
+
+
 def test_paper_structure_bias_is_measured(p, results):
     # eq. 32 fitted the paper's way: the steady rate gain K/a comes out about half of the 181.5 rad/s per m,
     # the two inertia estimates (from K and from a) disagree by more than 1.5x (the paper averaged them),
