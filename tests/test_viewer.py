@@ -119,6 +119,7 @@ def control_rrd(tmp_path_factory):
 
 
 def _keep(files: dict[str, bytes], tmp_path: Path, sub: str) -> None:
+    shutil.rmtree(SHOTS / sub, ignore_errors=True)   # only this run's pictures
     for d in (tmp_path / sub, SHOTS / sub):
         d.mkdir(parents=True, exist_ok=True)
         for name, png in files.items():
@@ -206,10 +207,10 @@ def test_view_command_renders_a_mission(mission_rrd, tmp_path):
     assert body_pixels(img) > 300
     files = sorted(views.glob("*.png"))
     _keep({f.name: f.read_bytes() for f in files} | {"window.png": out.read_bytes()}, tmp_path, "mission")
-    names = {f.stem.split("_", 1)[1] for f in files}
+    names = {f.stem for f in files}
     assert names == {VIEW_3D, *CORE_VIEWS}          # no extra channels in a mission recording
     for f in files:
-        name = f.stem.split("_", 1)[1]
+        name = f.stem
         im = rgb(f.read_bytes())
         if name == VIEW_3D:
             assert body_pixels(im) > 400 and rotor_pixels(im) > 150

@@ -258,8 +258,13 @@ def render(path, png_path, views_dir=None, window_size=(1600, 900), t_s=None, ti
         if views_dir is not None:
             d = Path(views_dir)
             d.mkdir(parents=True, exist_ok=True)
-            for i, s in enumerate(shots):
-                (d / f"{i:02d}_{_safe(s.name)}.png").write_bytes(s.png)
+            written = set()
+            for s in shots:  # view names are unique in heli_sitl's blueprint; a repeat gets its id
+                name = _safe(s.name)
+                if name in written:
+                    name = f"{name}_{s.view_id[:8]}"
+                written.add(name)
+                (d / f"{name}.png").write_bytes(s.png)
         if views_dir is None:
             shots = hv.views(shots=False)
     return shots
