@@ -60,6 +60,30 @@ def _post_step(x, beta_prev, betad_prev, xi_prev, aux, rotating, dt):
         x[_XI] = xi - TWO_PI * math.floor(xi / TWO_PI)
 
 
+@njit(cache=True, inline="always")
+def _rk4_step(x, u, d, w, pv, opt, aux, dt, k1, k2, k3, k4, xt, scratch, y_row, store, rotating):
+    """One RK4 step in place; when store, y_row gets the outputs at the step's start state."""
+    nx = x.shape[0]
+    if store:
+        derivative_core(x, u, d, w, pv, opt, aux, k1, y_row, True)
+    else:
+        derivative_core(x, u, d, w, pv, opt, aux, k1, scratch, False)
+    for j in range(nx):
+        xt[j] = x[j] + 0.5 * dt * k1[j]
+    derivative_core(xt, u, d, w, pv, opt, aux, k2, scratch, False)
+    for j in range(nx):
+        xt[j] = x[j] + 0.5 * dt * k2[j]
+    derivative_core(xt, u, d, w, pv, opt, aux, k3, scratch, False)
+    for j in range(nx):
+        xt[j] = x[j] + dt * k3[j]
+    derivative_core(xt, u, d, w, pv, opt, aux, k4, scratch, False)
+    beta_prev, betad_prev, xi_prev = x[_BETA], x[_BETAD], x[_XI]
+    h6 = dt / 6.0
+    for j in range(nx):
+        x[j] = x[j] + h6 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    _post_step(x, beta_prev, betad_prev, xi_prev, aux, rotating, dt)
+
+
 @njit(cache=True)
 def rk4_run(x0, U, D, W, pv, opt, aux, dt, X, Y, every):
     """Advance len(U) RK4 steps from x0. Row k of X/Y holds step k*every (and the last row the end state).
@@ -74,34 +98,15 @@ def rk4_run(x0, U, D, W, pv, opt, aux, dt, X, Y, every):
     xt = np.empty(nx)
     scratch = np.empty(Y.shape[1])
     rotating = opt[0] == 0
-    h2 = 0.5 * dt
-    h6 = dt / 6.0
     row = 0
     for i in range(n):
-        u = U[i]
-        d = D[i]
-        w = W[i]
         store = (i % every) == 0
         if store:
             for j in range(nx):
                 X[row, j] = x[j]
-            derivative_core(x, u, d, w, pv, opt, aux, k1, Y[row], True)
+        _rk4_step(x, U[i], D[i], W[i], pv, opt, aux, dt, k1, k2, k3, k4, xt, scratch, Y[row], store, rotating)
+        if store:
             row += 1
-        else:
-            derivative_core(x, u, d, w, pv, opt, aux, k1, scratch, False)
-        for j in range(nx):
-            xt[j] = x[j] + h2 * k1[j]
-        derivative_core(xt, u, d, w, pv, opt, aux, k2, scratch, False)
-        for j in range(nx):
-            xt[j] = x[j] + h2 * k2[j]
-        derivative_core(xt, u, d, w, pv, opt, aux, k3, scratch, False)
-        for j in range(nx):
-            xt[j] = x[j] + dt * k3[j]
-        derivative_core(xt, u, d, w, pv, opt, aux, k4, scratch, False)
-        beta_prev, betad_prev, xi_prev = x[_BETA], x[_BETAD], x[_XI]
-        for j in range(nx):
-            x[j] = x[j] + h6 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        _post_step(x, beta_prev, betad_prev, xi_prev, aux, rotating, dt)
     # end state and its outputs (inputs of the last step still in force)
     last = n - 1 if n > 0 else 0
     for j in range(nx):
@@ -109,6 +114,33 @@ def rk4_run(x0, U, D, W, pv, opt, aux, dt, X, Y, every):
     if n > 0:
         derivative_core(x, U[last], D[last], W[last], pv, opt, aux, k1, Y[row], True)
     return x
+
+
+@njit(cache=True)
+def rk4_hold(x, u, d, w, pv, opt, aux, dt, n, y_end):
+    """The live loop's step: n RK4 steps with the inputs held, x updated in place, y_end = outputs at the end.
+    Returns False (and leaves x untouched) when an input is not finite."""
+    for j in range(u.shape[0]):
+        if not math.isfinite(u[j]):
+            return False
+    for j in range(d.shape[0]):
+        if not math.isfinite(d[j]):
+            return False
+    for j in range(3):
+        if not math.isfinite(w[j]):
+            return False
+    nx = x.shape[0]
+    k1 = np.empty(nx)
+    k2 = np.empty(nx)
+    k3 = np.empty(nx)
+    k4 = np.empty(nx)
+    xt = np.empty(nx)
+    scratch = np.empty(y_end.shape[0])
+    rotating = opt[0] == 0
+    for _ in range(n):
+        _rk4_step(x, u, d, w, pv, opt, aux, dt, k1, k2, k3, k4, xt, scratch, scratch, False, rotating)
+    derivative_core(x, u, d, w, pv, opt, aux, k1, y_end, True)
+    return True
 
 
 @njit(cache=True)
@@ -130,4 +162,4 @@ def new_aux() -> np.ndarray:
     return aux
 
 
-__all__ = ["rk4_run", "rk4_batch", "n_rows", "new_aux", "N_STATE", "N_OUT"]
+__all__ = ["rk4_run", "rk4_hold", "rk4_batch", "n_rows", "new_aux", "N_STATE", "N_OUT"]

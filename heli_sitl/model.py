@@ -110,9 +110,13 @@ def derivative_core(x, u, dist, wind, pv, opt, aux, xdot, out, want_out):
     w_safe = max(omega, 1.0)
     d_o = u[0]
     # swashplate mixing phase error (0 = eqs. 9-10 as printed): rotates the cyclic command
-    cph_s, sph_s = math.cos(pv[_swph]), math.sin(pv[_swph])
-    d_phi = u[1] * cph_s - u[2] * sph_s
-    d_theta = u[1] * sph_s + u[2] * cph_s
+    if pv[_swph] != 0.0:
+        cph_s, sph_s = math.cos(pv[_swph]), math.sin(pv[_swph])
+        d_phi = u[1] * cph_s - u[2] * sph_s
+        d_theta = u[1] * sph_s + u[2] * cph_s
+    else:
+        d_phi = u[1]
+        d_theta = u[2]
     d_psi = u[3]
 
     R = dcm(phi, theta, psi)
@@ -123,7 +127,9 @@ def derivative_core(x, u, dist, wind, pv, opt, aux, xdot, out, want_out):
     vbz = R[2] * vix + R[5] * viy + R[8] * viz
 
     # ---- flybar tilt used by the moments: A = beta_max cos xi_max, C = beta_max sin xi_max (eq. 26) -------
-    fa_dm, fc_dm = demodulate(x[_BETA], x[_BETAD], x[_XI], omega)
+    fa_dm = fc_dm = 0.0
+    if flybar_mode == 0 and (bmax_mode == 0 or want_out):
+        fa_dm, fc_dm = demodulate(x[_BETA], x[_BETAD], x[_XI], omega)
     if flybar_mode == 0:
         if bmax_mode == 0:
             fa, fc = fa_dm, fc_dm

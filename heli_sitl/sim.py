@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .integrate import n_rows, new_aux, rk4_batch, rk4_run
+from .integrate import n_rows, new_aux, rk4_batch, rk4_hold, rk4_run
 from .model import N_DIST, N_U, SimOptions, derivative
 from .params import HeliParams, N_PV, to_vector
 from .state import N_OUT, N_STATE, O, S, Named, zero_state
@@ -162,9 +162,9 @@ class Simulator:
         self._aux = new_aux()
         self._x = ground_state(params, self.options)
         self._t = 0.0
-        self._U1 = np.zeros((1, N_U))
-        self._D1 = np.zeros((1, N_DIST))
-        self._W1 = np.zeros((1, 3))
+        self._u1 = np.zeros(N_U)
+        self._d1 = np.zeros(N_DIST)
+        self._w1 = np.zeros(3)
 
     @property
     def t(self) -> float:
@@ -188,22 +188,17 @@ class Simulator:
 
     def step(self, delta, n: int = 1, force_b=None, moment_b=None, wind_ned=None, throttle: float = 1.0):
         """Advance n RK4 steps with inputs held; returns the StepOutput at the new state."""
-        U, D, W = self._U1, self._D1, self._W1
-        U[0, :4] = delta
-        U[0, 4] = throttle
-        D[0, :3] = 0.0 if force_b is None else force_b
-        D[0, 3:] = 0.0 if moment_b is None else moment_b
-        W[0] = 0.0 if wind_ned is None else wind_ned
-        if not (np.all(np.isfinite(U)) and np.all(np.isfinite(D)) and np.all(np.isfinite(W))):
+        u, d, w = self._u1, self._d1, self._w1
+        u[:4] = delta
+        u[4] = throttle
+        d[:3] = 0.0 if force_b is None else force_b
+        d[3:] = 0.0 if moment_b is None else moment_b
+        w[:] = 0.0 if wind_ned is None else wind_ned
+        y = np.empty(N_OUT)
+        if not rk4_hold(self._x, u, d, w, self._pv, self._opt, self._aux, self.dt, int(n), y):
             raise ValueError("non-finite input to Simulator.step (delta, force, moment, wind or throttle)")
-        Un = np.repeat(U, n, axis=0) if n > 1 else U
-        Dn = np.repeat(D, n, axis=0) if n > 1 else D
-        Wn = np.repeat(W, n, axis=0) if n > 1 else W
-        X = np.empty((2, N_STATE))
-        Y = np.zeros((2, N_OUT))
-        self._x = rk4_run(self._x, Un, Dn, Wn, self._pv, self._opt, self._aux, self.dt, X, Y, max(n, 1))
         self._t += n * self.dt
-        return StepOutput(self._t, self._x.copy(), Y[1].copy())
+        return StepOutput(self._t, self._x.copy(), y)
 
     def run(self, delta_seq, force_b=None, moment_b=None, wind_ned=None, throttle=None, every: int = 1) -> Trajectory:
         """Advance one RK4 step per row of delta_seq (N, 4); returns the Trajectory, leaves the sim at its end."""
@@ -268,16 +263,20 @@ def hover_trim(p: HeliParams, options: SimOptions | None = None, *, psi: float =
     x[S["psi"]] = psi
     x[S["lambda_i"]] = 0.04
     k_static = p.k4_per_s2 / p.k6_per_s2
-    # unknowns: delta_o, delta_phi, delta_theta, delta_psi, phi, theta, A, C
-    zv = np.array([math.radians(2.0), 0.0, 0.0, math.radians(4.0), 0.0, 0.0, 0.0, 0.0])
+    # unknowns: delta_o, delta_phi, delta_theta, delta_psi, phi, theta, A, C, Omega (governor: droop under load)
+    zv = np.array([math.radians(2.0), 0.0, 0.0, math.radians(4.0), 0.0, 0.0, 0.0, 0.0, p.omega_rad_s])
     use_ac = solve_opts.flybar == "averaged"
-    idx = [S[n] for n in _TRIM_RESID] if use_ac else [S[n] for n in _TRIM_RESID[:6]]
+    gov = solve_opts.rotor == "governor"
+    res_names = list(_TRIM_RESID[:6]) + (["fb_a", "fb_c"] if use_ac else []) + (["omega_rotor"] if gov else [])
+    unknowns = [0, 1, 2, 3, 4, 5] + ([6, 7] if use_ac else []) + ([8] if gov else [])
+    idx = [S[n] for n in res_names]
 
     def build(zv_):
         xx = x.copy()
         xx[S["phi"]], xx[S["theta"]] = zv_[4], zv_[5]
         xx[S["fb_a"]], xx[S["fb_c"]] = zv_[6], zv_[7]
         xx[S["theta_o"]] = k_static * zv_[0]
+        xx[S["omega_rotor"]] = zv_[8]
         return xx
 
     def resid(zv_):
@@ -288,20 +287,18 @@ def hover_trim(p: HeliParams, options: SimOptions | None = None, *, psi: float =
         return xdot[idx]
 
     nz = len(idx)
-    active = list(range(nz))
     r = resid(zv)
     for _ in range(max_iter):
         if np.max(np.abs(r)) < tol:
             break
         J = np.empty((nz, nz))
-        for j in active:
+        for col, j in enumerate(unknowns):
             h = 1e-7 * max(1.0, abs(zv[j]))
             zp, zm = zv.copy(), zv.copy()
             zp[j] += h
             zm[j] -= h
-            J[:, j] = (resid(zp) - resid(zm)) / (2 * h)
-        step = np.linalg.lstsq(J, -r, rcond=None)[0]
-        zv[:nz] += step
+            J[:, col] = (resid(zp) - resid(zm)) / (2 * h)
+        zv[unknowns] += np.linalg.lstsq(J, -r, rcond=None)[0]
         r = resid(zv)
     if options.stand != "free":
         # upright on the rig; keep the free collective, re-solve cyclic and tail pitch for zero moments

@@ -278,3 +278,26 @@ def test_non_finite_input_rejected():
         sim.step([float("nan"), 0, 0, 0])
     with pytest.raises(ValueError, match="non-finite"):
         simulate(P, SimOptions(flybar="averaged"), sim.state, np.full((3, 4), np.inf))
+
+
+def test_hover_trim_with_governor_droop_is_an_equilibrium():
+    o = SimOptions(flybar="averaged", rotor="governor")
+    tr = hover_trim(P, o)
+    xdot, _ = derivative(P, o, tr.state, tr.delta)
+    assert np.max(np.abs(xdot[[S[n] for n in ("vx", "vy", "vz", "p", "q", "r", "omega_rotor")]])) < 1e-9
+    # governed speed drops by droop * K_m delta_o under the hover load
+    om = tr.state[S["omega_rotor"]]
+    assert om == pytest.approx(P.omega_rad_s - P.droop_rad_s_per_n_m * P.k_m_n_m_per_rad * tr.delta[0], rel=1e-9)
+    assert om < P.omega_rad_s - 1.0
+    sim = Simulator(P, o)
+    sim.reset(tr.state)
+    out = sim.step(tr.delta, n=250)                     # 1 s: stays put
+    assert abs(out.state[S["z"]] - tr.state[S["z"]]) < 1e-6
+
+
+def test_governor_spools_rotor_from_rest():
+    o = SimOptions(flybar="averaged", rotor="governor")
+    sim = Simulator(P, o)
+    assert sim.state[S["omega_rotor"]] == 0.0                      # on the ground, rotor stopped
+    out = sim.step([0.0, 0.0, 0.0, 0.0], n=int(3 * P.tau_spool_s / o.step_s), throttle=1.0)
+    assert out.state[S["omega_rotor"]] == pytest.approx(P.omega_rad_s * (1 - math.exp(-3)), rel=1e-3)
