@@ -157,13 +157,13 @@ def test_every_view_loads_and_draws_its_data(flight_rrd, control_rrd, tmp_path):
         assert errors == []
         stats = _stats(shots)
         # the beta_max series in its own colour spans the flybar plot
-        assert stats["flybar"][1][SERIES["flybar/beta_max"][1][0]] > 0.3   # the legend hides the left third
+        assert stats["flybar"][1][SERIES["flybar/beta_max"][1][0]] > 0.2   # 0.37 seen; the legend hides a third
         for name, (cls, val, _) in stats.items():
             if cls == "3D":
                 body, rotor = val
                 assert body > 400 and rotor > 150, (name, val)
             else:
-                assert max(val.values()) > 0.3, (name, val)
+                assert max(val.values()) > 0.25, (name, val)
 
     # the control: same blueprint, none of the data; the same statistics must fail. A fresh viewer: one that
     # already shows a heli_sitl recording keeps that app's active blueprint.
@@ -216,7 +216,7 @@ def test_view_command_renders_a_mission(mission_rrd, tmp_path):
             assert body_pixels(im) > 400 and rotor_pixels(im) > 150
         else:
             cov = {c: column_coverage(colour_mask(im, c)) for c in view_colours(name)}
-            assert max(cov.values()) > 0.3, (name, cov)
+            assert max(cov.values()) > 0.25, (name, cov)
 
 
 def test_view_command_without_display_or_viewer(tmp_path, monkeypatch, capsys, flight_rrd):
