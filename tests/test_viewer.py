@@ -31,10 +31,12 @@ EXTRAS = ("rc/ch1_us", "actuators/0", "sensors/baro_alt_m", "link/rx_bad")
 
 
 def _need_viewer():
+    # a developer machine without the driver skips with the fix; CI (which installs it) must run these tests
+    skip = pytest.fail if os.environ.get("CI") else pytest.skip
     if find_viewer() is None:
-        pytest.skip("no `rerun` viewer binary (it ships with the rerun-sdk wheel)")
+        skip("no `rerun` viewer binary (it ships with the rerun-sdk wheel)")
     if os.name == "posix" and not glob.glob("/usr/share/vulkan/icd.d/*.json"):
-        pytest.skip("no Vulkan driver: apt-get install mesa-vulkan-drivers (.ci/run does)")
+        skip("no Vulkan driver: apt-get install mesa-vulkan-drivers (.ci/run does)")
 
 
 def rgb(png: bytes) -> np.ndarray:
