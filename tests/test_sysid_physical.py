@@ -66,3 +66,17 @@ def test_flybar_structure_matches_the_roll_stand(p, flybar):
     e2 = np.sqrt(np.mean((phi - lin2) ** 2)) / np.sqrt(np.mean(phi ** 2))
     assert e3 < (0.01 if flybar == "averaged" else 0.05), e3
     assert e2 > 3 * e3
+
+
+def test_paper_identified_tfs_give_other_inertias_than_printed(p):
+    """Section 4.1's own identified TFs, inverted through eq. 32 with Table III's alpha, do not give the
+    printed I_xx = 0.137, I_yy = 0.221 (MODEL_NOTES: report the difference): roll 0.110 (from K) and 0.097
+    (from a), pitch 0.279 and 0.247. Yaw, 30.1/(s(s + 12.3)) per N m, gives the printed 0.0332 and 0.408."""
+    from heli_sitl.sysid.physical import inertia_from_paper_tf
+    r = inertia_from_paper_tf(cyclic_axis(p, "roll"), 1540.0, 9.65)
+    q = inertia_from_paper_tf(cyclic_axis(p, "pitch"), 610.0, 3.80)
+    assert (r["from_gain"], r["from_pole"]) == pytest.approx((0.1104, 0.0971), abs=2e-4)
+    assert (q["from_gain"], q["from_pole"]) == pytest.approx((0.2788, 0.2467), abs=2e-4)
+    assert abs(r["mean"] - 0.137) > 0.03 and abs(q["mean"] - 0.221) > 0.04
+    izz = 1.0 / 30.1
+    assert izz == pytest.approx(0.0332, abs=1e-4) and 12.3 * izz == pytest.approx(0.408, abs=1e-3)
