@@ -179,7 +179,10 @@ class Report:
         v = dec["flybar"]
         self.md.append(f"| flybar (3rd order, output error) | {_fmt(v['gain'])} | - | {_fmt(v['inertia_from_gain'])} | "
                        f"{_fmt(v['inertia_from_a0'])} (from a0) | - |")
-        self.md.append("")
+        self.md += ["", "paper: the printed procedure (output-only prefilter, ARX, noisy output); arx_matched: ARX with the "
+                    "same filter on input and output; arx_matched_true: the same on the noise-free output; oe2_true: "
+                    "output error with eq. 32's structure on the noise-free output (the structure's own bias). "
+                    "See docs/sysid.md.", ""]
         self.data.setdefault("bias", {})[axis] = dec
 
     def add_coupled(self, rms_out: dict, sessions, sims: dict):
