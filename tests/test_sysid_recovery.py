@@ -91,7 +91,7 @@ def test_paper_structure_bias_is_measured(p, results):
     assert any("moved to the origin" in n for n in r.notes)
 
 
-def test_bias_decomposition_structure_alone(p):
+def test_bias_decomposition_structure_alone(p, tmp_path):
     # noise-free output error with eq. 32's structure: what is left is the 2nd-order-fit-to-3rd-order bias:
     # pole and gain both too high (MODEL_NOTES), the inertia too low by about a third
     d = bias_decomposition(p, "roll", seed=2, duration_s=30.0)
@@ -100,15 +100,25 @@ def test_bias_decomposition_structure_alone(p):
     assert oe["gain"] > 1.2 * d["truth"]["gain"]
     assert oe["inertia_mean"] < 0.85 * d["truth"]["inertia"]
     assert d["flybar"]["inertia_from_gain"] == pytest.approx(d["truth"]["inertia"], rel=0.1)
+    from heli_sitl.sysid.report import Report
+    rep = Report(tmp_path)
+    rep.add_bias("roll", d)
+    md = rep.save().read_text()
+    assert f"| oe2_true | {oe['gain']:.4g} | {oe['pole_per_s']:.4g} |" in md
 
 
-def test_coupled_check_rms_near_sensor_noise(p, results):
-    rms, (roll, pitch), _ = coupled_check(p, {"roll": results["roll"], "pitch": results["pitch"]}, seed=3,
+def test_coupled_check_rms_near_sensor_noise(p, results, tmp_path):
+    rms, (roll, pitch), sims = coupled_check(p, {"roll": results["roll"], "pitch": results["pitch"]}, seed=3,
                                           duration_s=30.0)
     assert roll.y_true.std() > 3 * POLHEMUS_ANGLE_RMS_RAD and pitch.y_true.std() > 3 * POLHEMUS_ANGLE_RMS_RAD
     for ax in ("roll", "pitch"):
         assert rms[ax]["flybar"]["rms_all"] < 1.5 * POLHEMUS_ANGLE_RMS_RAD, (ax, rms)
         assert rms[ax]["paper"]["rms_all"] > rms[ax]["flybar"]["rms_all"]
+    from heli_sitl.sysid.report import Report
+    rep = Report(tmp_path)
+    rep.add_coupled(rms, (roll, pitch), sims)
+    rep.save()
+    assert (tmp_path / "coupled.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_frequency_response_matches_the_fitted_model(results):
