@@ -12,9 +12,16 @@ Inputs, by file suffix:
 * ``.bin``  ArduPilot DataFlash (heli_sitl.logs.dataflash): RCIN, RCOU;
 * ``.ulg``  PX4 ULog (heli_sitl.logs.ulog): input_rc, actuator_outputs.
 
-RC pulse widths become delta through an RC map (heli_sitl.rc); actuator outputs (normalised -1..1 or servo
-pulse widths) through an :class:`ActuatorMap`, a linear inverse of the swashplate mixing. ``source="auto"``
-takes actuator outputs when the log holds them (they are what drove the vehicle), else RC.
+RC pulse widths become delta through an RC map (heli_sitl.rc). Actuator outputs go through the same swashplate
+code as the live links (heli_sitl.swashplate, re-exported as autopilot_bridge.swashplate), so a replayed log and
+the live link turn the same outputs into the same delta, bit for bit:
+
+* PX4 (HIL_ACTUATOR_CONTROLS, actuator_outputs): ``Px4HeliMixer.actuators_to_delta`` of params/px4_heli.toml
+  (or a user file); PWM actuator_outputs are first normalised with PX4's output law (1000..2000 us);
+* ArduPilot (SERVO_OUTPUT_RAW, RCOU): ``ArduPilotSwash.pwm_to_delta`` (H3_120 by default, or H3_140, H1), servo
+  8 the rotor speed (RSC) output with the motor interlock.
+
+``source="auto"`` takes actuator outputs when the log holds them (they are what drove the vehicle), else RC.
 
 Timing: a row's inputs are in force from its time until the next row. Step k covers [k dt, (k+1) dt) and uses
 the last row with t_row <= k dt (a tolerance of 1e-6 dt absorbs microsecond rounding). The replay starts at the
@@ -26,7 +33,6 @@ pacing runs the same steps in blocks and sleeps on an injected clock between the
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -37,8 +43,10 @@ from heli_sitl.logs.flightlog import (DELTA_COLS, OUTPUT_COLS, OUTPUT_TO_STATE, 
                                       FlightLogError, read_flight_log, write_flight_log)
 from heli_sitl.logs.streams import InputStream, LogFormatError
 from heli_sitl.state import N_STATE, O, S
+from heli_sitl.swashplate import SWASH_KINDS, ArduPilotSwash, MixerConfigError, Px4HeliMixer, load_px4_mixer
 
 SOURCES = ("auto", "delta", "rc", "actuators")
+SERVO_PWM = ("ardupilot", "px4")
 PACINGS = ("afap", "realtime")
 
 
@@ -47,112 +55,81 @@ class ReplayError(ValueError):
 
 
 # ------------------------------------------------------------------------------------------------ actuators
-@dataclass(frozen=True)
-class ActuatorMap:
-    """delta = matrix @ u + offset, throttle = u[throttle_index] (or 1.0), with u the actuator vector.
+def px4_mixer(spec=None) -> Px4HeliMixer:
+    """The PX4 mixer for actuator logs: None -> params/px4_heli.toml, a path -> that px4_heli.toml-style file,
+    or a Px4HeliMixer as is. A bad file is a ReplayError naming the file and key."""
+    if isinstance(spec, Px4HeliMixer):
+        return spec
+    if spec is not None and not isinstance(spec, (str, Path)):
+        raise ReplayError(f"replay: actuator_map must be a px4_heli.toml-style path or a Px4HeliMixer, got "
+                          f"{type(spec).__name__}")
+    try:
+        return load_px4_mixer(spec)
+    except MixerConfigError as exc:
+        raise ReplayError(str(exc)) from None
 
-    ``pwm``: the actuator values are pulse widths (us) and are normalised first: u = (pwm - 1500)/500, except
-    the throttle channel: (pwm - 1000)/1000. matrix (4, n_inputs); channels the matrix does not use may be
-    absent (NaN). Use :meth:`swashplate` to invert a swashplate mix, or :meth:`from_toml`.
-    """
 
-    matrix: np.ndarray
-    offset: np.ndarray
-    throttle_index: int | None = None
-    pwm: bool = False
-    name: str = "linear"
+def ardupilot_swash(spec=None) -> ArduPilotSwash:
+    """The ArduPilot swashplate for servo PWM logs: None -> H3_120, a kind (H3_120, H3_140, H1) with the
+    bridge's default geometry, or an ArduPilotSwash as is."""
+    if isinstance(spec, ArduPilotSwash):
+        return spec
+    kind = "H3_120" if spec is None else spec
+    if kind not in SWASH_KINDS:
+        raise ReplayError(f"replay: swash must be one of {', '.join(SWASH_KINDS)} or an ArduPilotSwash, got {spec!r}")
+    return ArduPilotSwash(kind)
 
-    def __post_init__(self):
-        m = np.asarray(self.matrix, dtype=float)
-        o = np.asarray(self.offset, dtype=float).reshape(-1)
-        if m.ndim != 2 or m.shape[0] != 4 or o.shape != (4,):
-            raise ReplayError(f"ActuatorMap {self.name}: matrix must be (4, n) and offset (4,), got {m.shape}, "
-                              f"{o.shape}")
-        object.__setattr__(self, "matrix", m)
-        object.__setattr__(self, "offset", o)
 
-    @classmethod
-    def swashplate(cls, angles_deg=(0.0, 140.0, 220.0), servo_index=(2, 3, 4), tail_index=1, throttle_index=0,
-                   collective_rad_per_unit=0.2, collective_offset_rad=0.0, cyclic_m_per_unit=0.01,
-                   tail_rad_per_unit=0.4, tail_offset_rad=0.0, pwm=False, name="swashplate") -> "ActuatorMap":
-        """Invert servo_i = collective + pitch cos(a_i) - roll sin(a_i) (PX4's CA_SP0 mix, PROTOCOLS.md) by least
-        squares, then scale: delta_o = collective_rad_per_unit collective + offset, delta_phi = cyclic roll,
-        delta_theta = cyclic pitch (m per unit), delta_psi = tail_rad_per_unit tail + offset."""
-        a = np.radians(np.asarray(angles_deg, dtype=float))
-        mix = np.column_stack([np.ones_like(a), np.cos(a), -np.sin(a)])      # servo = mix @ (coll, pitch, roll)
-        inv = np.linalg.pinv(mix)                                             # (3, n_servo)
-        n = max(max(servo_index), tail_index, -1 if throttle_index is None else throttle_index) + 1
-        m = np.zeros((4, n))
-        m[0, list(servo_index)] = collective_rad_per_unit * inv[0]
-        m[2, list(servo_index)] = cyclic_m_per_unit * inv[1]
-        m[1, list(servo_index)] = cyclic_m_per_unit * inv[2]
-        m[3, tail_index] = tail_rad_per_unit
-        return cls(m, np.array([collective_offset_rad, 0.0, 0.0, tail_offset_rad]), throttle_index, pwm, name)
+def _px4_schedule(act: InputStream, mixer: Px4HeliMixer, path, pwm: bool) -> InputSchedule:
+    """PX4 outputs -> delta exactly as the live HIL link (autopilot_bridge.px4_hil) does: a row with a non-finite
+    value is rejected (the previous row stays in force), controls are clipped to -1..1, mixed by
+    Px4HeliMixer.actuators_to_delta, and the throttle is 0 while the row says disarmed."""
+    vals = act.values
+    if pwm:
+        vals = np.array([mixer.pwm_to_controls(v) for v in vals]).reshape(len(act), -1)
+    if vals.shape[1] < 16:
+        vals = np.hstack([vals, np.full((len(act), 16 - vals.shape[1]), np.nan)])
+    vals = vals[:, :16]
+    # HIL_ACTUATOR_CONTROLS: the link rejects a message with any non-finite control; other logs leave unused
+    # outputs absent (NaN), so only the channels the mixer reads must be finite
+    used = list(range(16)) if act.source == "HIL_ACTUATOR_CONTROLS" else \
+        [mixer.ch_motor1, mixer.ch_tail, *mixer.ch_swash.tolist()]
+    ok = np.all(np.isfinite(vals[:, used]), axis=1)
+    if not ok.any():
+        raise ReplayError(f"{path}: no {act.source} row has finite values on the mixer's channels "
+                          f"{[c + 1 for c in used]}")
+    armed = np.ones(len(act), dtype=bool) if act.armed is None else act.armed
+    idx = np.nonzero(ok)[0]
+    delta = np.empty((len(idx), 4))
+    thr = np.empty(len(idx))
+    for j, i in enumerate(idx):
+        d, t = mixer.actuators_to_delta(np.clip(vals[i], -1.0, 1.0))
+        delta[j] = d
+        thr[j] = min(max(float(t), 0.0), 1.0) if armed[i] else 0.0
+    notes = list(act.notes)
+    if (~ok).sum():
+        notes.append(f"{path}: {int((~ok).sum())} {act.source} row(s) with non-finite values rejected "
+                     "(previous row held)")
+    what = "PX4 PWM -> " if pwm else ""
+    return InputSchedule(act.t_s[idx], delta, thr, f"{act.source} via {what}PX4 mixer {mixer.source}", Path(path),
+                         None, act.rejected + int((~ok).sum()), notes)
 
-    @classmethod
-    def px4_default(cls) -> "ActuatorMap":
-        """PX4 helicopter (CA_AIRFRAME 11): output 1 main motor, 2 tail servo, 3-5 swashplate at 0/140/220 deg."""
-        return cls.swashplate(name="px4_default")
 
-    @classmethod
-    def ardupilot_default(cls) -> "ActuatorMap":
-        """ArduPilot H3-120 style: servos 1-3 swashplate at -60/60/180 deg, servo 4 tail, servo 8 motor (PWM)."""
-        return cls.swashplate(angles_deg=(-60.0, 60.0, 180.0), servo_index=(0, 1, 2), tail_index=3,
-                              throttle_index=7, pwm=True, name="ardupilot_default")
-
-    @classmethod
-    def from_toml(cls, path) -> "ActuatorMap":
-        """``[actuator_map]`` with either ``matrix`` (4 rows) + ``offset`` (4) or the :meth:`swashplate`
-        arguments; plus ``throttle_index``, ``pwm``. Unknown keys are errors naming the file and key."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except OSError as exc:
-            raise ReplayError(f"{path}: cannot read actuator map ({exc.strerror})") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ReplayError(f"{path}: not valid TOML ({exc})") from None
-        t = data.get("actuator_map")
-        if not isinstance(t, dict) or set(data) - {"actuator_map", "meta"}:
-            raise ReplayError(f"{path}: expected one table [actuator_map] (got {', '.join(data) or 'nothing'})")
-        swash_keys = {"angles_deg", "servo_index", "tail_index", "collective_rad_per_unit", "collective_offset_rad",
-                      "cyclic_m_per_unit", "tail_rad_per_unit", "tail_offset_rad"}
-        allowed = swash_keys | {"matrix", "offset", "throttle_index", "pwm"}
-        for k in t:
-            if k not in allowed:
-                raise ReplayError(f"{path}: unknown key 'actuator_map.{k}' (known: {', '.join(sorted(allowed))})")
-        try:
-            if "matrix" in t:
-                if set(t) & swash_keys:
-                    raise ReplayError(f"{path}: give either 'matrix' or the swashplate keys, not both")
-                return cls(np.array(t["matrix"], dtype=float), np.array(t.get("offset", [0.0] * 4), dtype=float),
-                           t.get("throttle_index"), bool(t.get("pwm", False)), str(path))
-            kw = {k: t[k] for k in t}
-            return cls.swashplate(**kw, name=str(path))
-        except (TypeError, ValueError) as exc:
-            if isinstance(exc, ReplayError):
-                raise
-            raise ReplayError(f"{path}: bad actuator map value ({exc})") from None
-
-    def __call__(self, u) -> tuple[np.ndarray, float]:
-        u = np.asarray(u, dtype=float).reshape(-1)
-        n = self.matrix.shape[1]
-        v = np.full(n, np.nan)
-        k = min(n, u.size)
-        v[:k] = u[:k]
-        thr = 1.0
-        if self.pwm:
-            norm = (v - 1500.0) / 500.0
-            if self.throttle_index is not None and self.throttle_index < n:
-                norm[self.throttle_index] = (v[self.throttle_index] - 1000.0) / 1000.0
-            v = norm
-        if self.throttle_index is not None and self.throttle_index < n and math.isfinite(v[self.throttle_index]):
-            thr = float(min(max(v[self.throttle_index], 0.0), 1.0))
-        used = np.any(self.matrix != 0.0, axis=0)
-        vv = np.where(used, v, 0.0)
-        if np.any(~np.isfinite(vv)):
-            raise ReplayError(f"ActuatorMap {self.name}: channel(s) {np.nonzero(~np.isfinite(vv))[0].tolist()} "
-                              "used by the map are missing from the log")
-        return self.matrix @ vv + self.offset, thr
+def _ardupilot_schedule(act: InputStream, swash: ArduPilotSwash, path) -> InputSchedule:
+    """ArduPilot servo PWM -> delta exactly as the live JSON link (autopilot_bridge.ardupilot_json):
+    ArduPilotSwash.pwm_to_delta on servos 1..16 (servo 8 the rotor speed output, interlock included)."""
+    n = len(act)
+    delta = np.empty((n, 4))
+    thr = np.empty(n)
+    rej0 = swash.rejected
+    for i in range(n):
+        delta[i], thr[i] = swash.pwm_to_delta(act.values[i, :16])
+    notes = list(act.notes)
+    if swash.rejected > rej0:
+        notes.append(f"{path}: {swash.rejected - rej0} servo PWM value(s) on servos 1-4, 8 missing or non-finite "
+                     "(read as neutral: 1500 us, rotor speed 1000 us)")
+    return InputSchedule(act.t_s, delta, thr, f"{act.source} via ArduPilot {swash.kind} swashplate", Path(path),
+                         None, act.rejected, notes)
 
 
 # ------------------------------------------------------------------------------------------------ schedule
@@ -237,11 +214,18 @@ def _merge_override(rc: InputStream | None, ov: InputStream) -> InputStream:
 
 
 def schedule_from_streams(streams: dict[str, InputStream], path, source: str = "auto", rc_map=None,
-                          actuator_map: Callable | None = None) -> InputSchedule:
-    """Pick the input stream (module docstring) and convert it to delta."""
+                          actuator_map=None, swash=None, servo_pwm: str = "ardupilot") -> InputSchedule:
+    """Pick the input stream (module docstring) and convert it to delta.
+
+    actuator_map: the PX4 mixer (see :func:`px4_mixer`) for HIL_ACTUATOR_CONTROLS and actuator_outputs;
+    swash: the ArduPilot swashplate (see :func:`ardupilot_swash`) for SERVO_OUTPUT_RAW and RCOU;
+    servo_pwm: "ardupilot" (SERVO_OUTPUT_RAW / RCOU are ArduPilot servo outputs) or "px4" (PX4 PWM outputs,
+    read through the PX4 mixer)."""
     if source not in SOURCES:
         raise ReplayError(f"replay: source must be one of {', '.join(SOURCES)}, got {source!r}")
-    act = streams.get("actuator_norm") or streams.get("servo_us")
+    if servo_pwm not in SERVO_PWM:
+        raise ReplayError(f"replay: servo_pwm must be one of {', '.join(SERVO_PWM)}, got {servo_pwm!r}")
+    act = streams.get("actuator_norm") or streams.get("px4_pwm_us") or streams.get("servo_us")
     rc = streams.get("rc_us")
     ov = streams.get("rc_override_us")
     if ov is not None:
@@ -258,24 +242,19 @@ def schedule_from_streams(streams: dict[str, InputStream], path, source: str = "
         if act is None:
             raise ReplayError(f"{path}: no actuator outputs in the log (HIL_ACTUATOR_CONTROLS, SERVO_OUTPUT_RAW, "
                               "RCOU, actuator_outputs)")
-        amap = actuator_map
-        if amap is None:
-            amap = ActuatorMap.ardupilot_default() if act.kind == "servo_us" else ActuatorMap.px4_default()
-        if isinstance(amap, ActuatorMap) and amap.pwm != (act.kind == "servo_us"):
-            amap = ActuatorMap(amap.matrix, amap.offset, amap.throttle_index, act.kind == "servo_us", amap.name)
-        delta = np.empty((len(act), 4))
-        thr = np.empty(len(act))
-        for i in range(len(act)):
-            delta[i], thr[i] = amap(act.values[i])
-        return InputSchedule(act.t_s, delta, thr, f"{act.source} via {getattr(amap, 'name', 'actuator map')}",
-                             Path(path), None, act.rejected, list(act.notes))
+        if act.kind == "actuator_norm":
+            return _px4_schedule(act, px4_mixer(actuator_map), path, pwm=False)
+        if act.kind == "px4_pwm_us" or servo_pwm == "px4":
+            return _px4_schedule(act, px4_mixer(actuator_map), path, pwm=True)
+        return _ardupilot_schedule(act, ardupilot_swash(swash), path)
     if rc is None:
         raise ReplayError(f"{path}: no RC input in the log (RC_CHANNELS, RC_CHANNELS_OVERRIDE, RCIN, input_rc, "
                           "rc*_us columns)")
     return _rc_schedule(rc.t_s, rc.values, rc_map, rc.source, path, rc.notes, rc.rejected)
 
 
-def load_schedule(path, source: str = "auto", rc_map=None, actuator_map=None) -> InputSchedule:
+def load_schedule(path, source: str = "auto", rc_map=None, actuator_map=None, swash=None,
+                  servo_pwm: str = "ardupilot") -> InputSchedule:
     """Read any supported log (by suffix) into an InputSchedule. Errors are ReplayError naming the file."""
     path = Path(path)
     suffix = path.suffix.lower()
@@ -290,7 +269,7 @@ def load_schedule(path, source: str = "auto", rc_map=None, actuator_map=None) ->
                 streams["rc_us"] = InputStream("rc_us", t, log.rc_us(), "CSV rc columns")
             if rc_map is None and log.meta_path("rc_map") is not None:
                 rc_map = log.meta_path("rc_map")
-            sched = schedule_from_streams(streams, path, source, rc_map, actuator_map)
+            sched = schedule_from_streams(streams, path, source, rc_map, actuator_map, swash, servo_pwm)
             if THROTTLE_COL in log.inputs and sched.source == "delta columns":
                 sched.throttle = log.inputs[THROTTLE_COL].copy()
             sched.log = log
@@ -308,7 +287,7 @@ def load_schedule(path, source: str = "auto", rc_map=None, actuator_map=None) ->
             raise ReplayError(f"{path}: unknown log type {suffix!r} (expected .csv, .tlog, .bin or .ulg)")
     except (FlightLogError, LogFormatError) as exc:
         raise ReplayError(str(exc)) from None
-    return schedule_from_streams(streams, path, source, rc_map, actuator_map)
+    return schedule_from_streams(streams, path, source, rc_map, actuator_map, swash, servo_pwm)
 
 
 def zoh_index(t_rows: np.ndarray, t_steps: np.ndarray, dt: float) -> np.ndarray:

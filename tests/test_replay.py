@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,9 +16,10 @@ from heli_sitl.logs.ulog import ulog_input_streams, write_ulog_rc
 from heli_sitl.model import SimOptions
 from heli_sitl.params import load_params
 from heli_sitl.rc import load_rc_map
-from heli_sitl.replay import (ActuatorMap, ReplayError, load_schedule, replay, resample, zoh_index)
+from heli_sitl.replay import ReplayError, load_schedule, replay, resample, zoh_index
 from heli_sitl.sim import Simulator, hover_trim
 from heli_sitl.state import S
+from heli_sitl.swashplate import ArduPilotSwash, Px4HeliMixer
 
 P = load_params()
 OPT = SimOptions(flybar="averaged")     # 4 ms steps
@@ -182,29 +184,139 @@ def test_tlog_round_trip_and_pymavlink_reads_ours(tmp_path):
     assert ov[0] == 1600 and np.isnan(ov[1]) and ov[2] == -1 and np.isnan(ov[8])
 
 
-def test_tlog_actuator_replay_equals_live(tmp_path):
-    """HIL_ACTUATOR_CONTROLS (float32 on the wire) through the PX4 swashplate inverse."""
-    amap = ActuatorMap.px4_default()
-    # actuator vector that gives the trim: invert the map by least squares on the used channels
-    u_trim = np.linalg.lstsq(amap.matrix, TRIM.delta - amap.offset, rcond=None)[0]
-    rng = np.random.default_rng(2)
-    n = 50
-    u = np.tile(u_trim, (n, 1)) + rng.normal(0, 0.01, (n, u_trim.size))
-    u[:, 0] = 1.0                               # main motor
-    u32 = u.astype(np.float32)
-    t_us = T0_US + 4000 * np.arange(n)          # one per 4 ms loop step, as PX4 lockstep answers
+def _px4_controls(mixer, n, seed, delta=None):
+    """n float32 control vectors around the mixer's image of the hover trim (Motor1 at 1.0)."""
+    c_trim = mixer.delta_to_actuators(TRIM.delta if delta is None else delta, 1.0)
+    rng = np.random.default_rng(seed)
+    c = np.tile(c_trim, (n, 1))
+    used = [mixer.ch_tail, *mixer.ch_swash.tolist()]
+    c[:, used] += rng.normal(0, 0.01, (n, len(used)))
+    return c.astype(np.float32)
+
+
+def _write_hil_actuator_tlog(path, t_us, controls, modes=None):
     mav = mavlink2.MAVLink(None)
-    with TlogWriter(tmp_path / "act.tlog") as w:
-        for k in range(n):
-            controls = np.zeros(16, dtype=np.float32)
-            controls[:u.shape[1]] = u32[k]
-            w.write(mavlink2.MAVLink_hil_actuator_controls_message(k, controls.tolist(), 129, 1).pack(mav), t_us[k])
-    sched = load_schedule(tmp_path / "act.tlog", actuator_map=amap)
-    assert sched.source.startswith("HIL_ACTUATOR_CONTROLS")
+    with TlogWriter(path) as w:
+        for k in range(len(t_us)):
+            mode = 129 if modes is None else int(modes[k])
+            w.write(mavlink2.MAVLink_hil_actuator_controls_message(k, controls[k].tolist(), mode, 1).pack(mav),
+                    int(t_us[k]))
+
+
+def test_tlog_actuator_replay_equals_live(tmp_path):
+    """HIL_ACTUATOR_CONTROLS (float32 on the wire) through the PX4 mixer of params/px4_heli.toml."""
+    mixer = Px4HeliMixer.from_toml()
+    n = 50
+    u32 = _px4_controls(mixer, n, seed=2)
+    t_us = T0_US + 4000 * np.arange(n)          # one per 4 ms loop step, as PX4 lockstep answers
+    _write_hil_actuator_tlog(tmp_path / "act.tlog", t_us, u32)
+    sched = load_schedule(tmp_path / "act.tlog")
+    assert sched.source.startswith("HIL_ACTUATOR_CONTROLS via PX4 mixer") and "px4_heli.toml" in sched.source
     res = replay(sched, P, OPT, x0=TRIM.state)
     t = (t_us - t_us[0]) * 1e-6
-    live = live_run(t, lambda j: amap(u32[j].astype(float)))
+    live = live_run(t, lambda j: mixer.actuators_to_delta(u32[j].astype(float)))
     assert np.array_equal(res.x, live)
+    assert abs(res.x[-1, S["phi"]] - TRIM.state[S["phi"]]) > 1e-5    # the controls did move the helicopter
+
+
+def test_px4_actuator_replay_gives_the_bridge_mixers_delta(tmp_path):
+    """Cross-check: a replayed HIL_ACTUATOR_CONTROLS .tlog gives exactly the delta and throttle that the live
+    link's mixer (autopilot_bridge.swashplate.Px4HeliMixer, as autopilot_bridge.px4_hil calls it) gives for the
+    same controls; a disarmed row gives throttle 0, a non-finite row is rejected and the previous row held;
+    a user mixer file (tail servo airframe) is honoured."""
+    from autopilot_bridge.swashplate import Px4HeliMixer as BridgeMixer
+    from autopilot_bridge.swashplate import load_px4_mixer
+    assert BridgeMixer is Px4HeliMixer                      # one implementation, re-exported
+    n = 30
+    t_us = T0_US + 20_000 * np.arange(n)
+    for airframe, mixer_file in ((10, None), (11, "tail_servo.toml")):
+        bridge = load_px4_mixer(CA_AIRFRAME=airframe)
+        path = None
+        if mixer_file is not None:
+            path = tmp_path / mixer_file
+            text = (Path(__file__).parent.parent / "params" / "px4_heli.toml").read_text()
+            path.write_text(text.replace("CA_AIRFRAME = 10", "CA_AIRFRAME = 11"))
+        u32 = _px4_controls(bridge, n, seed=airframe)
+        modes = np.full(n, 129)
+        modes[20:24] = 1                                     # disarmed for four rows
+        u32[10, 3] = np.nan                                  # a row the link rejects
+        _write_hil_actuator_tlog(tmp_path / "x.tlog", t_us, u32, modes)
+        sched = load_schedule(tmp_path / "x.tlog", actuator_map=path)
+        assert sched.rejected == 1 and len(sched.t_s) == n - 1
+        keep = [k for k in range(n) if k != 10]
+        assert np.array_equal(sched.t_s, ((t_us - t_us[0]) * 1e-6)[keep])
+        for j, k in enumerate(keep):
+            d, thr = bridge.actuators_to_delta(np.clip(u32[k].astype(float), -1.0, 1.0))
+            assert np.array_equal(sched.delta[j], d)
+            assert sched.throttle[j] == (0.0 if 20 <= k < 24 else thr) and thr == 1.0
+    # the tail servo airframe reads channel 2 as a servo: 5 deg at 0, 10 deg per unit (px4_heli.toml)
+    assert sched.delta[0, 3] == pytest.approx(np.radians(5.0 + 10.0 * float(u32[0, 1])), abs=1e-12)
+
+
+def test_ardupilot_servo_pwm_replay_gives_the_bridge_swash_delta(tmp_path):
+    """SERVO_OUTPUT_RAW (.tlog) and RCOU (DataFlash .bin) go through ArduPilotSwash.pwm_to_delta, the live JSON
+    link's mixing: same delta, same throttle (servo 8 RSC, interlock), and replay equals live, for H3_120 (default)
+    and H3_140 (selected)."""
+    from autopilot_bridge.swashplate import ArduPilotSwash as BridgeSwash
+    n = 40
+    rng = np.random.default_rng(7)
+    t_us = 5_000_000 + 20_000 * np.arange(n)
+    for kind in ("H3_120", "H3_140"):
+        bridge = BridgeSwash(kind)
+        pwm = np.tile(np.round(bridge.delta_to_pwm(TRIM.delta, 1.0)), (n, 1)).astype(int)
+        pwm[:, :4] += rng.integers(-15, 16, (n, 4))
+        pwm[30:, 7] = 1100                                   # interlock off: throttle 0
+        mav = mavlink2.MAVLink(None)
+        with TlogWriter(tmp_path / "s.tlog") as w:
+            for k in range(n):
+                w.write(mavlink2.MAVLink_servo_output_raw_message(k, 0, *pwm[k, :16].tolist()).pack(mav),
+                        int(t_us[k]))
+        write_dataflash_rc(tmp_path / "s.bin", t_us, rcou_us=pwm[:, :14])
+        want = [bridge.pwm_to_delta(pwm[k].astype(float)) for k in range(n)]
+        assert want[0][1] == pytest.approx(1.0) and want[-1][1] == 0.0
+        for f, src in (("s.tlog", "SERVO_OUTPUT_RAW"), ("s.bin", "RCOU")):
+            sched = load_schedule(tmp_path / f, swash=None if kind == "H3_120" else kind)
+            assert sched.source == f"{src} via ArduPilot {kind} swashplate"
+            for k in range(n):
+                assert np.array_equal(sched.delta[k], want[k][0]) and sched.throttle[k] == want[k][1]
+    res = replay(sched, P, OPT, x0=TRIM.state)
+    live = live_run((t_us - t_us[0]) * 1e-6, lambda j: want[j])
+    assert np.array_equal(res.x, live)
+    with pytest.raises(ReplayError, match="swash must be one of H3_120, H3_140, H1"):
+        load_schedule(tmp_path / "s.bin", swash="H4_90")
+
+
+def test_ulog_actuator_outputs_through_px4_mixer(tmp_path):
+    """actuator_outputs: PX4 SITL's normalised values and a real vehicle's PWM (1000..2000 us, PX4's output
+    law inverted) both reach the delta the PX4 mixer gives; throttle reaches the governor model."""
+    mixer = Px4HeliMixer.from_toml()
+    n = 25
+    u32 = _px4_controls(mixer, n, seed=9)[:, :8]
+    t_us = 2_000_000 + 20_000 * np.arange(n)
+    write_ulog_rc(tmp_path / "n.ulg", t_us, actuator_outputs=u32)
+    sched = load_schedule(tmp_path / "n.ulg")
+    assert sched.source.startswith("actuator_outputs via PX4 mixer")
+    for k in range(n):
+        d, thr = mixer.actuators_to_delta(np.r_[u32[k].astype(float), np.zeros(8)])
+        assert np.array_equal(sched.delta[k], d) and sched.throttle[k] == thr
+    # PWM: motors 1000 + 1000 u (Motor1, tail ESC), servos 1500 + 500 u
+    pwm = np.where(np.isin(np.arange(8), [0, 1]), 1000.0 + 1000.0 * u32, 1500.0 + 500.0 * u32).round().astype(float)
+    pwm[15:, 0] = 1000.0                                 # motor stopped: throttle 0
+    write_ulog_rc(tmp_path / "p.ulg", t_us, actuator_outputs=pwm)
+    sched = load_schedule(tmp_path / "p.ulg")
+    assert sched.source.startswith("actuator_outputs via PX4 PWM -> PX4 mixer")
+    c = np.zeros(16)
+    c[:8] = [(pwm[3, i] - 1000.0) / 1000.0 if i < 2 else (pwm[3, i] - 1500.0) / 500.0 for i in range(8)]
+    d, _ = mixer.actuators_to_delta(c)
+    assert np.array_equal(sched.delta[3], d)
+    assert sched.throttle[:15].tolist() == [1.0] * 15 and sched.throttle[15:].tolist() == [0.0] * 10
+    gov = SimOptions(flybar="averaged", rotor="governor")
+    trim = hover_trim(P, gov)
+    res = replay(sched, P, gov, x0=trim.state)
+    assert np.array_equal(res.x, live_run((t_us - t_us[0]) * 1e-6, lambda j: (sched.delta[j], sched.throttle[j]),
+                                          gov, trim.state))
+    om = S["omega_rotor"]
+    assert res.x[-1, om] < 0.99 * trim.state[om]         # throttle 0 reached the governor: the rotor slows
 
 
 def test_rc_override_layered_on_rc_channels(tmp_path):
@@ -326,20 +438,25 @@ def test_missing_stream_and_too_short(tmp_path):
         resample(load_schedule(tmp_path / "s.csv"), 0.004)
 
 
-def test_actuator_map_from_toml_errors(tmp_path):
+def test_px4_mixer_file_errors_name_file_and_key(tmp_path):
+    mixer_text = (Path(__file__).parent.parent / "params" / "px4_heli.toml").read_text()
+    n = 5
+    _write_hil_actuator_tlog(tmp_path / "a.tlog", T0_US + 4000 * np.arange(n),
+                             _px4_controls(Px4HeliMixer.from_toml(), n, seed=1))
     p = tmp_path / "m.toml"
-    p.write_text("[actuator_map]\nangles_deg = [0, 120, 240]\nservo_index = [2, 3, 4]\nbogus = 1\n")
-    with pytest.raises(ReplayError, match=r"m\.toml: unknown key 'actuator_map.bogus'"):
-        ActuatorMap.from_toml(p)
-    p.write_text("[actuator_map]\nangles_deg = [0, 120, 240]\nservo_index = [2, 3, 4]\n")
-    m = ActuatorMap.from_toml(p)
-    # pure collective on all three servos -> collective only
-    d, thr = m(np.array([0.7, 0.0, 0.5, 0.5, 0.5]))
-    assert d == pytest.approx([0.1, 0.0, 0.0, 0.0], abs=1e-12) and thr == pytest.approx(0.7)
-    # a pitch-only mix (servo_i = cos a_i) -> delta_theta = 0.01 m per unit
-    a = np.radians([0, 120, 240])
-    d, _ = m(np.r_[1.0, 0.0, np.cos(a)])
-    assert d == pytest.approx([0.0, 0.0, 0.01, 0.0], abs=1e-12)
+    p.write_text(mixer_text + "\n[actuator_map]\nbogus = 1\n")
+    with pytest.raises(ReplayError, match=r"m\.toml: unknown section '\[actuator_map\]'"):
+        load_schedule(tmp_path / "a.tlog", actuator_map=p)
+    p.write_text(mixer_text.replace("cyclic_m_per_unit = 0.008", "cyclic_m_per_unit = -1"))
+    with pytest.raises(ReplayError, match=r"m\.toml: key 'physical.cyclic_m_per_unit' must be > 0"):
+        load_schedule(tmp_path / "a.tlog", actuator_map=p)
+    with pytest.raises(ReplayError, match=r"nope\.toml: cannot read mixer file"):
+        load_schedule(tmp_path / "a.tlog", actuator_map=tmp_path / "nope.toml")
+    # cyclic 4 mm per unit instead of 8: half the cyclic travel from the same controls
+    p.write_text(mixer_text.replace("cyclic_m_per_unit = 0.008", "cyclic_m_per_unit = 0.004"))
+    a = load_schedule(tmp_path / "a.tlog")
+    b = load_schedule(tmp_path / "a.tlog", actuator_map=p)
+    assert np.array_equal(b.delta[:, 1:3], a.delta[:, 1:3] / 2) and np.array_equal(b.delta[:, 0], a.delta[:, 0])
 
 
 def test_tlog_reads_mavlink1_and_signed_frames(tmp_path):
@@ -372,3 +489,26 @@ def test_tlog_reads_mavlink1_and_signed_frames(tmp_path):
     assert np.isnan(rc.values[:, 8:]).all()
     with TlogWriter(tmp_path / "x.tlog") as w, pytest.raises(ValueError, match="not a MAVLink frame"):
         w.write(b"\x00" * 12, 0)
+
+
+def test_cli_replay_actuator_options(tmp_path, capsys):
+    """`heli-sitl replay`: --swash picks the ArduPilot swashplate, --servo-pwm px4 reads SERVO_OUTPUT_RAW through
+    the PX4 mixer, --actuator-map names a px4_heli.toml-style file (a bad one: exit 2, the file in the message)."""
+    from heli_sitl.cli import main as cli_main
+    n = 30
+    mav = mavlink2.MAVLink(None)
+    pwm = np.round(ArduPilotSwash("H1").delta_to_pwm(TRIM.delta, 1.0)).astype(int)
+    with TlogWriter(tmp_path / "s.tlog") as w:
+        for k in range(n):
+            w.write(mavlink2.MAVLink_servo_output_raw_message(k, 0, *pwm.tolist()).pack(mav), 20_000 * k)
+    out = tmp_path / "o.csv"
+    assert cli_main(["replay", str(tmp_path / "s.tlog"), "--swash", "H1", "--csv", str(out), "--no-progress"]) == 0
+    assert "30 input rows from SERVO_OUTPUT_RAW via ArduPilot H1 swashplate" in capsys.readouterr().out
+    d = read_flight_log(out).delta()
+    assert np.array_equal(d[0], ArduPilotSwash("H1").pwm_to_delta(pwm.astype(float))[0])
+    assert cli_main(["replay", str(tmp_path / "s.tlog"), "--servo-pwm", "px4", "--no-progress"]) == 0
+    assert "SERVO_OUTPUT_RAW via PX4 PWM -> PX4 mixer" in capsys.readouterr().out
+    (tmp_path / "bad.toml").write_text("[meta]\nformat = 'heli-px4-mixer/1'\n")
+    assert cli_main(["replay", str(tmp_path / "s.tlog"), "--servo-pwm", "px4", "--actuator-map",
+                     str(tmp_path / "bad.toml")]) == 2
+    assert "bad.toml: missing section '[px4]'" in capsys.readouterr().err

@@ -1,4 +1,5 @@
-"""Swashplate mixing (autopilot_bridge/swashplate.py): PX4 and ArduPilot forward mixing and their exact inverses."""
+"""Swashplate mixing (heli_sitl/swashplate.py, re-exported by autopilot_bridge/swashplate.py): PX4 and ArduPilot
+forward mixing and their exact inverses."""
 from __future__ import annotations
 
 import math
@@ -9,9 +10,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from autopilot_bridge.swashplate import (DEFAULT_PX4_PATH, ArduPilotSwash, MixerConfigError, MotorMap,
-                                         Px4HeliMixer, interpolate_n, invert_curve, load_px4_mixer,
-                                         px4_mixer_from_mapping)
+from heli_sitl.swashplate import (DEFAULT_PX4_PATH, ArduPilotSwash, MixerConfigError, MotorMap, Px4HeliMixer,
+                                  interpolate_n, invert_curve, load_px4_mixer, px4_mixer_from_mapping)
 
 DEG = math.pi / 180
 TOL = 1e-9
@@ -302,3 +302,30 @@ def test_ardupilot_from_param_names():
     assert thr == pytest.approx(1.0)
     with pytest.raises(ValueError, match="heli.param: key 'H_SW_TYPE' = 4"):
         ArduPilotSwash.from_ardupilot_params({"H_SW_TYPE": 4}, "heli.param")
+
+
+def test_bridge_module_re_exports_the_one_implementation():
+    import autopilot_bridge.swashplate as bridge
+    import heli_sitl.swashplate as core
+    assert bridge.__all__ == core.__all__
+    for name in core.__all__:
+        assert getattr(bridge, name) is getattr(core, name), name
+
+
+@pytest.mark.parametrize("airframe", [10, 11])
+def test_px4_pwm_to_controls_inverts_the_pwm_output_law(airframe):
+    """PX4's output law (motors PWM_MIN + u (MAX - MIN), servos centre + u (MAX - MIN)/2) inverted; motors are
+    Motor1, and the tail only on the tail-ESC airframe."""
+    m = load_px4_mixer(CA_AIRFRAME=airframe)
+    c = m.mix(roll=0.1, pitch=-0.2, yaw=0.3, thrust=0.6)
+    motors = {0, 1} if airframe == 10 else {0}
+    assert set(m.motor_channels()) == motors
+    for lo, hi in ((1000.0, 2000.0), (1100.0, 1900.0)):
+        pwm = np.array([lo + v * (hi - lo) if i in motors else 0.5 * (lo + hi) + v * 0.5 * (hi - lo)
+                        for i, v in enumerate(c)])
+        back = m.pwm_to_controls(pwm, lo, hi)
+        used = [m.ch_motor1, m.ch_tail, *m.ch_swash.tolist()]
+        assert back[used] == pytest.approx(c[used], abs=1e-12)
+        assert back[5] == pwm[5]                           # a channel the mixer does not read passes through
+    with pytest.raises(ValueError, match="pwm_min_us < pwm_max_us"):
+        m.pwm_to_controls(np.full(16, 1500.0), 2000.0, 1000.0)

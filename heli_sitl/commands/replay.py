@@ -11,7 +11,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--source", default="auto", choices=("auto", "delta", "rc", "actuators"),
                         help="which inputs drive the model (auto: delta columns, else actuator outputs, else RC)")
     parser.add_argument("--rc-map", help="RC map TOML (default: the CSV sidecar's, else params/rc/mode2.toml)")
-    parser.add_argument("--actuator-map", help="actuator map TOML ([actuator_map], see docs/replay_missions.md)")
+    parser.add_argument("--actuator-map", metavar="FILE",
+                        help="PX4 mixer file for HIL_ACTUATOR_CONTROLS / actuator_outputs, in the format of "
+                             "params/px4_heli.toml (default: that file)")
+    parser.add_argument("--swash", default="H3_120", choices=("H3_120", "H3_140", "H1"),
+                        help="ArduPilot swashplate type (H_SW_TYPE) for SERVO_OUTPUT_RAW / RCOU servo PWM")
+    parser.add_argument("--servo-pwm", default="ardupilot", choices=("ardupilot", "px4"),
+                        help="whose outputs SERVO_OUTPUT_RAW / RCOU are: ArduPilot servos (--swash) or PX4 PWM "
+                             "outputs (--actuator-map)")
     parser.add_argument("--params", help="params TOML (default: the CSV sidecar's, else params/ikarus_eco.toml)")
     parser.add_argument("--flybar", default="averaged", choices=("rotating", "averaged", "none"))
     parser.add_argument("--inflow", default="none", choices=("none", "uniform", "dynamic"))
@@ -30,11 +37,10 @@ def main(args) -> int:
     from heli_sitl.commands.run import ProgressBar
     from heli_sitl.model import SimOptions
     from heli_sitl.params import ParamsError, load_params
-    from heli_sitl.replay import ActuatorMap, ReplayError, initial_state, load_schedule, replay
+    from heli_sitl.replay import ReplayError, initial_state, load_schedule, replay
     from heli_sitl.state import S
     try:
-        amap = ActuatorMap.from_toml(args.actuator_map) if args.actuator_map else None
-        sched = load_schedule(args.log, args.source, args.rc_map, amap)
+        sched = load_schedule(args.log, args.source, args.rc_map, args.actuator_map, args.swash, args.servo_pwm)
         meta = sched.log.meta if sched.log is not None else {}
         ppath = args.params or (sched.log.meta_path("params") if sched.log is not None else None)
         params = load_params(ppath)

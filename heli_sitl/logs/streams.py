@@ -7,10 +7,13 @@ Stream kinds (``InputStream.kind``):
 | ``rc_us``           | RC pulse widths, us (NaN: channel absent)  | RC_CHANNELS, RCIN, input_rc, CSV rc*_us            |
 | ``rc_override_us``  | override pulse widths, us (NaN: no change) | RC_CHANNELS_OVERRIDE                               |
 | ``actuator_norm``   | actuator outputs, -1..1 (motors 0..1)      | HIL_ACTUATOR_CONTROLS, actuator_outputs (normalised)|
-| ``servo_us``        | servo pulse widths, us                     | SERVO_OUTPUT_RAW, RCOU, actuator_outputs (PWM)      |
+| ``servo_us``        | servo pulse widths, us                     | SERVO_OUTPUT_RAW, RCOU                              |
+| ``px4_pwm_us``      | PX4 output pulse widths, us                | actuator_outputs (PWM, a real vehicle's ULog)       |
 | ``delta``           | (delta_o, delta_phi, delta_theta, delta_psi) | CSV delta columns                                 |
 
 Times are seconds from the log's own origin; replay shifts them so the first input row is t = 0.
+``armed`` (N,) bool, where the log says per row (HIL_ACTUATOR_CONTROLS mode & MAV_MODE_FLAG_SAFETY_ARMED); None
+elsewhere.
 """
 from __future__ import annotations
 
@@ -18,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-KINDS = ("rc_us", "rc_override_us", "actuator_norm", "servo_us", "delta")
+KINDS = ("rc_us", "rc_override_us", "actuator_norm", "servo_us", "px4_pwm_us", "delta")
 
 
 class LogFormatError(ValueError):
@@ -33,12 +36,15 @@ class InputStream:
     source: str = ""           # e.g. "RC_CHANNELS", "RCIN"
     rejected: int = 0          # rows dropped (corrupt, out of order, duplicate time)
     notes: list[str] = field(default_factory=list)
+    armed: np.ndarray | None = None   # (N,) bool where the log records it per row
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"InputStream: unknown kind {self.kind!r}")
         self.t_s = np.asarray(self.t_s, dtype=float).reshape(-1)
         self.values = np.asarray(self.values, dtype=float).reshape(len(self.t_s), -1)
+        if self.armed is not None:
+            self.armed = np.asarray(self.armed, dtype=bool).reshape(len(self.t_s))
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -56,7 +62,7 @@ class InputStream:
                 keep[i] = False
         dropped = int((~keep).sum())
         out = InputStream(self.kind, self.t_s[keep], self.values[keep], self.source, self.rejected + dropped,
-                          list(self.notes))
+                          list(self.notes), None if self.armed is None else self.armed[keep])
         if dropped:
             out.notes.append(f"{dropped} row(s) with non-increasing time dropped")
         return out

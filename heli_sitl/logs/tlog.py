@@ -12,8 +12,8 @@ record is a :class:`LogFormatError` naming the file.
 Input streams for replay (:func:`tlog_input_streams`): RC_CHANNELS (rc_us, 18 channels, UINT16_MAX = absent;
 without it RC_CHANNELS_RAW port 0, 8 channels),
 RC_CHANNELS_OVERRIDE (rc_override_us: UINT16_MAX = ignore -> NaN; 0 on channels 1-8 or UINT16_MAX-1 on 9-18 =
-release -> -1), HIL_ACTUATOR_CONTROLS (actuator_norm, 16) and SERVO_OUTPUT_RAW (servo_us, 16; port p shifts the
-channels by 8 p... ports above 0 are kept apart as a second stream: only port 0 is used).
+release -> -1), HIL_ACTUATOR_CONTROLS (actuator_norm, 16; ``armed`` from mode & MAV_MODE_FLAG_SAFETY_ARMED) and
+SERVO_OUTPUT_RAW (servo_us, 16; port p shifts the channels by 8 p... ports above 0 are kept apart as a second stream: only port 0 is used).
 """
 from __future__ import annotations
 
@@ -31,6 +31,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks a wire protoco
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402  (a superset of common)
 
 UINT16_MAX = 65535
+MODE_FLAG_ARMED = 128                 # MAV_MODE_FLAG_SAFETY_ARMED in HIL_ACTUATOR_CONTROLS.mode
 _TS = struct.Struct(">Q")
 
 
@@ -191,9 +192,10 @@ def tlog_input_streams(path, data: TlogData | None = None) -> dict[str, InputStr
     t0 = data.t_us[0]
     streams: dict[str, InputStream] = {}
 
-    def add(kind, name, t_us, values):
+    def add(kind, name, t_us, values, armed=None):
         if len(t_us):
-            s = InputStream(kind, (np.asarray(t_us, dtype=np.int64) - t0) * 1e-6, values, source=name).cleaned()
+            s = InputStream(kind, (np.asarray(t_us, dtype=np.int64) - t0) * 1e-6, values, source=name,
+                            armed=armed).cleaned()
             streams[kind] = s
 
     t, msgs = data.of_type("RC_CHANNELS")
@@ -224,7 +226,8 @@ def tlog_input_streams(path, data: TlogData | None = None) -> dict[str, InputStr
         add("rc_override_us", "RC_CHANNELS_OVERRIDE", t, out)
     t, msgs = data.of_type("HIL_ACTUATOR_CONTROLS")
     if msgs:
-        add("actuator_norm", "HIL_ACTUATOR_CONTROLS", t, np.array([list(m.controls) for m in msgs], dtype=float))
+        add("actuator_norm", "HIL_ACTUATOR_CONTROLS", t, np.array([list(m.controls) for m in msgs], dtype=float),
+            armed=[bool(int(m.mode) & MODE_FLAG_ARMED) for m in msgs])
     t, msgs = data.of_type("SERVO_OUTPUT_RAW")
     if msgs:
         keep = [i for i, m in enumerate(msgs) if m.port == 0]

@@ -7,8 +7,8 @@ uint64 timestamp us), then messages ``uint16 size, uint8 type, payload``: 'B' fl
 data (msg_id, packed fields, little endian, first field ``uint64_t timestamp``).
 
 Streams: ``input_rc.values[0..17]`` (us; channels >= channel_count are absent) -> rc_us;
-``actuator_outputs.output[0..15]`` (instance 0) -> servo_us when the values look like PWM (any > 100), else
-actuator_norm (PX4 SITL's normalised outputs).
+``actuator_outputs.output[0..15]`` (instance 0) -> px4_pwm_us when the values look like PWM (any > 100: a real
+vehicle's PWM outputs), else actuator_norm (PX4 SITL's normalised outputs).
 """
 from __future__ import annotations
 
@@ -123,7 +123,7 @@ def write_ulog_rc(path, t_us, input_rc_us=None, actuator_outputs=None) -> Path:
 
 
 def ulog_input_streams(path) -> dict[str, InputStream]:
-    """input_rc -> rc_us; actuator_outputs (instance 0) -> servo_us or actuator_norm. Times relative to the first
+    """input_rc -> rc_us; actuator_outputs (instance 0) -> px4_pwm_us or actuator_norm. Times relative to the first
     row of either."""
     path = Path(path)
     try:
@@ -170,7 +170,7 @@ def ulog_input_streams(path) -> dict[str, InputStream]:
         if "noutputs" in d:
             no = d["noutputs"].astype(int)
             vals[np.arange(n)[None, :] >= no[:, None]] = np.nan
-        kind = "servo_us" if np.nanmax(np.abs(vals)) > 100.0 else "actuator_norm"
+        kind = "px4_pwm_us" if np.nanmax(np.abs(vals)) > 100.0 else "actuator_norm"
         out[kind] = InputStream(kind, (d["timestamp"].astype(np.int64) - t0) * 1e-6, vals, "actuator_outputs",
                                 notes=list(notes)).cleaned()
     return out
