@@ -23,7 +23,11 @@ EFFECTS = ("servo_delay", "servo_bandwidth", "linkage_compliance", "ground_effec
            "inflow_dynamics", "cross_coupling", "fuselage_drag", "sensor_latency", "input_offset", "sensor_bias",
            "wind", "param_off")
 # pairs the data may not tell apart (issue 6, point 7): named together when both pay about equally
-STRUCTURAL_PAIRS = ({"servo_delay", "sensor_latency"}, {"input_offset", "sensor_bias"})
+STRUCTURAL_PAIRS = ({"servo_delay", "sensor_latency"}, {"input_offset", "sensor_bias"},
+                    # a static collective compliance and the thrust/lift-slope (or mass) scale are the same thing
+                    # for the thrust: only the linkage dynamics tell them apart
+                    {"linkage_compliance", "param_off"})
+PARTNERS = {a: b for p in STRUCTURAL_PAIRS for a in p for b in p if a != b}
 
 
 @dataclass
@@ -273,7 +277,7 @@ class NominalRefit(Candidate):
     description = "re-fit of nominal parameters (scale factors): inertias, flybar alpha2, rotor alpha3, yaw K_g, tail"
     FIELDS = {"roll": ("i_xx_kg_m2", "alpha2", "alpha3"), "pitch": ("i_yy_kg_m2", "alpha2", "alpha3"),
               "yaw": ("i_zz_kg_m2", "k_g_n_m_s_per_rad", "m_delta_psi_n_m_per_deg"),
-              "heave": ("m_kg", "k_m_n_m_per_deg"),
+              "heave": ("a_per_rad", "k_m_n_m_per_deg"),
               "free": ("i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2", "alpha2", "alpha3", "m_delta_psi_n_m_per_deg")}
 
     def __init__(self, stand):

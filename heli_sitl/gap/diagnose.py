@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from heli_sitl.gap.candidates import STRUCTURAL_PAIRS, Candidate, build_case, library
+from heli_sitl.gap.candidates import PARTNERS, STRUCTURAL_PAIRS, Candidate, build_case, library
 from heli_sitl.gap.data import GapData
 from heli_sitl.gap.engine import Engine
 from heli_sitl.gap.fit import fit
@@ -30,6 +30,7 @@ SCREEN_TEST_S = 30.0  # screening stage: held-out data, s
 SCREEN_KEEP = 4       # candidates refitted on the full budget after the screening
 NOISE_LEVEL = 1.5     # nominal held-out mean square, relative to the noise-only expectation, below which the
                       # nominal model "fits" (engine.noise_ms: noise plus its effect through the initial states)
+MIN_GAP_FRACTION = 0.15  # a further effect must explain this fraction of the nominal gap above the noise floor
 MAX_EFFECTS = 3
 DIAG_DT = 0.01       # RK4 step of the averaged-flybar replay (fast states are well inside its stability limit)
 FIT_BUDGET_S = 40.0   # seconds of training data used by the fits (long logs are thinned evenly)
@@ -188,8 +189,14 @@ class Diagnoser:
                 screened.append(((j_cur_a - j_a) / j_cur_a if j_cur_a > 0 else 0.0, cand, parts))
             screened.sort(key=lambda s_: -s_[0])
             # stage B: the best SCREEN_KEEP refitted on the full training budget, scored on all held-out data
+            keep = list(screened[:SCREEN_KEEP])
+            # a structural partner of the screening's best is always refitted: the pair must be compared fully
+            partner = PARTNERS.get(screened[0][1].effect)
+            for item in screened[SCREEN_KEEP:]:
+                if item[1].effect == partner:
+                    keep.append(item)
             fits = []
-            for gain_a, cand, parts_a in screened[:SCREEN_KEEP]:
+            for gain_a, cand, parts_a in keep:
                 parts, res = self.fit_candidate(accepted, cand, self.train, warm=parts_a)
                 j_test = self.cost(parts, self.test)
                 k_eff = int(res.identified[-cand.n_params:].sum()) if cand.n_params else 0
@@ -201,7 +208,7 @@ class Diagnoser:
                                        res.n_eval), parts, res))
             fits.sort(key=lambda f: -f[0].score)
             ranked = [f[0] for f in fits]
-            for gain_a, cand, _ in screened[SCREEN_KEEP:]:
+            for gain_a, cand, _ in [x for x in screened if all(x is not k for k in keep)]:
                 ranked.append(EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
                                         tuple(p.unit for p in cand.params), np.full(cand.n_params, np.nan),
                                         np.full(cand.n_params, np.nan), np.nan, np.nan, gain_a,
@@ -210,7 +217,10 @@ class Diagnoser:
             if not fits:
                 break
             best, parts, res = fits[0]
-            if not (best.score >= ACCEPT and (j_cur - best.test_cost) >= SIGNIF * max(best.n_params, 1)):
+            floor = eng.noise_ms * n_test_obs
+            pays = (best.score >= ACCEPT and (j_cur - best.test_cost) >= SIGNIF * max(best.n_params, 1)
+                    and (j_cur - best.test_cost) >= MIN_GAP_FRACTION * max(j_nom - floor, 0.0))
+            if not pays:
                 break
             group = [best.effect]
             for other, _, _ in fits[1:]:
