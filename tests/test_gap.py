@@ -210,3 +210,31 @@ def test_report_round_trip(tmp_path):
         chunks = r.stream().filter(content=ent, has_timeline="sim_time").to_chunks()
         n = sum(c.num_rows for c in chunks)
         assert n == (n_pred if "measured" not in ent else len(data.t_s))
+
+
+def test_jittered_time_stamps_replay(roll_log):
+    """Rows need not be uniform: with +-20 % jitter (the command held per row) the replay still matches."""
+    rng = np.random.default_rng(9)
+    t = roll_log.t_s + rng.uniform(-0.004, 0.004, roll_log.t_s.size)
+    t[0] = 0.0
+    g = generate([], stand="roll", seed=4, duration_s=16.0, noise_scale=0.0)
+    # re-sample the noise-free log at the jittered times (linear interpolation of the outputs)
+    meas = {c: np.interp(t, g.t_s, v) for c, v in g.meas.items()}
+    data = GapData.from_arrays(t, g.delta, meas, stand="roll")
+    eng = Engine(data, P, dt=0.01)
+    assert eng.every == 1
+    eng.set_segments(2.0)
+    _, r, _ = eng.residual_rows(Case(), np.arange(len(eng.starts)))
+    assert np.sqrt(np.nanmean(r[:, 0] ** 2)) < 0.05 * np.nanstd(eng.meas[:, 0])
+
+
+def test_cli_end_to_end(tmp_path, capsys):
+    g = generate(["input_offset"], stand="pitch", seed=21, duration_s=20.0)
+    path = g.write(tmp_path / "pitch.csv")
+    rc, out = _run_cli(["gap", str(path), "--report", str(tmp_path / "rep")], capsys)
+    assert rc == 0, out
+    assert "which: input_offset" in out
+    js = json.loads((tmp_path / "rep" / "diagnosis.json").read_text())
+    assert js["verdict"] == "effect" and js["named"][0] == "input_offset"
+    off = js["effects"][0]["params"]["d_delta_theta_m"]
+    assert off["value"] == pytest.approx(g.truth["input_offset"]["offset"][2], rel=0.2)

@@ -31,6 +31,11 @@ def main(args) -> int:
         if args.stand:
             log.meta["stand"] = args.stand
         ppath = args.params or log.meta_path("params")
+        if not args.params and ppath is not None and not ppath.exists():
+            from heli_sitl.params import DEFAULT_PATH
+            if ppath.name == DEFAULT_PATH.name:
+                # the sidecar names the packaged airframe relative to the repository: use the packaged file
+                ppath = DEFAULT_PATH
         params = load_params(ppath)
         data = GapData.from_log(log)
     except (FlightLogError, GapInputError, ParamsError) as exc:

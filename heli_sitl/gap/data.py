@@ -14,8 +14,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from heli_sitl.state import S
-
 # output column of flight log v1 -> state field
 OUTPUT_TO_STATE = {"x_m": "x", "y_m": "y", "z_m": "z", "phi_rad": "phi", "theta_rad": "theta", "psi_rad": "psi",
                    "p_rad_s": "p", "q_rad_s": "q", "r_rad_s": "r", "vx_m_s": "vx", "vy_m_s": "vy", "vz_m_s": "vz"}
@@ -151,6 +149,3 @@ class GapData:
                                    stand=self.stand, throttle=None if self.throttle is None else self.throttle[k],
                                    source=self.source, meta=self.meta)
 
-
-def state_index(field_name: str) -> int:
-    return S[field_name]
