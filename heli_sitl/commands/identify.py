@@ -28,7 +28,8 @@ def add_arguments(parser):
     parser.add_argument("--seeds", type=int, default=1, help="simulated sessions per axis (seeds 0..N-1)")
     parser.add_argument("--duration", type=float, default=40.0, help="simulated session length, s (paper: ~40)")
     parser.add_argument("--full", action="store_true",
-                        help="also the bias decomposition, the coupled check (Fig. 13) and Table II (10 x 60 s)")
+                        help="also the bias decomposition, the loop study, the coupled check (Fig. 13) and "
+                             "Table II (10 x 60 s)")
     parser.add_argument("--structure", choices=STRUCT_CHOICES, default="flybar",
                         help="which structure's values --params-out writes")
     parser.add_argument("--report", metavar="DIR", help="write report.md, identified.json and PNG plots here")
@@ -106,7 +107,7 @@ def main(args) -> int:
                 return _error(f"--simulate: unknown axis {bad or axes!r}; choose from roll,pitch,yaw,heave")
             if args.seeds < 1:
                 return _error("--seeds must be >= 1")
-            from ..sysid.study import bias_decomposition, coupled_check, recovery, summarise, table2
+            from ..sysid.study import bias_decomposition, coupled_check, loop_study, recovery, summarise, table2
             rows, first = recovery(p, axes, range(args.seeds), args.duration)
             for r in rows:
                 identified.setdefault(r["axis"], {}).setdefault(r["structure"], []).append(r["values"])
@@ -131,6 +132,12 @@ def main(args) -> int:
                     out_json["coupled"] = rms_out
                     if rep:
                         rep.add_coupled(rms_out, sessions, sims)
+                loop_axes = tuple(a for a in axes if a != "heave")
+                if loop_axes:
+                    ls = loop_study(p, loop_axes, seeds=range(3), duration_s=args.duration)
+                    out_json["loop_study"] = ls
+                    if rep:
+                        rep.add_loop_study(ls)
                 t2 = []
                 for axis in axes:
                     t2 += table2(p, axis, seed=100)

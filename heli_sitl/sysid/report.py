@@ -185,6 +185,17 @@ class Report:
                     "See docs/sysid.md.", ""]
         self.data.setdefault("bias", {})[axis] = dec
 
+    def add_loop_study(self, ls: dict):
+        """study.loop_study: inertia error (mean +- std) for open loop, pilot loop and autopilot loop."""
+        self.md += ["## Closed-loop contribution to the bias (inertia error, mean +- std over seeds)", "",
+                    "| axis | loop | paper structure | flybar-aware |", "|---|---|---|---|"]
+        for ax, d in ls.items():
+            for loop, v in d.items():
+                self.md.append(f"| {ax} | {loop} | {100 * v['paper'][0]:+.1f}% +- {100 * v['paper'][1]:.1f}% | "
+                               f"{100 * v['flybar'][0]:+.1f}% +- {100 * v['flybar'][1]:.1f}% |")
+        self.md.append("")
+        self.data["loop_study"] = ls
+
     def add_coupled(self, rms_out: dict, sessions, sims: dict):
         plt = _plt()
         self.md += ["## Coupled check (Fig. 13): single-axis models predict a roll+pitch session", "",
