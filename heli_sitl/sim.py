@@ -301,10 +301,17 @@ def hover_trim(p: HeliParams, options: SimOptions | None = None, *, psi: float =
         zv[unknowns] += np.linalg.lstsq(J, -r, rcond=None)[0]
         r = resid(zv)
     if options.stand != "free":
-        # upright on the rig; keep the free collective, re-solve cyclic and tail pitch for zero moments
+        # upright on the rig; keep the free collective (the heave rig re-solves it for zero vertical
+        # acceleration), re-solve cyclic and tail pitch for zero moments
         zv[4] = zv[5] = 0.0
         mom = [S["p"], S["q"], S["r"]] + ([S["fb_a"], S["fb_c"]] if use_ac else [])
         unk = [1, 2, 3] + ([6, 7] if use_ac else [])
+        if options.stand == "heave":
+            mom.append(S["vz"])
+            unk.append(0)
+        if gov:
+            mom.append(S["omega_rotor"])
+            unk.append(8)
 
         def resid2(sub):
             zz = zv.copy()
@@ -337,6 +344,6 @@ def hover_trim(p: HeliParams, options: SimOptions | None = None, *, psi: float =
         raise ValueError(f"hover_trim: z = {z} m puts the skids in the ground")
     acc = xdot[[S["vx"], S["vy"], S["vz"], S["p"], S["q"], S["r"]]]
     if options.stand != "free":
-        acc = xdot[[S["p"], S["q"], S["r"]]]
+        acc = xdot[[S["vz"], S["p"], S["q"], S["r"]] if options.stand == "heave" else [S["p"], S["q"], S["r"]]]
     return Trim(delta=zv[:4].copy(), state=xs, thrust=float(out[O["thrust"]]), tail_thrust=float(out[O["tail_thrust"]]),
                 residual=float(np.max(np.abs(acc))))

@@ -301,3 +301,17 @@ def test_governor_spools_rotor_from_rest():
     assert sim.state[S["omega_rotor"]] == 0.0                      # on the ground, rotor stopped
     out = sim.step([0.0, 0.0, 0.0, 0.0], n=int(3 * P.tau_spool_s / o.step_s), throttle=1.0)
     assert out.state[S["omega_rotor"]] == pytest.approx(P.omega_rad_s * (1 - math.exp(-3)), rel=1e-3)
+
+
+@pytest.mark.parametrize("stand", ["roll", "pitch", "yaw", "heave"])
+def test_stand_trim_is_an_equilibrium_of_the_rig(stand):
+    o = SimOptions(flybar="averaged", stand=stand)
+    tr = hover_trim(P, o)
+    xdot, _ = derivative(P, o, tr.state, tr.delta)
+    assert tr.state[S["phi"]] == 0.0 and tr.state[S["theta"]] == 0.0        # upright on the rig
+    assert np.max(np.abs(xdot[[S[n] for n in ("vx", "vy", "vz", "p", "q", "r")]])) < 1e-9
+    X, _ = simulate(P, o, tr.state, np.tile(tr.delta, (250, 1)))
+    free = {"roll": "phi", "pitch": "theta", "yaw": "psi", "heave": "z"}[stand]
+    assert abs(X[-1, S[free]] - tr.state[S[free]]) < 1e-9
+    held = [n for n in ("x", "y", "z", "phi", "theta", "psi") if n != free]
+    assert np.array_equal(X[-1, [S[n] for n in held]], tr.state[[S[n] for n in held]])
