@@ -39,7 +39,8 @@ def summary_dict(dg: Diagnosis, where: WhereAnalysis | None = None, source: str 
                      "params": {n: {"value": v, "ci95": c, "unit": u} for n, (v, c, u) in f.params_dict().items()}}
                     for f in dg.accepted],
         "ranking_round1": [{"candidate": f.candidate, "effect": f.effect, "heldout_reduction": f.gain,
-                            "score": f.score, "n_params": f.n_params} for f in (dg.rounds[0] if dg.rounds else [])],
+                            "score": f.score, "n_params": f.n_params, "stage": "screened" if f.screened else "refit"}
+                           for f in (dg.rounds[0] if dg.rounds else [])],
         "timings_s": dg.timings,
     }
     if where is not None:
@@ -241,8 +242,11 @@ def write_report(diag, dg: Diagnosis, where: WhereAnalysis, folder, source: str 
        for c in eng.channels])
     if dg.rounds:
         H(3, "Candidate ranking (first round)")
-        T(["candidate", "effect", "params", "held-out reduction", "score"],
-          [[f.candidate, f.effect, f.n_params, f"{100 * f.gain:.1f}%", f"{f.score:.3f}"] for f in dg.rounds[0]])
+        P("Refitted on the full training budget and scored on all held-out segments, or (screened) scored in "
+          "the screening stage only (12 s training, 30 s held out).")
+        T(["candidate", "effect", "params", "held-out reduction", "score", "stage"],
+          [[f.candidate, f.effect, f.n_params, f"{100 * f.gain:.1f}%", f"{f.score:.3f}",
+            "screened" if f.screened else "refit"] for f in dg.rounds[0]])
     H(2, "Where")
     T(["channel", "rms", "rms / sigma"] + [f"{lo:g}-{hi:g} Hz" for lo, hi in where.bands_hz],
       [[c, _fmt(where.rms[c]), f"{where.rms_weighted[c]:.2f}"]
