@@ -147,6 +147,11 @@ class ArduPilotJsonBridge:
     def local_port(self) -> int:
         return self.sock.getsockname()[1]
 
+    @property
+    def servo_pwm(self) -> np.ndarray | None:
+        """The servo outputs (us) of the last accepted packet (16 or 32), None before the first (recordings)."""
+        return self._pwm
+
     # --------------------------------------------------------------------------------- incoming
     def poll(self, t_s: float) -> None:
         c = self.counters

@@ -17,6 +17,10 @@ outgoing one is signed. Garbage, truncated frames, bad CRC, bad signatures and u
 counted in ``.counters`` and never raise. Reads are bounded per poll (``max_rx_bytes``) so a flood
 cannot stall the caller.
 
+Recording: ``link.tap = fn(frame_bytes, outgoing)`` is called with every raw frame the link accepted (as
+received, signature included) and every frame it wrote successfully (after the write; a dropped send is not
+tapped). Rejected bytes are counted, not tapped. ``heli-sitl serve --tlog`` puts a .tlog writer there.
+
 pymavlink is the codec (the transport is ours: mavutil's udpin cannot send before it has received and
 its tcpin does not notice a disconnect). Set ``MAVLINK20=1`` before pymavlink is imported anywhere.
 """
@@ -210,6 +214,8 @@ class MavLink:
         self._udp: socket.socket | None = None
         self._next_connect_t = -1e300
         self._closed = False
+        self.tap: Callable[[bytes, bool], None] | None = None
+        self.tap_errors = 0
         self.mav = self._new_codec()
         self._open()
 
@@ -455,6 +461,8 @@ class MavLink:
                 else:
                     c.rx_msgs += 1
                     out.append(m)
+                    if self.tap is not None:
+                        self._tap(m.get_msgbuf(), False)
                 if rescue is not None and len(rescue) > 1:
                     rest = bytes(rescue[1:]) + bytes(mav.buf[mav.buf_index:])
                     self._reset_codec()
@@ -477,16 +485,23 @@ class MavLink:
             return True
         n = len(batch)
         before = self.counters.tx_dropped
-        self._write_now(b"".join(batch), n)
+        self._write_now(b"".join(batch), n, batch)
         return self.counters.tx_dropped == before
 
     def _write(self, buf: bytes) -> None:
         if self._batch is not None:
             self._batch.append(buf)
             return
-        self._write_now(buf, 1)
+        self._write_now(buf, 1, (buf,))
 
-    def _write_now(self, buf: bytes, n_msgs: int) -> None:
+    def _tap(self, frame: bytes, outgoing: bool) -> None:
+        """Hand one raw frame to the tap (a .tlog writer); a failing tap is counted, never fatal."""
+        try:
+            self.tap(bytes(frame), outgoing)
+        except Exception:  # noqa: BLE001 - recording must not stop the link
+            self.tap_errors += 1
+
+    def _write_now(self, buf: bytes, n_msgs: int, frames=()) -> None:
         c = self.counters
         if self._udp is not None:
             if self._peer.addr is None:
@@ -508,6 +523,9 @@ class MavLink:
                 return
         c.tx_msgs += n_msgs
         c.tx_bytes += len(buf)
+        if self.tap is not None:
+            for f in frames:
+                self._tap(f, True)
 
     def _send_tcp(self, s: socket.socket, buf: bytes) -> bool:
         view = memoryview(buf)

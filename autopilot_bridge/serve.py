@@ -5,7 +5,13 @@
 ``--autopilot px4``: HIL over TCP (``--px4 tcpin:127.0.0.1:4560``), lockstep. ``ardupilot``: the JSON interface on
 UDP 9002, lockstep. ``none``: the ground station's RC (RC_CHANNELS_OVERRIDE / RC_CHANNELS) flies the model
 through the RC map, paced in real time. The status line shows sim time, real-time factor, each link's state,
-messages/s in and out and the reject counters. Ctrl-C stops it and prints the counters.
+messages/s in and out and the reject counters. Ctrl-C (SIGINT) or SIGTERM stops it, closes the recordings and
+prints the counters (a second Ctrl-C interrupts at once).
+
+Recording (docs/bridge.md): ``--tlog FILE`` writes every MAVLink frame the sim sends and receives on its MAVLink
+links (PX4 HIL, GCS) into one .tlog (:class:`TlogTap`); ``--rrd FILE`` writes the run to a Rerun recording
+(:class:`RunRecorder` through heli_sitl.recording.Recorder): state, outputs, delta, RC PWM, sensor outputs,
+autopilot actuator outputs and link counters.
 """
 from __future__ import annotations
 
@@ -59,6 +65,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "loopback")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s of sim time")
     p.add_argument("--status-hz", type=float, default=2.0, help="status line refresh rate (0: off)")
+    p.add_argument("--tlog", default=None, metavar="FILE",
+                   help="record every MAVLink frame sent and received (PX4 HIL, GCS) to this .tlog; timestamps "
+                        "= start wall time + sim time, us")
+    p.add_argument("--rrd", default=None, metavar="FILE",
+                   help="record the run (state, outputs, delta, RC, sensors, actuators, link counters) to this "
+                        ".rrd for the Rerun viewer")
     p.add_argument("--rt-priority", type=int, default=0,
                    help="run the loop under SCHED_FIFO with this priority (Linux, root or CAP_SYS_NICE); "
                         "keeps real-time jitter low on a busy machine")
@@ -78,37 +90,211 @@ def _home(text: str) -> tuple[float, float, float]:
     return lat, lon, alt
 
 
+class TlogTap:
+    """Writes every frame of the served MAVLink links into one .tlog (heli_sitl.logs.tlog.TlogWriter).
+
+    Installed as ``MavLink.tap`` on each link: outgoing frames after a successful write, incoming frames as
+    received (valid ones; rejects are only counted). Timestamp (8-byte big-endian us) = ``epoch_us`` + the
+    loop's sim time ``loop.t_us`` at the moment of the send or the poll: sim time, anchored at the wall time of
+    the start (the HIL_GPS anchor), so tools show a plausible date and differences are exact sim time.
+    An answer polled at sim time t is stamped t, the time from which the loop applies it: replaying the
+    HIL_ACTUATOR_CONTROLS of the file with heli_sitl.replay reproduces the run. The file is flushed every
+    ``flush_wall_s`` of wall time (loop clock), so a killed run loses at most that much.
+    """
+
+    def __init__(self, path, loop, epoch_us: int, flush_wall_s: float = 0.25):
+        from heli_sitl.logs.tlog import TlogWriter
+        self.writer = TlogWriter(path)
+        self.path = self.writer.path
+        self.loop = loop
+        self.epoch_us = int(epoch_us)
+        self.flush_wall_s = float(flush_wall_s)
+        self._next_flush = None
+
+    def __call__(self, frame: bytes, outgoing: bool) -> None:
+        self.writer.write(frame, self.epoch_us + self.loop.t_us)
+
+    @property
+    def count(self) -> int:
+        return self.writer.count
+
+    def on_frame(self, _frame) -> None:
+        now = self.loop.clock.now()
+        if self._next_flush is None:
+            self._next_flush = now + self.flush_wall_s
+        elif now >= self._next_flush:
+            self.writer.flush()
+            self._next_flush = now + self.flush_wall_s
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+# the counters a recording follows, per participant (the MAVLink link's LinkCounters first, then the bridge's own)
+LINK_COUNTERS = ("rx_msgs", "tx_msgs", "rx_rejects", "tx_dropped", "connects")
+BRIDGE_COUNTERS = {
+    "px4": ("actuator_rejected", "actuator_unsolicited", "reconnects"),
+    "gcs": ("rc_override_msgs", "rc_wrong_sender", "rc_expired"),
+    "ardupilot": ("rx_packets", "rejects", "rx_resends", "rx_restarts", "lost"),
+}
+
+
+class RunRecorder:
+    """The .rrd of a served run: one ``Recorder.log`` per loop frame (a ``SitlLoop.frame_hooks`` entry).
+
+    Per frame: state, model outputs and the delta in force (the Recorder's own entities), and the extra channels
+    ``commands/throttle``, ``commands/armed``; the IMU as sent (``sensors/accel_{x,y,z}_m_s2``,
+    ``sensors/gyro_{x,y,z}_rad_s``, ``sensors/mag_{x,y,z}_gauss``); ``baro/abs_pressure_hpa``,
+    ``baro/pressure_alt_m``, ``baro/temperature_c``; on GPS frames ``gps/lat_deg``, ``gps/lon_deg``,
+    ``gps/alt_m``, ``gps/v{n,e,d}_m_s``, ``gps/fix_type``, ``gps/satellites``; the autopilot's outputs while they
+    drive the model (PX4: ``actuators/N`` = HIL_ACTUATOR_CONTROLS.controls[N] after the bridge's clipping, for
+    the channels the mixer reads, and ``actuators/armed``; ArduPilot: ``actuators/servoN_us``, N = 1..16); the
+    ground station's live RC ``rc/chN_us``. On telemetry frames (and the first): ``link/<participant>/<counter>``
+    for LINK_COUNTERS and BRIDGE_COUNTERS (e.g. ``link/px4/rx_rejects``, ``link/px4/actuator_rejected``).
+
+    Cost: the Recorder sends one ``send_columns`` per channel per block, so the channel count, not the sample
+    count, sets the cost; hence the curated set (docs/bridge.md has the figures).
+    """
+
+    def __init__(self, recorder, participants, extra: dict):
+        self.rec = recorder
+        self.participants = list(participants)
+        self.px4 = extra.get("px4")
+        self.ardupilot = extra.get("ardupilot")
+        self.gcs = extra.get("gcs")
+        self.frames = 0
+        used = tuple(range(16))
+        mixer = getattr(self.px4, "mixer", None)
+        if mixer is not None and hasattr(mixer, "ch_motor1"):
+            used = tuple(sorted({int(mixer.ch_motor1), int(mixer.ch_tail), *(int(c) for c in mixer.ch_swash)}))
+        self._act = [(i, f"actuators/{i}") for i in used]
+        self._servo = [f"actuators/servo{i + 1}_us" for i in range(16)]
+        self._rc = [f"rc/ch{i + 1}_us" for i in range(18)]
+        self._counters = []
+        for p in self.participants:
+            lk = getattr(p, "link", None)
+            if lk is not None and hasattr(lk, "counters"):
+                self._counters += [(f"link/{p.name}/{k}", lk.counters, k) for k in LINK_COUNTERS]
+            c = getattr(p, "counters", None)
+            if c is not None:
+                self._counters += [(f"link/{p.name}/{k}", c, k) for k in BRIDGE_COUNTERS.get(p.name, ())
+                                   if hasattr(c, k)]
+        names = ["commands/throttle", "commands/armed"] + [f"gps/{n}" for n in ("lat_deg", "lon_deg", "alt_m")]
+        if self.px4 is not None:
+            names += [n for _, n in self._act] + ["actuators/armed"]
+        if self.ardupilot is not None:
+            names += self._servo[:8]
+        if self.gcs is not None:
+            names += self._rc[:8]
+        self._declare(names)
+
+    def _declare(self, names) -> None:
+        """Make channels known before the first block, so that the blueprint (sent with the first block) has a
+        view for each group, also when the first sample comes later (actuators before the autopilot's first
+        answer, RC before the first override). The Recorder has no public call for it yet (``declare`` is
+        used when it gets one)."""
+        declare = getattr(self.rec, "declare", None) or getattr(self.rec, "_extra_buf", None)
+        if declare is None:
+            return
+        for n in names:
+            declare(n)
+
+    def channels(self, frame) -> dict:
+        """The extra channels of one frame (name -> float; absent = no sample)."""
+        ex: dict = {}
+        cmd = frame.command
+        ex["commands/throttle"] = cmd.throttle
+        ex["commands/armed"] = 1.0 if cmd.armed else 0.0
+        imu = frame.imu
+        ex["sensors/accel_x_m_s2"], ex["sensors/accel_y_m_s2"], ex["sensors/accel_z_m_s2"] = imu.accel_frd.tolist()
+        ex["sensors/gyro_x_rad_s"], ex["sensors/gyro_y_rad_s"], ex["sensors/gyro_z_rad_s"] = imu.gyro_frd.tolist()
+        ex["sensors/mag_x_gauss"], ex["sensors/mag_y_gauss"], ex["sensors/mag_z_gauss"] = imu.mag_frd_gauss.tolist()
+        ex["baro/abs_pressure_hpa"] = imu.abs_pressure_hpa
+        ex["baro/pressure_alt_m"] = imu.pressure_alt_m
+        ex["baro/temperature_c"] = imu.temperature_c
+        gps = frame.gps
+        if gps is not None:
+            ex["gps/lat_deg"], ex["gps/lon_deg"], ex["gps/alt_m"] = gps.lat_deg, gps.lon_deg, gps.alt_m
+            ex["gps/vn_m_s"], ex["gps/ve_m_s"], ex["gps/vd_m_s"] = gps.v_ned.tolist()
+            ex["gps/fix_type"], ex["gps/satellites"] = gps.fix_type, gps.satellites
+        px4 = self.px4
+        if px4 is not None and cmd.source == "px4" and px4.hil.controls is not None:
+            c = px4.hil.controls
+            for i, name in self._act:
+                ex[name] = c[i]
+            ex["actuators/armed"] = 1.0 if cmd.armed else 0.0
+        ap = self.ardupilot
+        if ap is not None and cmd.source == "ardupilot" and ap.servo_pwm is not None:
+            for name, v in zip(self._servo, ap.servo_pwm[:16].tolist()):
+                ex[name] = v
+        gcs = self.gcs
+        if gcs is not None:
+            pwm = gcs.rc_pwm(frame.t_s)
+            if pwm is not None:
+                for name, v in zip(self._rc, pwm.tolist()):
+                    if v == v:
+                        ex[name] = v
+        if frame.telemetry or self.frames == 0:
+            for name, obj, attr in self._counters:
+                ex[name] = getattr(obj, attr)
+        return ex
+
+    def __call__(self, frame) -> None:
+        self.rec.log(frame.t_s, frame.state, frame.step.out, frame.command.delta, self.channels(frame))
+        self.frames += 1
+
+    def close(self) -> None:
+        self.rec.close()
+
+
 @dataclass
 class Served:
-    """Everything `serve` builds, for tests that drive it in-process."""
+    """Everything `serve` builds, for tests that drive it in-process. ``tlog`` / ``recorder``: the
+    :class:`TlogTap` / :class:`RunRecorder` when ``--tlog`` / ``--rrd`` was given. ``close()`` closes the
+    participants and links, then the recordings (the .rrd footer is written: ``rerun rrd verify`` passes)."""
     loop: object
     sim: object
     participants: list
     links: list = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    tlog: TlogTap | None = None
+    recorder: RunRecorder | None = None
 
     def close(self) -> None:
-        for p in self.participants:
-            c = getattr(p, "close", None)
-            if c is not None:
-                c()
-        for link in self.links:
-            link.close()
+        try:
+            for p in self.participants:
+                c = getattr(p, "close", None)
+                if c is not None:
+                    c()
+            for link in self.links:
+                link.close()
+        finally:
+            if self.tlog is not None:
+                self.tlog.close()
+            if self.recorder is not None:
+                self.recorder.close()
 
 
 def build(args, *, clock=None, wall_clock=time.time) -> Served:
-    """Compose the simulator, sensors, bridges and loop from parsed arguments."""
-    from autopilot_bridge.gcs import GcsBridge
-    from autopilot_bridge.link import MavLink, load_signing_key
-    from heli_sitl.loop import LoopRates, SitlLoop
+    """Compose the simulator, sensors, bridges, loop and recordings from parsed arguments. On an error nothing
+    stays open (links closed, no recording file created)."""
+    from autopilot_bridge.link import load_signing_key
+    from heli_sitl.loop import LoopRates
     from heli_sitl.model import SimOptions
     from heli_sitl.params import load_params
-    from heli_sitl.rc import RcInput, load_rc_map
+    from heli_sitl.rc import load_rc_map
     from heli_sitl.sensors import SensorSuite
     from heli_sitl.sim import Simulator
 
     home = _home(args.home)
     key = load_signing_key(args.signing_key) if args.signing_key else None
+    tlog_path, rrd_path = getattr(args, "tlog", None), getattr(args, "rrd", None)
+    for opt, path in (("--tlog", tlog_path), ("--rrd", rrd_path)):
+        if path is not None and not Path(path).resolve().parent.is_dir():
+            raise ServeError(f"{opt} {path}: folder {Path(path).resolve().parent} does not exist")
+    if tlog_path is not None and rrd_path is not None and Path(tlog_path).resolve() == Path(rrd_path).resolve():
+        raise ServeError(f"--tlog and --rrd name the same file {tlog_path}")
+    epoch_s = wall_clock()   # sim time 0 in wall time: HIL_GPS time_usec and the .tlog timestamps
     params = load_params(args.params) if args.params else load_params()
     sim = Simulator(params, SimOptions(flybar=args.flybar, inflow=args.inflow, rotor="governor"))
     sim.reset()
@@ -118,6 +304,25 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
     rc_map = load_rc_map(args.rc_map)
     participants, links = [], []
     extra: dict = {}
+    try:
+        return _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clock, clock, params,
+                            participants, links, extra, tlog_path, rrd_path)
+    except BaseException:
+        for p in participants:
+            c = getattr(p, "close", None)
+            if c is not None:
+                c()
+        for link in links:
+            link.close()
+        raise
+
+
+def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clock, clock, params,
+                 participants, links, extra, tlog_path, rrd_path) -> Served:
+    from autopilot_bridge.gcs import GcsBridge
+    from autopilot_bridge.link import MavLink
+    from heli_sitl.loop import SitlLoop
+    from heli_sitl.rc import RcInput
     gcs = None
     if args.gcs and args.gcs != "none":
         gl = MavLink(args.gcs, system_id=args.gcs_sysid, component_id=1, signing_key=key, wall_clock=wall_clock,
@@ -135,7 +340,7 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
         links.append(pl)
         mixer = load_px4_mixer(args.px4_mixer)
         px4 = Px4HilBridge(pl, mixer, home=home, rc_source=(gcs.rc_pwm if gcs is not None else None),
-                           unix_epoch_s=wall_clock())
+                           unix_epoch_s=epoch_s)
         participants.append(px4)
         extra["px4"] = px4
     elif args.autopilot == "ardupilot":
@@ -149,7 +354,25 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
         participants.append(gcs)
     pacing = args.pacing or ("lockstep" if args.autopilot != "none" else "realtime")
     loop = SitlLoop(sim, sensors, participants, rates=rates, pacing=pacing, speed=args.speed, clock=clock)
-    return Served(loop, sim, participants, links, extra)
+    served = Served(loop, sim, participants, links, extra)
+    try:
+        if tlog_path is not None:
+            served.tlog = TlogTap(tlog_path, loop, round(epoch_s * 1e6))
+            for link in links:
+                link.tap = served.tlog
+            loop.frame_hooks.append(served.tlog.on_frame)
+        if rrd_path is not None:
+            from heli_sitl.recording import Recorder
+            # blocks of 0.5 s of sim time but at most 0.25 s of wall time (a SIGKILL loses at most that): in
+            # real time the wall bound applies, in a fast lockstep run the blocks (and sends) are fewer
+            served.recorder = RunRecorder(Recorder(rrd_path, params=params, block_s=0.5, block_wall_s=0.25),
+                                          participants, extra)
+            loop.frame_hooks.append(served.recorder)
+    except BaseException:
+        if served.tlog is not None:
+            served.tlog.close()
+        raise
+    return served
 
 
 class StatusLine:
@@ -210,8 +433,11 @@ def main(args) -> int:
 
     def _stop(signum, _frame):
         loop.stop()
+        if signum == signal.SIGINT:   # a second Ctrl-C interrupts at once
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
     old = signal.signal(signal.SIGTERM, _stop)
+    old_int = signal.signal(signal.SIGINT, _stop)
     print(f"heli-sitl serve: autopilot={args.autopilot} gcs={args.gcs} pacing={loop.pacing} "
           f"frame {loop.frame_us} us x {loop.substeps} physics steps", file=sys.stderr)
     try:
@@ -220,6 +446,7 @@ def main(args) -> int:
         pass
     finally:
         signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
         st = loop.stats
         print(f"\nheli-sitl serve: stopped at t = {loop.t_us * 1e-6:.3f} s after {st.frames} frames "
               f"({st.lockstep_frames} lockstep)", file=sys.stderr)
@@ -231,4 +458,10 @@ def main(args) -> int:
                 d.update({f"link_{k}": v for k, v in lk.counters.as_dict().items()})
             print(f"  {p.name}: " + ", ".join(f"{k}={v}" for k, v in d.items() if v), file=sys.stderr)
         served.close()
+        if served.tlog is not None:
+            errs = sum(lk.tap_errors for lk in served.links)
+            print(f"  tlog: {served.tlog.count} frames -> {served.tlog.path}"
+                  + (f" ({errs} write errors)" if errs else ""), file=sys.stderr)
+        if served.recorder is not None:
+            print(f"  rrd: {served.recorder.frames} frames -> {served.recorder.rec.path}", file=sys.stderr)
     return 0

@@ -179,6 +179,8 @@ class SitlLoop:
     ``speed``: wall seconds per sim second is 1/speed in real-time pacing (and in lockstep if given);
     ``max_lag_s``: in real time, a frame later than this re-anchors the schedule (counted as overrun)
     instead of bursting to catch up. ``keep_stats``: keep per-frame jitter samples (bounded list).
+    ``on_frame(frame)`` (one callback, e.g. the status line) and ``frame_hooks`` (a list, e.g. the .rrd
+    recorder of ``serve``) are called after every published frame.
     """
 
     def __init__(self, sim, sensors, participants: Sequence[Participant] = (), *,
@@ -203,6 +205,7 @@ class SitlLoop:
         self.wait_slice_s = float(wait_slice_s)
         self.keep_stats = int(keep_stats)
         self.on_frame = on_frame
+        self.frame_hooks: list[Callable[[Frame], None]] = []   # recorders: called after on_frame, every frame
 
         # integer microsecond timeline: no float drift in schedules
         self.frame_us = round(1e6 / rates.sensor_hz)
@@ -337,6 +340,8 @@ class SitlLoop:
             p.publish(frame)
         if self.on_frame is not None:
             self.on_frame(frame)
+        for hook in self.frame_hooks:
+            hook(frame)
         st = self.stats
         st.frames += 1
         st.sim_t_s = t_s - self.t0_us * 1e-6
