@@ -77,11 +77,11 @@ def simulate_batch(p, options: SimOptions, x0, delta, force_b=None, moment_b=Non
     if delta.ndim != 3 or delta.shape[2] != 4:
         raise ValueError(f"delta must have shape (M, N, 4), got {delta.shape}")
     M, n = delta.shape[:2]
-    X0 = np.ascontiguousarray(np.broadcast_to(np.asarray(x0, dtype=float), (M, N_STATE)))
+    X0 = np.array(np.broadcast_to(np.asarray(x0, dtype=float), (M, N_STATE)), order="C")
     if isinstance(p, HeliParams):
-        PVm = np.ascontiguousarray(np.broadcast_to(to_vector(p), (M, N_PV)))
+        PVm = np.array(np.broadcast_to(to_vector(p), (M, N_PV)), order="C")
     else:
-        PVm = np.ascontiguousarray(np.broadcast_to(np.asarray(p, dtype=float), (M, N_PV)))
+        PVm = np.array(np.broadcast_to(np.asarray(p, dtype=float), (M, N_PV)), order="C")
     U = np.empty((M, n, N_U))
     U[..., :4] = delta
     U[..., 4] = 1.0 if throttle is None else np.broadcast_to(np.asarray(throttle, dtype=float), (M, n))
@@ -98,7 +98,7 @@ def simulate_batch(p, options: SimOptions, x0, delta, force_b=None, moment_b=Non
     rows = n_rows(n, every)
     X = np.empty((M, rows, N_STATE))
     Y = np.zeros((M, rows, N_OUT))
-    AUX = np.ascontiguousarray(np.broadcast_to(new_aux(), (M, new_aux().size)))
+    AUX = np.array(np.broadcast_to(new_aux(), (M, new_aux().size)), order="C")   # writable per vehicle
     rk4_batch(X0, U, D, W, PVm, options.to_vector(), AUX, options.step_s, X, Y, int(every))
     return X, Y
 

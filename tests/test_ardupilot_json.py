@@ -70,8 +70,10 @@ def test_replies_are_what_ardupilots_parser_accepts():
         ap = FakeArduPilot(s.extra["ardupilot"].local_port)
         swash = ArduPilotSwash("H3_120")
         pwm = swash.delta_to_pwm(np.zeros(4), 0.0)
-        replies = run_client(s, lambda: [ap.exchange(pwm) for _ in range(200)])
-        ap.close()
+        try:
+            replies = run_client(s, lambda: [ap.exchange(pwm) for _ in range(200)])
+        finally:
+            ap.close()
         z = s.sim.state[S["z"]]
         c = s.extra["ardupilot"].counters
     finally:

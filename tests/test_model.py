@@ -315,3 +315,11 @@ def test_stand_trim_is_an_equilibrium_of_the_rig(stand):
     assert abs(X[-1, S[free]] - tr.state[S[free]]) < 1e-9
     held = [n for n in ("x", "y", "z", "phi", "theta", "psi") if n != free]
     assert np.array_equal(X[-1, [S[n] for n in held]], tr.state[[S[n] for n in held]])
+
+
+def test_batch_of_one_vehicle_with_broadcast_inputs():
+    o = SimOptions(flybar="averaged")
+    tr = hover_trim(P, o)
+    Xb, _ = simulate_batch(P, o, tr.state, np.tile(tr.delta, (1, 50, 1)))
+    Xs, _ = simulate(P, o, tr.state, np.tile(tr.delta, (50, 1)))
+    assert np.array_equal(Xb[0], Xs)
