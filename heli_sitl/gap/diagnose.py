@@ -25,12 +25,13 @@ ACCEPT = 0.10         # relative held-out reduction (after penalty) a candidate 
 SIGNIF = 30.0         # absolute held-out reduction per parameter, in noise variances
 TIE = 0.05            # runner-up of another class leaving a held-out cost within 5 % of the best's: ambiguous
 TIE_STRUCTURAL = 0.15 # the same for the structural pairs (servo delay / sensor latency, offset / bias)
+TIE_Z = 2.0           # paired test: cost difference within this many standard errors is a tie
 SCREEN_TRAIN_S = 12.0 # screening stage: training data per candidate, s
 SCREEN_TEST_S = 30.0  # screening stage: held-out data, s
 SCREEN_KEEP = 4       # candidates refitted on the full budget after the screening
 NOISE_LEVEL = 1.5     # nominal held-out mean square, relative to the noise-only expectation, below which the
                       # nominal model "fits" (engine.noise_ms: noise plus its effect through the initial states)
-MIN_GAP_FRACTION = 0.15  # a further effect must explain this fraction of the nominal gap above the noise floor
+MIN_GAP_FRACTION = 0.05  # a further effect must explain this fraction of the nominal gap above the noise floor
 MAX_EFFECTS = 3
 DIAG_DT = 0.01       # RK4 step of the averaged-flybar replay (fast states are well inside its stability limit)
 FIT_BUDGET_S = 40.0   # seconds of training data used by the fits (long logs are thinned evenly)
@@ -147,6 +148,13 @@ class Diagnoser:
         r = self.engine.residuals([build_case(parts, self.engine.ctx)], seg)[0]
         return float(r @ r)
 
+    def seg_costs(self, parts, seg) -> np.ndarray:
+        """Held-out cost per segment (for the paired test between two hypotheses)."""
+        eng = self.engine
+        r = eng.residuals([build_case(parts, eng.ctx)], seg)[0].reshape(-1, len(eng.channels))
+        _, segk = eng._rows(seg)
+        return np.bincount(segk, weights=np.sum(r * r, axis=1), minlength=len(seg))
+
     def fit_candidate(self, accepted, cand: Candidate, train, warm=None) -> tuple:
         """Joint fit of the accepted effects (warm) and cand on the training segments `train`. warm: parts of
         an earlier fit of the same candidate to start from."""
@@ -196,9 +204,12 @@ class Diagnoser:
                 if item[1].effect == partner:
                     keep.append(item)
             fits = []
+            seg_cost: dict = {}
             for gain_a, cand, parts_a in keep:
                 parts, res = self.fit_candidate(accepted, cand, self.train, warm=parts_a)
-                j_test = self.cost(parts, self.test)
+                sc = self.seg_costs(parts, self.test)
+                j_test = float(sc.sum())
+                seg_cost[cand.name] = sc
                 k_eff = int(res.identified[-cand.n_params:].sum()) if cand.n_params else 0
                 gain = (j_cur - j_test) / j_cur if j_cur > 0 else 0.0
                 score = gain - PENALTY * k_eff
@@ -226,9 +237,14 @@ class Diagnoser:
             for other, _, _ in fits[1:]:
                 if other.effect in group:
                     continue
-                tie = TIE_STRUCTURAL if _pair_structural(best.effect, other.effect) else TIE
-                # a tie: the other effect leaves a held-out cost within `tie` (relative) of the best's
-                if other.gain > 0 and other.test_cost <= best.test_cost * (1.0 + tie):
+                structural = _pair_structural(best.effect, other.effect)
+                tie = TIE_STRUCTURAL if structural else TIE
+                # a tie: the other effect's held-out cost is not significantly above the best's (paired over the
+                # held-out segments, TIE_Z standard errors), or within `tie` (relative) of it
+                d = seg_cost[other.candidate] - seg_cost[best.candidate]
+                se = float(np.sqrt(len(d)) * np.std(d)) if len(d) > 1 else np.inf
+                if other.gain > 0 and (other.test_cost <= best.test_cost * (1.0 + tie)
+                                       or float(d.sum()) <= TIE_Z * se):
                     group.append(other.effect)
                     ambiguous.append((best.effect, other.effect,
                                       f"held-out cost left {other.test_cost / best.test_cost:.3f} x the best's "
