@@ -143,26 +143,28 @@ class RunRecorder:
     """The .rrd of a served run: one ``Recorder.log`` per loop frame (a ``SitlLoop.frame_hooks`` entry).
 
     Per frame: state, model outputs and the delta in force (the Recorder's own entities), and the extra channels
-    ``commands/throttle``, ``commands/armed``; the IMU as sent (``sensors/accel_{x,y,z}_m_s2``,
-    ``sensors/gyro_{x,y,z}_rad_s``, ``sensors/mag_{x,y,z}_gauss``); ``baro/abs_pressure_hpa``,
-    ``baro/pressure_alt_m``, ``baro/temperature_c``; on GPS frames ``gps/lat_deg``, ``gps/lon_deg``,
-    ``gps/alt_m``, ``gps/v{n,e,d}_m_s``, ``gps/fix_type``, ``gps/satellites``; the autopilot's outputs while they
-    drive the model (PX4: ``actuators/N`` = HIL_ACTUATOR_CONTROLS.controls[N] after the bridge's clipping, for
-    the channels the mixer reads, and ``actuators/armed``; ArduPilot: ``actuators/servoN_us``, N = 1..16); the
-    ground station's live RC ``rc/chN_us``. On telemetry frames (and the first): ``link/<participant>/<counter>``
-    for LINK_COUNTERS and BRIDGE_COUNTERS (e.g. ``link/px4/rx_rejects``, ``link/px4/actuator_rejected``).
+    ``commands/throttle``; the IMU as sent (``sensors/accel_{x,y,z}_m_s2``, ``sensors/gyro_{x,y,z}_rad_s``,
+    ``sensors/mag_{x,y,z}_gauss``); ``baro/abs_pressure_hpa``, ``baro/pressure_alt_m``; on GPS frames
+    ``gps/lat_deg``, ``gps/lon_deg``, ``gps/alt_m``, ``gps/v{n,e,d}_m_s``, ``gps/fix_type``; the autopilot's
+    outputs while they drive the model (PX4: ``actuators/N`` = HIL_ACTUATOR_CONTROLS.controls[N] after the
+    bridge's clipping, for the channels the mixer reads, and ``actuators/armed``; ArduPilot:
+    ``actuators/servoN_us``, N = 1..16); the ground station's live RC ``rc/chN_us``. On the first frame and
+    then ``counters_hz`` (2 Hz, the status line's rate) of sim time: ``link/<participant>/<counter>`` for
+    LINK_COUNTERS and BRIDGE_COUNTERS (e.g. ``link/px4/rx_rejects``, ``link/px4/actuator_rejected``).
 
     Cost: the Recorder sends one ``send_columns`` per channel per block, so the channel count, not the sample
     count, sets the cost; hence the curated set (docs/bridge.md has the figures).
     """
 
-    def __init__(self, recorder, participants, extra: dict):
+    def __init__(self, recorder, participants, extra: dict, counters_hz: float = 2.0):
         self.rec = recorder
         self.participants = list(participants)
         self.px4 = extra.get("px4")
         self.ardupilot = extra.get("ardupilot")
         self.gcs = extra.get("gcs")
         self.frames = 0
+        self._counters_us = round(1e6 / counters_hz)
+        self._next_counters_us = 0           # the first frame, then every 1 / counters_hz of sim time
         used = tuple(range(16))
         mixer = getattr(self.px4, "mixer", None)
         if mixer is not None and hasattr(mixer, "ch_motor1"):
@@ -179,7 +181,7 @@ class RunRecorder:
             if c is not None:
                 self._counters += [(f"link/{p.name}/{k}", c, k) for k in BRIDGE_COUNTERS.get(p.name, ())
                                    if hasattr(c, k)]
-        names = ["commands/throttle", "commands/armed"] + [f"gps/{n}" for n in ("lat_deg", "lon_deg", "alt_m")]
+        names = ["commands/throttle"] + [f"gps/{n}" for n in ("lat_deg", "lon_deg", "alt_m")]
         if self.px4 is not None:
             names += [n for _, n in self._act] + ["actuators/armed"]
         if self.ardupilot is not None:
@@ -204,19 +206,17 @@ class RunRecorder:
         ex: dict = {}
         cmd = frame.command
         ex["commands/throttle"] = cmd.throttle
-        ex["commands/armed"] = 1.0 if cmd.armed else 0.0
         imu = frame.imu
         ex["sensors/accel_x_m_s2"], ex["sensors/accel_y_m_s2"], ex["sensors/accel_z_m_s2"] = imu.accel_frd.tolist()
         ex["sensors/gyro_x_rad_s"], ex["sensors/gyro_y_rad_s"], ex["sensors/gyro_z_rad_s"] = imu.gyro_frd.tolist()
         ex["sensors/mag_x_gauss"], ex["sensors/mag_y_gauss"], ex["sensors/mag_z_gauss"] = imu.mag_frd_gauss.tolist()
         ex["baro/abs_pressure_hpa"] = imu.abs_pressure_hpa
         ex["baro/pressure_alt_m"] = imu.pressure_alt_m
-        ex["baro/temperature_c"] = imu.temperature_c
         gps = frame.gps
         if gps is not None:
             ex["gps/lat_deg"], ex["gps/lon_deg"], ex["gps/alt_m"] = gps.lat_deg, gps.lon_deg, gps.alt_m
             ex["gps/vn_m_s"], ex["gps/ve_m_s"], ex["gps/vd_m_s"] = gps.v_ned.tolist()
-            ex["gps/fix_type"], ex["gps/satellites"] = gps.fix_type, gps.satellites
+            ex["gps/fix_type"] = gps.fix_type
         px4 = self.px4
         if px4 is not None and cmd.source == "px4" and px4.hil.controls is not None:
             c = px4.hil.controls
@@ -234,7 +234,9 @@ class RunRecorder:
                 for name, v in zip(self._rc, pwm.tolist()):
                     if v == v:
                         ex[name] = v
-        if frame.telemetry or self.frames == 0:
+        if frame.time_usec >= self._next_counters_us:
+            while self._next_counters_us <= frame.time_usec:
+                self._next_counters_us += self._counters_us
             for name, obj, attr in self._counters:
                 ex[name] = getattr(obj, attr)
         return ex

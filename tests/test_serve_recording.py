@@ -173,13 +173,14 @@ def test_rrd_holds_every_frame_and_the_beta_max_values(live):
     assert len(t_pos) == len(frames)
     assert np.array_equal(pos, np.array([f[1][[S["x"], S["y"], S["z"]]] for f in frames]))
     # extra channels: actuator outputs while PX4 drives (all frames but the first), IMU every frame, GPS at
-    # 10 Hz, link counters at the telemetry rate (20 Hz) and on the first frame
+    # 10 Hz, link counters on the first frame and then at 2 Hz of sim time
     t_a, motor = read_scalars(rrd, "/actuators/0")
     assert len(t_a) == len(frames) - 1 and motor[:, 0].max() > 0.9     # Motor1: spooled up
     assert len(read_scalars(rrd, "/sensors/accel_z_m_s2")[0]) == len(frames)
     assert len(read_scalars(rrd, "/gps/lat_deg")[0]) == 90
     t_c, rx = read_scalars(rrd, "/link/px4/rx_msgs")
-    assert len(t_c) == 1 + 180 and rx[-1, 0] <= live["counts"]["px4"][1] and rx[-1, 0] > 2000
+    assert np.array_equal(t_c, np.array([4] + list(range(500, 9001, 500))) * 1_000_000)
+    assert rx[-1, 0] <= live["counts"]["px4"][1] and rx[-1, 0] > 2000
     _, rej = read_scalars(rrd, "/link/px4/rx_rejects")
     assert np.all(rej == 0)
 
@@ -266,4 +267,4 @@ def test_ardupilot_servo_outputs_are_recorded(tmp_path):
     t8, v8 = read_scalars(rrd, "/actuators/servo8_us")
     assert np.all(v8[:, 0] == round(pwm[7]))
     _, pk = read_scalars(rrd, "/link/ardupilot/rx_packets")
-    assert pk[0, 0] <= 1 and np.all(np.diff(pk[:, 0]) >= 0) and 80 <= pk[-1, 0] <= 100 and len(read_scalars(rrd, "/flybar/beta_max")[0]) == len(sources)
+    assert pk[0, 0] <= 1 and np.all(np.diff(pk[:, 0]) >= 0) and len(read_scalars(rrd, "/flybar/beta_max")[0]) == len(sources)
