@@ -268,3 +268,54 @@ def test_ardupilot_servo_outputs_are_recorded(tmp_path):
     assert np.all(v8[:, 0] == round(pwm[7]))
     _, pk = read_scalars(rrd, "/link/ardupilot/rx_packets")
     assert pk[0, 0] <= 1 and np.all(np.diff(pk[:, 0]) >= 0) and len(read_scalars(rrd, "/flybar/beta_max")[0]) == len(sources)
+
+
+def test_sigkill_loses_at_most_half_a_second(tmp_path):
+    """`serve --rrd --tlog` in real time, killed with SIGKILL: the .rrd is a readable prefix that ends within
+    0.5 s of sim time of the kill (the status line, 50 Hz, says where the loop was), the .tlog parses."""
+    import threading
+
+    from rerun.error_utils import RerunWarning
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    rrd, tlog = tmp_path / "k.rrd", tmp_path / "k.tlog"
+    cmd = [sys.executable, "-m", "heli_sitl.cli", "serve", "--gcs", f"udpout:127.0.0.1:{sock.getsockname()[1]}",
+           "--status-hz", "50", "--tlog", str(tlog), "--rrd", str(rrd)]
+    p = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE)
+    last = [None]
+
+    def reader():
+        buf = b""
+        while True:
+            chunk = p.stderr.read1(4096)
+            if not chunk:
+                return
+            buf = (buf + chunk)[-4096:]
+            found = re.findall(rb"\rt +([0-9.]+) s \|", buf)
+            if found:
+                last[0] = float(found[-1])
+
+    th = threading.Thread(target=reader, daemon=True)
+    th.start()
+    try:
+        t_end = time.monotonic() + 30.0
+        while time.monotonic() < t_end and (last[0] is None or last[0] < 1.5):
+            time.sleep(0.01)
+        t_kill = last[0]
+        p.kill()
+        p.wait(timeout=10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        sock.close()
+    th.join(5)
+    p.stderr.close()
+    assert t_kill is not None and t_kill >= 1.5
+    with pytest.warns(RerunWarning, match="no footer"):
+        t_ns, _ = read_scalars(rrd, "/flybar/beta_max")
+    lost = t_kill - t_ns[-1] * 1e-9
+    print(f"SIGKILL at sim t >= {t_kill:.3f} s: .rrd ends at {t_ns[-1] * 1e-9:.3f} s, lost <= {lost:.3f} s")
+    assert len(t_ns) > 0 and lost <= 0.5
+    data = read_tlog(tlog)                  # flushed every 0.25 s of wall time: a prefix, maybe a cut last record
+    assert data.rejected <= 1 and (data.t_us[-1] - data.t_us[0]) * 1e-6 >= t_kill - 0.05 - 0.5
