@@ -193,13 +193,9 @@ class RunRecorder:
     def _declare(self, names) -> None:
         """Make channels known before the first block, so that the blueprint (sent with the first block) has a
         view for each group, also when the first sample comes later (actuators before the autopilot's first
-        answer, RC before the first override). The Recorder has no public call for it yet (``declare`` is
-        used when it gets one)."""
-        declare = getattr(self.rec, "declare", None) or getattr(self.rec, "_extra_buf", None)
-        if declare is None:
-            return
+        answer, RC before the first override)."""
         for n in names:
-            declare(n)
+            self.rec.declare(n)
 
     def channels(self, frame) -> dict:
         """The extra channels of one frame (name -> float; absent = no sample)."""

@@ -318,6 +318,12 @@ class Recorder:
         self._d = g(self._d, (cap, 4))
         self._cap = cap
 
+    def declare(self, name: str) -> None:
+        """Make an extra channel known before its first sample, so the default blueprint (sent with the first
+        block) has a view for its group even when samples start later (e.g. actuators before the autopilot's
+        first answer). Raises RecordingError for an unusable name."""
+        self._extra_buf(name)
+
     def _extra_buf(self, name: str) -> tuple[list, list]:
         buf = self._extra.get(name)
         if buf is None:

@@ -22,6 +22,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--params", help="params TOML (default: the CSV sidecar's, else params/ikarus_eco.toml)")
     parser.add_argument("--flybar", default="averaged", choices=("rotating", "averaged", "none"))
     parser.add_argument("--inflow", default="none", choices=("none", "uniform", "dynamic"))
+    parser.add_argument("--rotor", default="auto", choices=("auto", "constant", "governor"),
+                        help="rotor speed model; auto: governor for autopilot actuator logs (their throttle "
+                             "drives the rotor, as in `serve`), constant otherwise")
     parser.add_argument("--stand", help="free|roll|pitch|yaw|heave (default: the CSV sidecar's, else free)")
     parser.add_argument("--initial", default="auto", choices=("auto", "trim", "ground", "log"),
                         help="initial state (auto: the log's first measured row if any, else hover trim)")
@@ -45,7 +48,8 @@ def main(args) -> int:
         ppath = args.params or (sched.log.meta_path("params") if sched.log is not None else None)
         params = load_params(ppath)
         stand = args.stand or meta.get("stand", "free")
-        options = SimOptions(flybar=args.flybar, inflow=args.inflow, stand=stand)
+        rotor = args.rotor if args.rotor != "auto" else ("governor" if ("mixer" in sched.source or "swashplate" in sched.source) else "constant")
+        options = SimOptions(flybar=args.flybar, inflow=args.inflow, stand=stand, rotor=rotor)
         x0 = initial_state(sched, params, options, args.initial)
         bar = None if args.no_progress or sched.duration_s < 5.0 else ProgressBar()
         try:

@@ -50,14 +50,18 @@ class InputStream:
         return len(self.t_s)
 
     def cleaned(self) -> "InputStream":
-        """Drop rows whose time does not strictly increase (counted in ``rejected``); stable, keeps the first."""
+        """Drop rows whose time goes backwards (counted in ``rejected``). Of rows sharing a time stamp the LAST
+        is kept: it is the command that was in force (a live link applies the newest message)."""
         if len(self.t_s) == 0:
             return self
         keep = np.ones(len(self.t_s), dtype=bool)
-        last = self.t_s[0]
+        last_i = 0
         for i in range(1, len(self.t_s)):
-            if self.t_s[i] > last:
-                last = self.t_s[i]
+            if self.t_s[i] > self.t_s[last_i]:
+                last_i = i
+            elif self.t_s[i] == self.t_s[last_i]:
+                keep[last_i] = False
+                last_i = i
             else:
                 keep[i] = False
         dropped = int((~keep).sum())
