@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot_bridge.link import MavLink, RateLimiter, mavlink2
+from autopilot_bridge.link import MavLink, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
 from heli_sitl.frames import ned_to_geodetic
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import S
@@ -32,17 +32,6 @@ SENSORS_PRESENT = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STA
                    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
                    | mavlink2.MAV_SYS_STATUS_SENSOR_GPS)
 
-
-def _i16(v: float) -> int:
-    return int(max(-32768, min(32767, round(v))))
-
-
-def _u16(v: float) -> int:
-    return int(max(0, min(65534, round(v))))
-
-
-def _i32(v: float) -> int:
-    return int(max(-2147483648, min(2147483647, round(v))))
 
 
 @dataclass

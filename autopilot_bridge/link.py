@@ -609,3 +609,16 @@ class RateLimiter:
                 self.next_t = t_s + self.period_s
             return True
         return False
+
+
+# integer MAVLink fields, saturated (pymavlink raises on a float or an out-of-range value)
+def i16(v: float) -> int:
+    return int(max(-32768, min(32767, round(v))))
+
+
+def u16(v: float) -> int:
+    return int(max(0, min(65534, round(v))))
+
+
+def i32(v: float) -> int:
+    return int(max(-2147483648, min(2147483647, round(v))))

@@ -29,7 +29,7 @@ from typing import Callable
 
 import numpy as np
 
-from autopilot_bridge.link import MavLink, RateLimiter, mavlink2
+from autopilot_bridge.link import MavLink, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
 from heli_sitl.frames import ned_to_geodetic, quat_from_euler
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import O, S
@@ -60,17 +60,6 @@ def _specific_force(step) -> list:
     out = step.out
     return [float(out[i]) for i in _SF]
 
-
-def _i16(v: float) -> int:
-    return int(max(-32768, min(32767, round(v))))
-
-
-def _u16(v: float) -> int:
-    return int(max(0, min(65534, round(v))))
-
-
-def _i32(v: float) -> int:
-    return int(max(-2147483648, min(2147483647, round(v))))
 
 
 @dataclass
