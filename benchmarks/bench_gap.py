@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
@@ -122,7 +121,12 @@ def main(argv=None) -> int:
     shr = [r["shrink"] for r in single + pairs]
     gshr = [r["gap_shrink"] for r in single + pairs]
     false_claim = np.mean([not correct_top(r) for r in none]) if none else float("nan")
-    print(f"\ntop-1 accuracy (single effect, {len(single)} logs): {100 * top1:.1f}%")
+    strict = np.mean([bool(r["groups"]) and r["groups"][0][0] == r["effects"][0] for r in single]) if single \
+        else float("nan")
+    alone = np.mean([bool(r["groups"]) and r["groups"][0] == [r["effects"][0]] for r in single]) if single \
+        else float("nan")
+    print(f"\ntop-1 accuracy (single effect, {len(single)} logs): {100 * top1:.1f}% (true effect in the first named "
+          f"group, ambiguity flagged); first name = truth: {100 * strict:.1f}%; named alone: {100 * alone:.1f}%")
     if pairs:
         print(f"two-effect logs: both named in {sum(map(both_named, pairs))}/{len(pairs)}")
     print(f"median held-out rms shrink where an effect is present: {np.median(shr):.1f}% "

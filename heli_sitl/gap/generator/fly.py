@@ -8,7 +8,6 @@ A 3 s warm-up (not logged) lets the effects' own states settle.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
