@@ -31,6 +31,7 @@ import ipaddress
 import os
 import select
 import socket
+import struct
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -38,7 +39,7 @@ from typing import Callable
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-__all__ = ["LinkError", "Endpoint", "parse_uri", "load_signing_key", "MavLink", "LinkCounters",
+__all__ = ["LinkError", "Endpoint", "parse_uri", "load_signing_key", "MavLink", "LinkCounters", "Packer",
            "mavlink2", "is_loopback", "signing_timestamp"]
 
 SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamp origin
@@ -123,6 +124,53 @@ def load_signing_key(path: str) -> bytes:
 def signing_timestamp(unix_s: float) -> int:
     """MAVLink 2 signing timestamp: units of 10 us since 2015-01-01."""
     return max(0, int((unix_s - SIGNING_EPOCH_UNIX_S) * 100_000))
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_SIGN_TS = struct.Struct("<BQ")
+_mcrf4xx = getattr(mavlink2, "mcrf4xx", None)   # pymavlink's own CRC (fastcrc) when it has it
+
+
+def _crc16(buf: bytes) -> int:
+    if _mcrf4xx is not None:
+        return _mcrf4xx(buf, 0xFFFF)
+    return mavlink2.x25crc(buf).crc
+
+
+class Packer:
+    """MAVLink 2 framing of one message type from its field values in wire order (arrays flattened: the
+    arguments of the class's ``unpacker.pack``), byte for byte what pymavlink's ``msg.pack(mav)`` gives:
+    header with ``mav.seq`` / ``srcSystem`` / ``srcComponent``, payload with its trailing zero bytes cut (at
+    least one kept), CRC-16/MCRF4XX with the message's crc_extra, and the signature (link id, timestamp,
+    SHA-256 of key + frame, timestamp + 1) when ``mav.signing.sign_outgoing``. Saves pymavlink's message object
+    and its generic _pack (the per-frame messages of the lockstep loop: HIL_SENSOR, HIL_STATE_QUATERNION);
+    tests/test_fast_codec.py compares the bytes with pymavlink's."""
+
+    __slots__ = ("msg_cls", "msg_id", "_payload", "_id_lo", "_id_hi", "_extra")
+
+    def __init__(self, msg_cls):
+        self.msg_cls = msg_cls
+        self.msg_id = int(msg_cls.id)
+        self._payload = msg_cls.unpacker            # struct.Struct of the wire order
+        self._id_lo, self._id_hi = self.msg_id & 0xFFFF, self.msg_id >> 16
+        self._extra = bytes((msg_cls.crc_extra,))
+
+    def pack(self, mav, values) -> bytes:
+        payload = self._payload.pack(*values)
+        n = len(payload.rstrip(b"\0"))
+        if n < len(payload):
+            payload = payload[:n or 1]
+        signing = mav.signing
+        signed = signing.sign_outgoing
+        frame = _HEADER_V2.pack(253, len(payload), 1 if signed else 0, 0, mav.seq, mav.srcSystem,
+                                mav.srcComponent, self._id_lo, self._id_hi) + payload
+        frame += _CRC.pack(_crc16(frame[1:] + self._extra))
+        if signed:
+            frame += _SIGN_TS.pack(signing.link_id, signing.timestamp)[:7]
+            frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]
+            signing.timestamp += 1
+        return frame
 
 
 @dataclass
@@ -372,8 +420,9 @@ class MavLink:
         elif self._peer.sock is not None:
             s = self._peer.sock
             while budget > 0:
+                want = min(65536, budget)
                 try:
-                    data = s.recv(min(65536, budget), socket.MSG_DONTWAIT)
+                    data = s.recv(want, socket.MSG_DONTWAIT)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:
@@ -384,6 +433,8 @@ class MavLink:
                     break
                 chunks.append(data)
                 budget -= len(data)
+                if len(data) < want:   # the receive queue is empty now: spare the recv that would say so
+                    break              # (a syscall and an exception per poll); an EOF shows at the next poll
             else:
                 self.counters.rx_truncated_polls += 1
         return chunks
@@ -549,6 +600,27 @@ class MavLink:
                 except (OSError, ValueError):
                     return False
         return True
+
+    def send_values(self, packer: Packer, values) -> bool:
+        """As send(), for a message given as a Packer and its wire-order values (the same bytes, the same
+        sequence numbers and counters as pymavlink's MAVLink.send; no message object)."""
+        if self._closed or not self.connected:
+            if self.endpoint.scheme == "tcp" and not self._closed:
+                self._try_connect()
+            if not self.connected:
+                self.counters.tx_dropped += 1
+                return False
+        mav = self.mav
+        buf = packer.pack(mav, values)
+        before = self.counters.tx_msgs
+        if self._batch is not None:
+            self._batch.append(buf)
+        else:
+            self._write_now(buf, 1, (buf,))
+        mav.seq = (mav.seq + 1) % 256      # after the write, on this codec: as pymavlink's MAVLink.send
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        return self._batch is not None or self.counters.tx_msgs > before
 
     def send(self, msg) -> bool:
         """Pack (sequence, signature) and send one pymavlink message. False if nobody to send to."""

@@ -29,8 +29,8 @@ from typing import Callable
 
 import numpy as np
 
-from autopilot_bridge.link import MavLink, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
-from heli_sitl.frames import ned_to_geodetic, quat_from_euler
+from autopilot_bridge.link import MavLink, Packer, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
+from heli_sitl.frames import WGS84_A, WGS84_E2, ned_to_geodetic, quat_from_euler
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import O, S
 
@@ -59,6 +59,59 @@ def _specific_force(step) -> list:
     """True specific force (FRD m/s^2) of the step (ground truth for HIL_STATE_QUATERNION)."""
     out = step.out
     return [float(out[i]) for i in _SF]
+
+
+_SENSOR = Packer(mavlink2.MAVLink_hil_sensor_message)
+_STATE = Packer(mavlink2.MAVLink_hil_state_quaternion_message)
+
+
+class HomeGeodetic:
+    """heli_sitl.frames.ned_to_geodetic around one fixed home, in scalar floats: the home's ECEF point and
+    NED->ECEF rotation computed once (the same expressions, so the same numbers as frames' version, test);
+    HIL_STATE_QUATERNION needs it every frame (250 Hz), where frames' numpy temporaries cost more than the
+    trigonometry."""
+
+    def __init__(self, lat0_deg: float, lon0_deg: float, alt0_m: float):
+        lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+        sl, cl = math.sin(lat0), math.cos(lat0)
+        n = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
+        self._o = ((n + alt0_m) * cl * math.cos(lon0), (n + alt0_m) * cl * math.sin(lon0),
+                   (n * (1 - WGS84_E2) + alt0_m) * sl)
+        so, co = math.sin(lon0), math.cos(lon0)
+        # columns of R_ned_ecef^T = rows of R_ned_ecef: ecef = o + R^T [n e d]
+        self._r = ((-sl * co, -sl * so, cl), (-so, co, 0.0), (-cl * co, -cl * so, -sl))
+
+    def __call__(self, n: float, e: float, d: float) -> tuple[float, float, float]:
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._r
+        o0, o1, o2 = self._o
+        x = o0 + (a0 * n + b0 * e + c0 * d)
+        y = o1 + (a1 * n + b1 * e + c1 * d)
+        z = o2 + (a2 * n + b2 * e + c2 * d)
+        lon = math.atan2(y, x)
+        p = math.hypot(x, y)
+        lat = math.atan2(z, p * (1 - WGS84_E2))
+        sin, cos, sqrt, atan2 = math.sin, math.cos, math.sqrt, math.atan2
+        for _ in range(6):
+            sl = sin(lat)
+            nn = WGS84_A / sqrt(1 - WGS84_E2 * sl * sl)
+            alt = p / cos(lat) - nn
+            lat = atan2(z, p * (1 - WGS84_E2 * nn / (nn + alt)))
+        sl = sin(lat)
+        nn = WGS84_A / sqrt(1 - WGS84_E2 * sl * sl)
+        alt = p / cos(lat) - nn
+        return math.degrees(lat), math.degrees(lon), alt
+
+
+def _quat_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """heli_sitl.frames.quat_from_euler in scalars (the same expressions): (w, x, y, z), w >= 0."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    w = cr * cp * cy + sr * sp * sy
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    return (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
 
 
 
@@ -111,6 +164,7 @@ class Px4HilBridge:
         self.link = link
         self.mixer = mixer
         self.home = tuple(float(v) for v in home)
+        self._geodetic = HomeGeodetic(*self.home)
         self.rc_source = rc_source
         self.unix_epoch_us = int(round(unix_epoch_s * 1e6))
         self.fields_updated = FIELDS_WITH_DIFF_PRESSURE if with_diff_pressure else FIELDS_IMU_BARO_MAG
@@ -146,8 +200,21 @@ class Px4HilBridge:
             self.hil.lockstep = False
 
     def _on_actuators(self, m) -> None:
-        c = np.asarray(m.controls, dtype=float)
-        if c.shape != (16,) or not np.all(np.isfinite(c)):
+        c = m.controls
+        if type(c) is list and len(c) == 16:     # as pymavlink decodes it: 16 Python floats, checked in scalars
+            ok = True
+            for v in c:
+                if v - v != 0.0:                 # NaN or inf
+                    ok = False
+                    break
+            if ok:
+                c = np.array([1.0 if v > 1.0 else (-1.0 if v < -1.0 else v) for v in c])
+        else:
+            c = np.asarray(c, dtype=float)
+            ok = c.shape == (16,) and bool(np.all(np.isfinite(c)))
+            if ok:
+                c = np.clip(c, -1.0, 1.0)
+        if not ok:
             self.counters.actuator_rejected += 1
             self.link.counters.rx_rejected += 1
             return
@@ -157,7 +224,7 @@ class Px4HilBridge:
             self.counters.actuator_unsolicited += 1
         else:
             h.n_answered += 1
-        h.controls = np.clip(c, -1.0, 1.0)
+        h.controls = c
         h.mode = int(m.mode)
         if int(m.flags) & LOCKSTEP_FLAG:
             h.lockstep = True
@@ -215,6 +282,39 @@ class Px4HilBridge:
             float(imu.diff_pressure_hpa), float(imu.pressure_alt_m), float(imu.temperature_c),
             self.fields_updated, 0)
 
+    def sensor_values(self, frame: Frame) -> tuple:
+        """The HIL_SENSOR fields of encode_sensor in wire order (for link.send_values: no message object)."""
+        imu = frame.imu
+        lim_a, lim_g = ACCEL_CLIP_M_S2, GYRO_CLIP_RAD_S
+        ax, ay, az = imu.accel_frd.tolist()
+        gx, gy, gz = imu.gyro_frd.tolist()
+        mx, my, mz = imu.mag_frd_gauss.tolist()
+        return (frame.time_usec,
+                lim_a if ax > lim_a else (-lim_a if ax < -lim_a else ax),
+                lim_a if ay > lim_a else (-lim_a if ay < -lim_a else ay),
+                lim_a if az > lim_a else (-lim_a if az < -lim_a else az),
+                lim_g if gx > lim_g else (-lim_g if gx < -lim_g else gx),
+                lim_g if gy > lim_g else (-lim_g if gy < -lim_g else gy),
+                lim_g if gz > lim_g else (-lim_g if gz < -lim_g else gz),
+                mx, my, mz, float(imu.abs_pressure_hpa), float(imu.diff_pressure_hpa), float(imu.pressure_alt_m),
+                float(imu.temperature_c), self.fields_updated, 0)
+
+    def state_values(self, frame: Frame) -> tuple:
+        """The HIL_STATE_QUATERNION fields of encode_state in wire order (quaternion flattened), in scalars."""
+        x = frame.state.tolist()
+        qw, qx, qy, qz = _quat_from_euler(x[_PHI], x[_THETA], x[_PSI])
+        lat, lon, alt = self._geodetic(x[_X], x[_Y], x[_Z])
+        vn, ve, vd = x[_VX], x[_VY], x[_VZ]
+        if frame.step is None:
+            sfx, sfy, sfz = frame.imu.accel_frd.tolist()
+        else:
+            out = frame.step.out
+            sfx, sfy, sfz = float(out[_SF[0]]), float(out[_SF[1]]), float(out[_SF[2]])
+        spd = _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)
+        return (frame.time_usec, qw, qx, qy, qz, x[_P], x[_Q], x[_R],
+                _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
+                spd, spd, _i16(sfx * _MG), _i16(sfy * _MG), _i16(sfz * _MG))
+
     def encode_gps(self, frame: Frame):
         g = frame.gps
         vn, ve, vd = (float(v) for v in g.v_ned)
@@ -261,7 +361,7 @@ class Px4HilBridge:
         if frame.gps is not None and link.send(self.encode_gps(frame)):
             self.counters.gps_sent += 1
         if h.state_interval_us > 0 and frame.time_usec >= h.next_state_us:
-            if link.send(self.encode_state(frame)):
+            if link.send_values(_STATE, self.state_values(frame)):
                 self.counters.state_sent += 1
             h.next_state_us = max(h.next_state_us + h.state_interval_us, frame.time_usec)
         if self.rc_source is not None and self._rc.due(frame.t_s):
@@ -269,7 +369,7 @@ class Px4HilBridge:
             if pwm is not None and link.send(self.encode_rc(frame.t_s, pwm)):
                 self.counters.rc_sent += 1
         # HIL_SENSOR last: the autopilot answers it, everything else of this frame is already there
-        link.send(self.encode_sensor(frame))
+        link.send_values(_SENSOR, self.sensor_values(frame))
         if link.end_batch() and link.connected:
             self.counters.sensors_sent += 1
             h.last_sensor_usec = frame.time_usec

@@ -1,0 +1,197 @@
+"""The lockstep fast paths give what the generic code gives: link.Packer's frames are pymavlink's bytes (unsigned
+and signed), the PX4 bridge's wire-order values pack to the same frames as its pymavlink messages, the scalar
+geodetic conversion matches heli_sitl.frames, and the scalar actuator check keeps the numpy path's rules."""
+from __future__ import annotations
+
+import math
+import socket
+
+import numpy as np
+import pytest
+
+from autopilot_bridge.link import MavLink, Packer, mavlink2
+from autopilot_bridge.px4_hil import _SENSOR, _STATE, HomeGeodetic, _quat_from_euler
+from heli_sitl.frames import ned_to_geodetic, quat_from_euler
+from sitl_helpers import build
+
+KEY = bytes(range(32))
+
+
+def _codec(seq: int, sysid: int = 1, compid: int = 51, key: bytes | None = None, ts: int = 0):
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    mav.seq = seq
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = 3
+        mav.signing.timestamp = ts
+    return mav
+
+
+def _sensor_fields(rng):
+    f = [int(rng.integers(0, 2**63))] + rng.standard_normal(13).astype(np.float32).astype(float).tolist()
+    return f + [int(rng.integers(0, 2**32)), int(rng.integers(0, 256))]
+
+
+def _state_fields(rng):
+    q = rng.standard_normal(4).tolist()
+    return [int(rng.integers(0, 2**63)), q, *rng.standard_normal(3).tolist(),
+            *(int(v) for v in rng.integers(-2**31, 2**31, 3)), *(int(v) for v in rng.integers(-2**15, 2**15, 3)),
+            *(int(v) for v in rng.integers(0, 2**16, 2)), *(int(v) for v in rng.integers(-2**15, 2**15, 3))]
+
+
+def _flat(fields):
+    out = []
+    for v in fields:
+        out.extend(v if isinstance(v, list) else [v])
+    return out
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_packer_bytes_equal_pymavlink(signed):
+    rng = np.random.default_rng(7)
+    cases = []
+    for _ in range(300):
+        cases.append((mavlink2.MAVLink_hil_sensor_message, _sensor_fields(rng), None))
+        cases.append((mavlink2.MAVLink_hil_state_quaternion_message, _state_fields(rng), None))
+        c = rng.uniform(-1, 1, 16).tolist()
+        # wire order of HIL_ACTUATOR_CONTROLS differs from the declaration order (time, flags, controls, mode)
+        t, mode, flags = int(rng.integers(0, 2**63)), int(rng.integers(0, 256)), int(rng.integers(0, 2**63))
+        cases.append((mavlink2.MAVLink_hil_actuator_controls_message, [t, c, mode, flags], [t, flags, *c, mode]))
+    # trailing zeros are cut (MAVLink 2), an all-zero payload keeps one byte
+    cases.append((mavlink2.MAVLink_hil_sensor_message, [0] * 16, None))
+    cases.append((mavlink2.MAVLink_hil_sensor_message, [5] + [0.0] * 13 + [0, 0], None))
+    cases.append((mavlink2.MAVLink_hil_sensor_message, [0] * 15 + [1], None))
+    n_short = 0
+    for i, (cls, fields, wire) in enumerate(cases):
+        seq, sysid, compid, ts = i % 256, 1 + i % 250, i % 200, 10**9 + 17 * i
+        ref_mav = _codec(seq, sysid, compid, KEY if signed else None, ts)
+        fast_mav = _codec(seq, sysid, compid, KEY if signed else None, ts)
+        ref = cls(*fields).pack(ref_mav)
+        fast = Packer(cls).pack(fast_mav, wire if wire is not None else _flat(fields))
+        assert fast == ref, (cls.msgname, i)
+        assert fast_mav.signing.timestamp == ref_mav.signing.timestamp == (ts + 1 if signed else 0)
+        n_short += len(ref) < 12 + cls.unpacker.size + (13 if signed else 0)
+        # and pymavlink reads the frame back (signature checked when signed)
+        rx = _codec(0, key=KEY if signed else None)
+        m = rx.parse_char(fast)
+        assert m is not None and m.get_type() == cls.msgname and m.get_signed() == signed
+    assert n_short >= 3   # the truncation cases were exercised
+
+
+def test_send_values_on_the_wire_equals_pymavlink_send():
+    """Through a real TCP link: a mix of send() and send_values() writes pymavlink's bytes and sequence numbers."""
+    srv = MavLink("tcpin:127.0.0.1:0", system_id=1, component_id=51)
+    cli = socket.create_connection(("127.0.0.1", srv.local_port), timeout=2.0)
+    try:
+        for _ in range(100):
+            srv.poll()
+            if srv.connected:
+                break
+            srv.wait_readable(0.02)
+        assert srv.connected
+        rng = np.random.default_rng(3)
+        ref_mav = _codec(srv.mav.seq, 1, 51)
+        expected = b""
+        for i in range(600):      # wraps the 8-bit sequence number twice
+            sf, st = _sensor_fields(rng), _state_fields(rng)
+            if i % 3 == 0:
+                srv.begin_batch()
+            if i % 2:
+                assert srv.send(mavlink2.MAVLink_hil_sensor_message(*sf))
+            else:
+                assert srv.send_values(_SENSOR, sf)
+            assert srv.send_values(_STATE, _flat(st))
+            if i % 3 == 0:
+                assert srv.end_batch()
+            for cls, f in ((mavlink2.MAVLink_hil_sensor_message, sf), (mavlink2.MAVLink_hil_state_quaternion_message, st)):
+                buf = cls(*f).pack(ref_mav)
+                ref_mav.seq = (ref_mav.seq + 1) % 256
+                expected += buf
+        got = b""
+        while len(got) < len(expected):
+            got += cli.recv(65536)
+        assert got == expected
+        assert srv.counters.tx_msgs == 1200 and srv.mav.total_packets_sent == 1200
+        assert srv.mav.total_bytes_sent == len(expected) == srv.counters.tx_bytes
+    finally:
+        cli.close()
+        srv.close()
+
+
+def test_send_values_without_peer_is_a_counted_drop():
+    srv = MavLink("tcpin:127.0.0.1:0")
+    try:
+        seq = srv.mav.seq
+        assert not srv.send_values(_SENSOR, [1] + [0.0] * 13 + [0, 0])
+        assert srv.counters.tx_dropped == 1 and srv.mav.seq == seq
+    finally:
+        srv.close()
+
+
+def test_bridge_values_pack_like_its_pymavlink_messages():
+    """Frames of a real (afap) loop run, plus IMU values beyond PX4's clip limits: sensor_values / state_values
+    give the bytes of encode_sensor / encode_state."""
+    s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none", "--pacing", "afap")
+    try:
+        px4 = s.extra["px4"]
+        frames = [s.loop.step_frame() for _ in range(300)]
+        imu = frames[-1].imu
+        wild = imu.__class__(np.array([200.0, -200.0, 1.0]), np.array([-40.0, 40.0, math.nan]),
+                             imu.mag_frd_gauss, imu.abs_pressure_hpa, imu.diff_pressure_hpa, imu.pressure_alt_m,
+                             imu.temperature_c)
+        frames.append(frames[-1].__class__(**{**frames[-1].__dict__, "imu": wild, "step": None}))
+        for f in frames:
+            for enc, values, packer in ((px4.encode_sensor, px4.sensor_values, _SENSOR),
+                                        (px4.encode_state, px4.state_values, _STATE)):
+                a, b = _codec(9), _codec(9)
+                assert Packer.pack(packer, b, values(f)) == enc(f).pack(a)
+        v = px4.sensor_values(frames[-1])
+        assert v[1:4] == (16 * 9.80665, -16 * 9.80665, 1.0)
+        assert v[4] == -math.radians(2000.0) and v[5] == math.radians(2000.0) and math.isnan(v[6])
+    finally:
+        s.close()
+
+
+def test_home_geodetic_matches_frames():
+    """Same formula as frames.ned_to_geodetic with the home terms precomputed: equal to a few ulp of the ECEF
+    coordinates (numpy's matrix product may round differently), and the degE7 / mm integers of
+    HIL_STATE_QUATERNION equal."""
+    rng = np.random.default_rng(11)
+    for home in ((47.397742, 8.545594, 488.0), (-33.9, 151.2, 5.0), (78.2, 15.6, 0.0), (0.0, -179.9, 1000.0)):
+        g = HomeGeodetic(*home)
+        for _ in range(2000):
+            n, e, d = (rng.standard_normal(3) * rng.choice([1.0, 100.0, 1e4])).tolist()
+            ref, mine = ned_to_geodetic(n, e, d, *home), g(n, e, d)
+            assert mine[0] == pytest.approx(ref[0], abs=1e-12) and mine[1] == pytest.approx(ref[1], abs=1e-12)
+            assert mine[2] == pytest.approx(ref[2], abs=1e-8)
+            assert round(mine[0] * 1e7) == round(ref[0] * 1e7) and round(mine[1] * 1e7) == round(ref[1] * 1e7)
+            assert round(mine[2] * 1000) == round(ref[2] * 1000)
+    # at the home point itself: the home
+    lat, lon, alt = HomeGeodetic(47.397742, 8.545594, 488.0)(0.0, 0.0, 0.0)
+    assert (lat, lon, alt) == pytest.approx((47.397742, 8.545594, 488.0), abs=1e-9)
+
+
+def test_scalar_quaternion_equals_frames():
+    rng = np.random.default_rng(5)
+    for phi, theta, psi in rng.uniform(-4, 4, (5000, 3)).tolist():
+        assert _quat_from_euler(phi, theta, psi) == tuple(quat_from_euler(phi, theta, psi).tolist())
+
+
+def test_actuator_check_scalar_path_rules():
+    """The scalar check of a decoded HIL_ACTUATOR_CONTROLS: clip to [-1, 1], NaN / inf rejected and counted,
+    wrong length rejected (numpy path), as before."""
+    s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none", "--pacing", "afap")
+    try:
+        px4 = s.extra["px4"]
+        c = [0.5, 1.5, -3.0, -0.0, 1.0, -1.0] + [0.25] * 10
+        px4._on_actuators(mavlink2.MAVLink_hil_actuator_controls_message(1, c, 128, 1))
+        assert isinstance(px4.hil.controls, np.ndarray)
+        assert px4.hil.controls.tolist() == np.clip(np.array(c), -1, 1).tolist()
+        assert math.copysign(1.0, px4.hil.controls[3]) == -1.0
+        for bad in ([math.nan] + [0.0] * 15, [0.0] * 15 + [math.inf], [0.0] * 15):
+            px4._on_actuators(mavlink2.MAVLink_hil_actuator_controls_message(2, bad, 128, 1))
+        assert px4.counters.actuator_rejected == 3 and px4.counters.actuator_msgs == 1
+        assert px4.hil.controls.tolist() == np.clip(np.array(c), -1, 1).tolist()   # the last good one kept
+    finally:
+        s.close()
