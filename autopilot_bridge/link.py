@@ -39,7 +39,7 @@ from typing import Callable
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-__all__ = ["LinkError", "Endpoint", "parse_uri", "load_signing_key", "MavLink", "LinkCounters", "Packer",
+__all__ = ["LinkError", "Endpoint", "parse_uri", "load_signing_key", "MavLink", "LinkCounters", "Packer", "Unpacker",
            "mavlink2", "is_loopback", "signing_timestamp"]
 
 SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamp origin
@@ -173,6 +173,51 @@ class Packer:
         return frame
 
 
+class Unpacker:
+    """Decoding of one message type from an unsigned MAVLink 2 frame: the message object pymavlink's
+    ``MAVLink.decode`` makes of it (same class, fields, _msgbuf, _payload, _crc, header; test), without its
+    generic per-field loops. Only for the plain case: a frame it does not take (signed, bad CRC, a payload
+    longer than the message) returns None and goes to pymavlink, which counts and rescues as before."""
+
+    __slots__ = ("msg_cls", "msg_id", "_struct", "_size", "_extra", "_fields")
+
+    def __init__(self, msg_cls):
+        if any(t.startswith("char") for t in msg_cls.fieldtypes):
+            raise ValueError(f"Unpacker: {msg_cls.msgname} has a string field (not supported)")
+        self.msg_cls = msg_cls
+        self.msg_id = int(msg_cls.id)
+        self._struct = msg_cls.unpacker
+        self._size = self._struct.size
+        self._extra = bytes((msg_cls.crc_extra,))
+        lengths = list(msg_cls.lengths)
+        fields = []        # per declared field: (start, end) in the unpacked tuple, end None = a scalar
+        for order in msg_cls.orders:
+            tip = sum(lengths[:order])
+            fields.append((tip, None) if lengths[order] == 1 else (tip, tip + lengths[order]))
+        self._fields = tuple(fields)
+
+    def decode(self, data: bytes, i: int, end: int):
+        """The message of the frame data[i:end] (unsigned, end - i = 12 + payload length), or None."""
+        mlen = end - i - 12
+        if mlen > self._size:
+            return None
+        frame = data[i:end]
+        crc = frame[-2] | (frame[-1] << 8)
+        if _crc16(frame[1:-2] + self._extra) != crc:
+            return None
+        payload = frame[10:-2]
+        if mlen < self._size:
+            payload += bytes(self._size - mlen)
+        t = self._struct.unpack(payload)
+        m = self.msg_cls(*[t[a] if b is None else list(t[a:b]) for a, b in self._fields])
+        m._signed = False
+        m._msgbuf = bytearray(frame)
+        m._payload = m._msgbuf[6:-2]     # sic: pymavlink's decode slices from 6 for MAVLink 2 frames as well
+        m._crc = crc
+        m._header = mavlink2.MAVLink_header(self.msg_id, 0, frame[3], mlen, frame[4], frame[5], frame[6])
+        return m
+
+
 @dataclass
 class LinkCounters:
     """What came in and what was thrown away. Every reject has its own counter."""
@@ -264,6 +309,7 @@ class MavLink:
         self._closed = False
         self.tap: Callable[[bytes, bool], None] | None = None
         self.tap_errors = 0
+        self._fast_rx: dict[int, Unpacker] = {}
         self.mav = self._new_codec()
         self._open()
 
@@ -483,7 +529,45 @@ class MavLink:
             mav = self.mav
         self._partial_since = None
 
+    def fast_decode(self, *msg_classes) -> None:
+        """Decode these message types with :class:`Unpacker` when a read starts with their plain frames (an
+        unsigned link, nothing pending in the parser): the hot messages of a lockstep link
+        (HIL_ACTUATOR_CONTROLS). Everything else, and any frame it does not take, goes through pymavlink."""
+        for cls in msg_classes:
+            self._fast_rx[int(cls.id)] = Unpacker(cls)
+
+    def _parse_fast(self, data: bytes, out: list) -> int:
+        """Take the plain frames of the fast types at the start of data; returns how many bytes were used."""
+        fast = self._fast_rx
+        c = self.counters
+        i, n, k = 0, len(data), 0
+        while n - i >= 12 and data[i] == 253 and data[i + 2] == 0:
+            end = i + data[i + 1] + 12
+            if end > n:
+                break
+            u = fast.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
+            m = None if u is None else u.decode(data, i, end)
+            if m is None:
+                break
+            c.rx_msgs += 1
+            out.append(m)
+            if self.tap is not None:
+                self._tap(m._msgbuf, False)
+            i = end
+            k += 1
+        if k:
+            mav = self.mav
+            mav.total_bytes_received += i
+            mav.total_packets_received += k
+        return i
+
     def _parse(self, data: bytes, out: list) -> None:
+        if self._fast_rx and self.signing_key is None and self.mav.buf_len() == 0:
+            i = self._parse_fast(data, out)
+            if i:
+                if i == len(data):
+                    return
+                data = data[i:]
         c = self.counters
         mav = self.mav
         try:

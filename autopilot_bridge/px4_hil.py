@@ -173,6 +173,7 @@ class Px4HilBridge:
         self._hb = RateLimiter(1.0)
         self._rc = RateLimiter(1.0 / rc_hz)
         self._mav = link.mav  # encoder; refreshed on reconnect
+        link.fast_decode(mavlink2.MAVLink_hil_actuator_controls_message)   # one per lockstep step
 
     # --------------------------------------------------------------------------------- incoming
     def _check_generation(self) -> None:

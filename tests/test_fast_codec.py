@@ -9,7 +9,7 @@ import socket
 import numpy as np
 import pytest
 
-from autopilot_bridge.link import MavLink, Packer, mavlink2
+from autopilot_bridge.link import MavLink, Packer, Unpacker, mavlink2
 from autopilot_bridge.px4_hil import _SENSOR, _STATE, HomeGeodetic, _quat_from_euler
 from heli_sitl.frames import ned_to_geodetic, quat_from_euler
 from sitl_helpers import build
@@ -104,7 +104,8 @@ def test_send_values_on_the_wire_equals_pymavlink_send():
             assert srv.send_values(_STATE, _flat(st))
             if i % 3 == 0:
                 assert srv.end_batch()
-            for cls, f in ((mavlink2.MAVLink_hil_sensor_message, sf), (mavlink2.MAVLink_hil_state_quaternion_message, st)):
+            for cls, f in ((mavlink2.MAVLink_hil_sensor_message, sf),
+                           (mavlink2.MAVLink_hil_state_quaternion_message, st)):
                 buf = cls(*f).pack(ref_mav)
                 ref_mav.seq = (ref_mav.seq + 1) % 256
                 expected += buf
@@ -195,3 +196,99 @@ def test_actuator_check_scalar_path_rules():
         assert px4.hil.controls.tolist() == np.clip(np.array(c), -1, 1).tolist()   # the last good one kept
     finally:
         s.close()
+
+
+def _attrs(m):
+    h = m.get_header()
+    return (m.get_type(), m.to_dict(), bytes(m.get_msgbuf()), bytes(m.get_payload()), m.get_crc(), m.get_signed(),
+            type(m), type(m.get_msgbuf()), (h.msgId, h.incompat_flags, h.compat_flags, h.mlen, h.seq, h.srcSystem,
+                                            h.srcComponent))
+
+
+def test_unpacker_gives_pymavlink_decode():
+    rng = np.random.default_rng(21)
+    u = Unpacker(mavlink2.MAVLink_hil_actuator_controls_message)
+    tx = _codec(0, 1, 1)
+    for i in range(500):
+        tx.seq, tx.srcSystem, tx.srcComponent = i % 256, 1 + i % 254, i % 256
+        c = (rng.uniform(-1, 1, 16) * (rng.random(16) < 0.5)).tolist()   # zeros: varied truncated lengths
+        if i % 50 == 0:
+            c = [0.0] * 16
+        mode, flags = int(rng.integers(0, 256)), int(rng.integers(0, 2)) * int(rng.integers(0, 2**40))
+        frame = mavlink2.MAVLink_hil_actuator_controls_message(int(rng.integers(0, 2**63)), c, mode, flags).pack(tx)
+        ref = _codec(0).parse_char(frame)
+        pad = b"\x01\x02" + frame + b"\x03"
+        mine = u.decode(pad, 2, 2 + len(frame))
+        assert _attrs(mine) == _attrs(ref)
+        assert mine.controls == ref.controls and mine.mode == ref.mode and mine.flags == ref.flags
+        bad = bytearray(frame)
+        bad[12] ^= 0x40
+        assert u.decode(bytes(bad), 0, len(bad)) is None          # bad CRC: left to pymavlink
+
+
+class _CountingUnpacker(Unpacker):
+    __slots__ = ("taken",)
+
+    def decode(self, data, i, end):
+        m = super().decode(data, i, end)
+        self.taken += m is not None
+        return m
+
+
+def _messages(stream, fast: bool, chunk: int = 0):
+    srv = MavLink("udpin:127.0.0.1:0")   # the parser only: bytes handed to _parse as a TCP read would give them
+    try:
+        u = _CountingUnpacker(mavlink2.MAVLink_hil_actuator_controls_message)
+        u.taken = 0
+        if fast:
+            srv._fast_rx[u.msg_id] = u
+        out, tapped = [], []
+        srv.tap = lambda f, outgoing: tapped.append(bytes(f))
+        reads = stream if isinstance(stream, list) else [stream[k:k + chunk] for k in range(0, len(stream), chunk)]
+        for data in reads:
+            srv._parse(data, out)
+        return [_attrs(m) for m in out], tapped, srv.counters.as_dict(), u.taken
+    finally:
+        srv.close()
+
+
+def test_link_fast_decode_same_messages_and_counters():
+    """A stream of answers, other messages, garbage, bad CRC, false frame starts and a signed frame, cut into
+    reads of several sizes: the fast decode gives the same messages, taps and reject counters as pymavlink."""
+    rng = np.random.default_rng(4)
+    tx = _codec(0, 1, 1)
+    stx = _codec(0, 1, 1, key=KEY, ts=5)
+    parts = []
+    for i in range(400):
+        r = rng.random()
+        c = rng.uniform(-1, 1, 16).tolist()
+        msg = mavlink2.MAVLink_hil_actuator_controls_message(i, c, 128, 1)
+        if r < 0.5:
+            parts.append(msg.pack(tx))
+        elif r < 0.6:
+            parts.append(mavlink2.MAVLink_heartbeat_message(6, 12, 0, 0, 3, 3).pack(tx))
+        elif r < 0.7:
+            parts.append(rng.bytes(int(rng.integers(1, 40))))
+        elif r < 0.8:
+            b = bytearray(msg.pack(tx))
+            b[-1] ^= 0xFF
+            parts.append(bytes(b))
+        elif r < 0.9:
+            parts.append(b"\xfd" + rng.bytes(3))
+        else:
+            parts.append(msg.pack(stx))
+        tx.seq = (tx.seq + 1) % 256
+    stream = b"".join(parts)
+    for chunk in (len(stream), 4096, 300, 61):
+        ref = _messages(stream, False, chunk)
+        fast = _messages(stream, True, chunk)
+        assert fast[:3] == ref[:3]
+        assert ref[2]["rx_msgs"] > 200 and ref[2]["rx_bad_crc"] > 10 and ref[3] == 0
+    # one read per part (as the peer wrote them): the fast decode takes answers between the rejects
+    ref, fast = _messages(parts, False), _messages(parts, True)
+    assert fast[:3] == ref[:3] and 50 < fast[3] < len(ref[0])
+    # reads that start on frame boundaries (a lockstep link): the fast decode takes every answer
+    answers = [mavlink2.MAVLink_hil_actuator_controls_message(i, [0.1] * 16, 128, 1).pack(tx) for i in range(50)]
+    stream = b"".join(answers)
+    ref, fast = _messages(stream, False, len(answers[0])), _messages(stream, True, len(answers[0]))
+    assert fast[:3] == ref[:3] and fast[3] == 50 and len(ref[0]) == 50
