@@ -26,6 +26,7 @@ import argparse
 import math
 import os
 import socket
+import struct
 import sys
 import time
 from dataclasses import dataclass, field
@@ -35,6 +36,68 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 LOCKSTEP_FLAG = 1
 ARMED = 128 | 64 | 16   # SAFETY_ARMED | MANUAL_INPUT_ENABLED | STABILIZE_ENABLED
+
+
+# ---------------------------------------------------------------------------------- the hot codec
+# PX4's C MAVLink library reads and writes a frame in a few hundred ns; pymavlink's generic parse and pack cost
+# this autopilot more than its controller. So the two messages it reads every step (HIL_SENSOR,
+# HIL_STATE_QUATERNION) and the one it writes (HIL_ACTUATOR_CONTROLS) are framed here, from the message
+# definitions (struct layout, CRC extra) of pymavlink's dialect; anything else, or any frame that is not plain
+# (signed, bad CRC, an unexpected length, a partial frame), goes through pymavlink's parser.
+# tests/test_fast_codec.py checks both against pymavlink.
+def _crc(buf: bytes) -> int:
+    return mavlink2.x25crc(buf).crc
+
+
+class _FrameType:
+    __slots__ = ("cls", "struct", "size", "extra", "arrays")
+
+    def __init__(self, cls):
+        self.cls, self.struct, self.size = cls, cls.unpacker, cls.unpacker.size
+        self.extra = bytes((cls.crc_extra,))
+        # wire order = declaration order for the two read here; arrays: (first index, length)
+        assert list(cls.orders) == sorted(cls.orders), cls.msgname
+        self.arrays = [(sum(cls.lengths[:i]), n) for i, n in enumerate(cls.lengths) if n > 1]
+
+
+_READ = {t.cls.id: t for t in (_FrameType(mavlink2.MAVLink_hil_sensor_message),
+                               _FrameType(mavlink2.MAVLink_hil_state_quaternion_message))}
+_HDR = struct.Struct("<BBBBBBBHB")
+_ACT = struct.Struct("<QQ16fB")      # HIL_ACTUATOR_CONTROLS wire order: time_usec, flags, controls[16], mode
+_ACT_EXTRA = bytes((mavlink2.MAVLink_hil_actuator_controls_message.crc_extra,))
+_ACT_ID = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+
+
+def read_plain_frames(data: bytes) -> tuple[list, int]:
+    """The HIL_SENSOR / HIL_STATE_QUATERNION frames at the start of data (unsigned, CRC checked) as pymavlink
+    message objects with their fields; -> (messages, bytes used). Stops at the first frame of another kind."""
+    out, i, n = [], 0, len(data)
+    while n - i >= 12 and data[i] == 253 and data[i + 2] == 0:
+        mlen = data[i + 1]
+        end = i + mlen + 12
+        t = _READ.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
+        if end > n or t is None or mlen > t.size:
+            break
+        if _crc(data[i + 1:end - 2] + t.extra) != data[end - 2] | (data[end - 1] << 8):
+            break
+        payload = data[i + 10:end - 2]
+        v = list(t.struct.unpack(payload + bytes(t.size - mlen) if mlen < t.size else payload))
+        for a, k in reversed(t.arrays):
+            v[a:a + k] = [v[a:a + k]]
+        out.append(t.cls(*v))
+        i = end
+    return out, i
+
+
+def pack_actuator_controls(mav, time_usec: int, controls, mode: int, flags: int) -> bytes:
+    """HIL_ACTUATOR_CONTROLS as pymavlink's hil_actuator_controls_encode(...).pack(mav) frames it (unsigned)."""
+    payload = _ACT.pack(time_usec, flags, *controls, mode)
+    k = len(payload.rstrip(b"\0"))
+    if k < len(payload):
+        payload = payload[:k or 1]        # MAVLink 2 cuts trailing zero bytes, keeps at least one
+    frame = _HDR.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, _ACT_ID & 0xFFFF,
+                      _ACT_ID >> 16) + payload
+    return frame + struct.pack("<H", _crc(frame[1:] + _ACT_EXTRA))
 
 
 @dataclass(frozen=True)
@@ -221,6 +284,21 @@ class Px4TestAutopilot:
         self.sock.sendall(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
 
+    def _send_actuators(self, time_usec: int, controls, mode: int) -> None:
+        self.sock.sendall(pack_actuator_controls(self.mav, time_usec, controls, mode, LOCKSTEP_FLAG))
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    def _parse(self, data: bytes) -> list:
+        """Messages in data: the plain hot frames read here while pymavlink has nothing pending, the rest
+        (and everything after the first other frame) by pymavlink."""
+        msgs: list = []
+        if self.mav.buf_len() == 0:
+            msgs, used = read_plain_frames(data)
+            if used == len(data):
+                return msgs
+            data = data[used:]
+        return msgs + (self.mav.parse_buffer(data) or [])
+
     def close(self) -> None:
         if self.sock is not None:
             try:
@@ -346,7 +424,7 @@ class Px4TestAutopilot:
                     break
                 self.sock.sendall(chunk)
                 self.junk_sent += len(chunk)
-        self._send(self.mav.hil_actuator_controls_encode(t_us, controls, mode, LOCKSTEP_FLAG))
+        self._send_actuators(t_us, controls, mode)
         lg.answers += 1
         if lg.sensors % 25 == 0 and self.state is not None:
             s = self.state
@@ -368,7 +446,7 @@ class Px4TestAutopilot:
                     break
                 if not data:
                     break
-                for m in self.mav.parse_buffer(data) or []:
+                for m in self._parse(data):
                     t = m.get_type()
                     if t == "HIL_SENSOR":
                         self._on_sensor(m)

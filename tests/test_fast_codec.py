@@ -292,3 +292,51 @@ def test_link_fast_decode_same_messages_and_counters():
     stream = b"".join(answers)
     ref, fast = _messages(stream, False, len(answers[0])), _messages(stream, True, len(answers[0]))
     assert fast[:3] == ref[:3] and fast[3] == 50 and len(ref[0]) == 50
+
+
+def test_test_autopilot_codec_equals_pymavlink():
+    """The test autopilot's own framing (tests/px4_test_autopilot.py): its HIL_ACTUATOR_CONTROLS bytes are
+    pymavlink's, and its reader gives pymavlink's messages for the sensor stream, handing anything else on."""
+    from px4_test_autopilot import Px4TestAutopilot, pack_actuator_controls, read_plain_frames
+    rng = np.random.default_rng(8)
+    for i in range(300):
+        a, b = _codec(i % 256, 1 + i % 200, i % 256), _codec(i % 256, 1 + i % 200, i % 256)
+        c = (rng.uniform(-1, 1, 16) * (rng.random(16) < 0.6)).tolist()
+        t, mode, flags = int(rng.integers(0, 2**63)), int(rng.integers(0, 256)), int(rng.integers(0, 2))
+        if i % 40 == 0:
+            c, mode, flags = [0.0] * 16, 0, 0
+        assert pack_actuator_controls(a, t, c, mode, flags) == \
+            mavlink2.MAVLink_hil_actuator_controls_message(t, c, mode, flags).pack(b)
+    tx = _codec(0)
+    parts = []
+    for i in range(300):
+        r = rng.random()
+        if r < 0.4:
+            parts.append(mavlink2.MAVLink_hil_sensor_message(*_sensor_fields(rng)).pack(tx))
+        elif r < 0.8:
+            parts.append(mavlink2.MAVLink_hil_state_quaternion_message(*_state_fields(rng)).pack(tx))
+        elif r < 0.9:
+            parts.append(mavlink2.MAVLink_heartbeat_message(4, 8, 0, 0, 4, 3).pack(tx))
+        else:
+            b = bytearray(mavlink2.MAVLink_hil_sensor_message(*_sensor_fields(rng)).pack(tx))
+            b[-2] ^= 1
+            parts.append(bytes(b))
+        tx.seq = (tx.seq + 1) % 256
+    stream = b"".join(parts)
+
+    def key(m):
+        # the fields (what the autopilot reads; its objects carry no frame bytes or header)
+        return ("BAD_DATA", bytes(m.data)) if m.get_type() == "BAD_DATA" else (m.get_type(), m.to_dict(), type(m))
+
+    rx = _codec(0)
+    rx.robust_parsing = True     # as the test autopilot's own codec
+    ref = [key(m) for m in (rx.parse_buffer(stream) or [])]
+    msgs, used = read_plain_frames(stream)
+    assert 0 < used < len(stream) and [key(m) for m in msgs] == ref[:len(msgs)]
+    for reads in ([stream], parts, [stream[k:k + 97] for k in range(0, len(stream), 97)]):
+        ap = Px4TestAutopilot(0)
+        got = []
+        for data in reads:
+            got += [key(m) for m in ap._parse(data)]
+        assert got == ref
+    assert sum(r[0] == "HIL_SENSOR" for r in ref) > 100 and sum(r[0] == "BAD_DATA" for r in ref) > 10
