@@ -31,7 +31,8 @@ SCREEN_TEST_S = 30.0  # screening stage: held-out data, s
 SCREEN_KEEP = 4       # candidates refitted on the full budget after the screening
 NOISE_LEVEL = 1.5     # nominal held-out mean square, relative to the noise-only expectation, below which the
                       # nominal model "fits" (engine.noise_ms: noise plus its effect through the initial states)
-MIN_GAP_FRACTION = 0.05  # a further effect must explain this fraction of the nominal gap above the noise floor
+MIN_GAP_FRACTION = 0.05  # the first effect must explain this fraction of the nominal gap above the noise floor
+CUR_GAP_FRACTION = 0.5   # a second or third one this fraction of the gap still left above the noise floor
 MAX_EFFECTS = 3
 DIAG_DT = 0.01       # RK4 step of the averaged-flybar replay (fast states are well inside its stability limit)
 FIT_BUDGET_S = 40.0   # seconds of training data used by the fits (long logs are thinned evenly)
@@ -230,7 +231,8 @@ class Diagnoser:
             best, parts, res = fits[0]
             floor = eng.noise_ms * n_test_obs
             pays = (best.score >= ACCEPT and (j_cur - best.test_cost) >= SIGNIF * max(best.n_params, 1)
-                    and (j_cur - best.test_cost) >= MIN_GAP_FRACTION * max(j_nom - floor, 0.0))
+                    and ((j_cur - best.test_cost) >= MIN_GAP_FRACTION * max(j_nom - floor, 0.0) if not acc_fits
+                         else (j_cur - best.test_cost) >= CUR_GAP_FRACTION * max(j_cur - floor, 0.0)))
             if not pays:
                 break
             group = [best.effect]
