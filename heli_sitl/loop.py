@@ -243,7 +243,12 @@ class SitlLoop:
         return self.t0_us + self.k * self.frame_us
 
     def _lockstep_active(self) -> bool:
-        return self.pacing == "lockstep" and any(p.holds_clock() for p in self.participants)
+        if self.pacing != "lockstep":
+            return False
+        for p in self.participants:
+            if p.holds_clock():
+                return True
+        return False
 
     def _poll(self) -> None:
         t = self.t_us * 1e-6
@@ -254,13 +259,16 @@ class SitlLoop:
         """Lockstep: wait (never skip) until every clock holder has answered. False if stopped."""
         w0 = None
         while not self._stop:
-            holders = [p for p in self.participants if p.holds_clock()]
-            pending = [p for p in holders if not p.answered()]
-            if not pending:
+            pending = None
+            for p in self.participants:
+                if p.holds_clock() and not p.answered():
+                    pending = p
+                    break
+            if pending is None:
                 break
             if w0 is None:
                 w0 = self.clock.now()
-            pending[0].wait(self.wait_slice_s)
+            pending.wait(self.wait_slice_s)
             self._poll()
         if w0 is not None:
             w = self.clock.now() - w0

@@ -209,6 +209,7 @@ class SensorSuite:
         self.delay_samples = {"imu": int(round(latency_s * imu_rate_hz)), "gps": int(round(gl * gps_rate_hz)),
                               "polhemus": int(round(latency_s * polhemus_rate_hz))}
         self._delay = {k: DelayLine(n) for k, n in self.delay_samples.items()}
+        self._imu_delay = self._delay["imu"]
         p = profile
         self.accel_bias_frd = rng.standard_normal(3) * p.accel_bias_std_m_s2
         self.gyro_bias_frd = rng.standard_normal(3) * p.gyro_bias_std_rad_s
@@ -225,9 +226,11 @@ class SensorSuite:
         Written in scalar floats (no small numpy temporaries): it runs once per physics frame in lockstep.
         """
         p = self.profile
-        xs = np.asarray(x, dtype=float).tolist()
-        ys = np.asarray(getattr(y, "out", y), dtype=float)
-        sfx, sfy, sfz = float(ys[_SF_X]), float(ys[_SF_Y]), float(ys[_SF_Z])
+        xs = x.tolist() if type(x) is np.ndarray and x.dtype == np.float64 else np.asarray(x, dtype=float).tolist()
+        ys = getattr(y, "out", y)
+        ys = ys.tolist() if type(ys) is np.ndarray and ys.dtype == np.float64 else \
+            np.asarray(ys, dtype=float).tolist()
+        sfx, sfy, sfz = ys[_SF_X], ys[_SF_Y], ys[_SF_Z]
         phi, theta, psi = xs[_PHI], xs[_PHI + 1], xs[_PHI + 2]
         # R_BI = R_IB^T with R_IB = Rz(psi) Ry(theta) Rx(phi) (frames.dcm_from_euler, section 3.1)
         cph, sph, cth, sth, cps, sps = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
@@ -239,10 +242,11 @@ class SensorSuite:
         ab, gb = self._accel_bias, self._gyro_bias
         sa, sg, sm = p.accel_std_m_s2, p.gyro_std_rad_s, p.mag_std_gauss
         lim_a, lim_g = ACCEL_RANGE_M_S2, GYRO_RANGE_RAD_S
-        accel = [min(max(v, -lim_a), lim_a) for v in
-                 (sfx + ab[0] + w[0] * sa, sfy + ab[1] + w[1] * sa, sfz + ab[2] + w[2] * sa)]
-        gyro = [min(max(v, -lim_g), lim_g) for v in
-                (xs[_P] + gb[0] + w[3] * sg, xs[_P + 1] + gb[1] + w[4] * sg, xs[_P + 2] + gb[2] + w[5] * sg)]
+        a0, a1, a2 = sfx + ab[0] + w[0] * sa, sfy + ab[1] + w[1] * sa, sfz + ab[2] + w[2] * sa
+        g0, g1, g2 = xs[_P] + gb[0] + w[3] * sg, xs[_P + 1] + gb[1] + w[4] * sg, xs[_P + 2] + gb[2] + w[5] * sg
+        # min(max(v, -lim), lim) as conditionals (the same value, NaN included; no builtin calls)
+        accel = [lim_a if v > lim_a else (-lim_a if v < -lim_a else v) for v in (a0, a1, a2)]
+        gyro = [lim_g if v > lim_g else (-lim_g if v < -lim_g else v) for v in (g0, g1, g2)]
         mn, me, md = self._mag
         mag = (r00 * mn + r01 * me + r02 * md + w[6] * sm, r10 * mn + r11 * me + r12 * md + w[7] * sm,
                r20 * mn + r21 * me + r22 * md + w[8] * sm)
@@ -252,7 +256,7 @@ class SensorSuite:
         q_pa = 0.5 * _isa_density(alt_msl) * u_fwd * u_fwd if u_fwd > 0.0 else 0.0
         sample = ImuSample(np.array(accel), np.array(gyro), np.array(mag), _isa_pressure_hpa(alt_meas),
                            q_pa / 100.0, alt_meas, ISA_T0_K - ISA_LAPSE_K_M * alt_msl - 273.15)
-        return self._delay["imu"].push(sample)
+        return self._imu_delay.push(sample)
 
     # -- GPS ---------------------------------------------------------------------------------------------
     def gps(self, t_s: float, x) -> GpsSample:

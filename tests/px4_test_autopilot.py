@@ -45,8 +45,11 @@ ARMED = 128 | 64 | 16   # SAFETY_ARMED | MANUAL_INPUT_ENABLED | STABILIZE_ENABLE
 # definitions (struct layout, CRC extra) of pymavlink's dialect; anything else, or any frame that is not plain
 # (signed, bad CRC, an unexpected length, a partial frame), goes through pymavlink's parser.
 # tests/test_fast_codec.py checks both against pymavlink.
+_mcrf4xx = getattr(mavlink2, "mcrf4xx", None)   # pymavlink's CRC-16/MCRF4XX (fastcrc) when it has it
+
+
 def _crc(buf: bytes) -> int:
-    return mavlink2.x25crc(buf).crc
+    return _mcrf4xx(buf, 0xFFFF) if _mcrf4xx is not None else mavlink2.x25crc(buf).crc
 
 
 class _FrameType:
