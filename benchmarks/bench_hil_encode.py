@@ -1,5 +1,6 @@
-"""Encode + send cost of the bridge's outgoing messages (issue 3 benchmark): HIL_SENSOR per message, a whole
-PX4 frame, the GCS telemetry and the ArduPilot JSON reply. Medians over repeats, microseconds.
+"""Encode + send cost of the bridge's outgoing messages (issue 3 benchmark): HIL_SENSOR per message (through a
+pymavlink message object, and the fast path publish() takes), a whole PX4 frame, the GCS telemetry and the
+ArduPilot JSON reply. Medians over repeats, microseconds.
 
     .venv/bin/python benchmarks/bench_hil_encode.py [--n 5000] [--repeats 5]
 """
@@ -17,6 +18,7 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 from autopilot_bridge.ardupilot_json import encode_state_json  # noqa: E402
+from autopilot_bridge.px4_hil import _SENSOR, _STATE  # noqa: E402
 from sitl_helpers import build  # noqa: E402
 
 
@@ -57,6 +59,11 @@ def main(argv=None) -> int:
     pack = per_call_us(lambda: px4.encode_sensor(frame).pack(mav), a.n, a.repeats)
     send = per_call_us(lambda: px4.link.send(px4.encode_sensor(frame)), a.n, a.repeats, drain)
     state = per_call_us(lambda: px4.link.send(px4.encode_state(frame)), a.n, a.repeats, drain)
+    # the lockstep path publish() takes: wire-order values framed by link.Packer (the same bytes, no message object)
+    f_enc = per_call_us(lambda: px4.sensor_values(frame), a.n, a.repeats)
+    f_pack = per_call_us(lambda: _SENSOR.pack(mav, px4.sensor_values(frame)), a.n, a.repeats)
+    f_send = per_call_us(lambda: px4.link.send_values(_SENSOR, px4.sensor_values(frame)), a.n, a.repeats, drain)
+    f_state = per_call_us(lambda: px4.link.send_values(_STATE, px4.state_values(frame)), a.n, a.repeats, drain)
     t_us = [frame.time_usec]
 
     def px4_frame():
@@ -72,10 +79,13 @@ def main(argv=None) -> int:
                      a.n, a.repeats)
     client.close()
     s.close()
-    print(f"HIL_SENSOR: encode {enc:.1f} us, encode + pack (CRC) {pack:.1f} us, encode + pack + TCP send "
-          f"{send:.1f} us per message")
-    print(f"HIL_STATE_QUATERNION encode + pack + send (geodetic position included): {state:.1f} us")
-    print(f"whole PX4 frame (HIL_STATE_QUATERNION + HIL_SENSOR in one write): {whole:.1f} us")
+    print(f"HIL_SENSOR, pymavlink message: encode {enc:.1f} us, encode + pack (CRC) {pack:.1f} us, encode + pack + "
+          f"TCP send {send:.1f} us per message")
+    print(f"HIL_SENSOR, fast path (values + link.Packer): values {f_enc:.1f} us, + pack (CRC) {f_pack:.1f} us, "
+          f"+ TCP send {f_send:.1f} us per message")
+    print(f"HIL_STATE_QUATERNION encode + pack + send (geodetic position included): pymavlink {state:.1f} us, "
+          f"fast path {f_state:.1f} us")
+    print(f"whole PX4 frame as publish() sends it (HIL_STATE_QUATERNION + HIL_SENSOR in one write): {whole:.1f} us")
     print(f"GCS telemetry frame (ATTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD, one datagram): "
           f"{tel:.1f} us")
     print(f"ArduPilot JSON reply encode: {js:.1f} us")
