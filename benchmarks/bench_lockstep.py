@@ -5,7 +5,12 @@ tests/px4_test_autopilot.py flies takeoff / hover / landing in a separate proces
 median over repeats of lockstep steps/s and the real-time factor at 250 Hz (target >= 20x), and the same with
 the autopilot in a thread of this process (one core, GIL shared) for comparison.
 
-    .venv/bin/python benchmarks/bench_lockstep.py [--repeats 3] [--hover-s 10] [--flybar rotating]
+    .venv/bin/python benchmarks/bench_lockstep.py [--repeats 3] [--hover-s 10] [--flybar rotating] [--cpu 1]
+
+``--cpu N`` runs the sim and the autopilot on one CPU (affinity, inherited by the autopilot process). Lockstep
+alternates the two, so they never need two cores; on an idle machine the scheduler otherwise wakes each on the
+other (idle) core and every step pays two cross-CPU wake-ups (measured: about 2x slower). On a busy machine the
+scheduler tends to keep them together by itself.
 """
 from __future__ import annotations
 
@@ -71,7 +76,11 @@ def main(argv=None) -> int:
     ap.add_argument("--flybar", default="rotating", choices=("rotating", "averaged", "none"))
     ap.add_argument("--fifo", action="store_true",
                     help="sim and autopilot under SCHED_FIFO 10 (root): measures the code, not the other load")
+    ap.add_argument("--cpu", type=int, default=None,
+                    help="pin the sim and the autopilot to this one CPU (sched_setaffinity, inherited)")
     a = ap.parse_args(argv)
+    if a.cpu is not None:
+        os.sched_setaffinity(0, {a.cpu})
     if a.fifo:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))   # inherited by the autopilot process
@@ -94,6 +103,8 @@ def main(argv=None) -> int:
             c, apc = statistics.median(cpus), statistics.median(aps)
             print(f"  CPU per step: sim {c:.0f} us, autopilot {apc:.0f} us")
     sched = "SCHED_FIFO 10" if a.fifo and os.sched_getscheduler(0) == os.SCHED_FIFO else "default scheduler"
+    aff = sorted(os.sched_getaffinity(0))
+    sched += f", CPUs {aff}" if len(aff) < (os.cpu_count() or 1) else ", any CPU"
     print(f"  {sched}; load average while measuring: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 
