@@ -79,6 +79,7 @@ def test_packer_bytes_equal_pymavlink(signed):
     assert n_short >= 3   # the truncation cases were exercised
 
 
+@pytest.mark.network
 def test_send_values_on_the_wire_equals_pymavlink_send():
     """Through a real TCP link: a mix of send() and send_values() writes pymavlink's bytes and sequence numbers."""
     srv = MavLink("tcpin:127.0.0.1:0", system_id=1, component_id=51)
@@ -120,6 +121,7 @@ def test_send_values_on_the_wire_equals_pymavlink_send():
         srv.close()
 
 
+@pytest.mark.network
 def test_send_values_without_peer_is_a_counted_drop():
     srv = MavLink("tcpin:127.0.0.1:0")
     try:
@@ -130,6 +132,7 @@ def test_send_values_without_peer_is_a_counted_drop():
         srv.close()
 
 
+@pytest.mark.network
 def test_bridge_values_pack_like_its_pymavlink_messages():
     """Frames of a real (afap) loop run, plus IMU values beyond PX4's clip limits: sensor_values / state_values
     give the bytes of encode_sensor / encode_state."""
@@ -179,6 +182,7 @@ def test_scalar_quaternion_equals_frames():
         assert _quat_from_euler(phi, theta, psi) == tuple(quat_from_euler(phi, theta, psi).tolist())
 
 
+@pytest.mark.network
 def test_actuator_check_scalar_path_rules():
     """The scalar check of a decoded HIL_ACTUATOR_CONTROLS: clip to [-1, 1], NaN / inf rejected and counted,
     wrong length rejected (numpy path), as before."""
@@ -252,6 +256,7 @@ def _messages(stream, fast: bool, chunk: int = 0):
         srv.close()
 
 
+@pytest.mark.network
 def test_link_fast_decode_same_messages_and_counters():
     """A stream of answers, other messages, garbage, bad CRC, false frame starts and a signed frame, cut into
     reads of several sizes: the fast decode gives the same messages, taps and reject counters as pymavlink."""
