@@ -62,7 +62,7 @@ def simulate(p, options: SimOptions, x0, delta_seq, force_b=None, moment_b=None,
     _check_finite("x0", x0)
     rows = n_rows(n, every)
     X = np.empty((rows, N_STATE))
-    Y = np.zeros((rows, N_OUT))
+    Y = np.empty((rows, N_OUT)) if n > 0 else np.zeros((rows, N_OUT))   # every stored row is written in full
     rk4_run(x0, U, D, W, _pvec(p), options.to_vector(), new_aux() if aux is None else aux, options.step_s,
             X, Y, int(every))
     return X, Y
@@ -97,7 +97,7 @@ def simulate_batch(p, options: SimOptions, x0, delta, force_b=None, moment_b=Non
         _check_finite(name, a)
     rows = n_rows(n, every)
     X = np.empty((M, rows, N_STATE))
-    Y = np.zeros((M, rows, N_OUT))
+    Y = np.empty((M, rows, N_OUT)) if n > 0 else np.zeros((M, rows, N_OUT))
     AUX = np.array(np.broadcast_to(new_aux(), (M, new_aux().size)), order="C")   # writable per vehicle
     rk4_batch(X0, U, D, W, PVm, options.to_vector(), AUX, options.step_s, X, Y, int(every))
     return X, Y

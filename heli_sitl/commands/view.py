@@ -102,8 +102,9 @@ class HeadlessViewer:
         w, h = self.window_size
         cmd = [self.executable, "--headless", "--bind", "127.0.0.1", "--port", str(self.port),
                "--hide-welcome-screen", "--window-size", f"{w}x{h}"]
+        # its own process group: the viewer starts helper processes of its own, and stop() must end them all
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     env=env)
+                                     env=env, start_new_session=(os.name == "posix"))
         deadline = time.monotonic() + self.timeout_s
         last = None
         while time.monotonic() < deadline:
@@ -131,16 +132,26 @@ class HeadlessViewer:
         tail = "\n".join(text.strip().splitlines()[-5:])
         return f"{what}{'; ' + hint if hint else ''}\n{tail}"
 
+    def _signal_group(self, sig) -> None:
+        try:
+            if os.name == "posix":
+                os.killpg(self.proc.pid, sig)       # the group we created for our own child (start_new_session)
+            else:
+                self.proc.send_signal(sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
     def stop(self) -> None:
         self.client = None
         if self.proc is not None:
-            if self.proc.poll() is None:
-                self.proc.terminate()  # our own child, by its id
+            import signal
+            self._signal_group(signal.SIGTERM)
             try:
                 self.proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
-                self.proc.kill()
+                self._signal_group(signal.SIGKILL)
                 self.proc.wait(timeout=10)
+            self._signal_group(signal.SIGKILL)      # anything of the group still alive after the leader left
             self.proc = None
         if self._log is not None:
             self._log.close()
