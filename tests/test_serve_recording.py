@@ -102,15 +102,20 @@ def test_tlog_holds_every_frame_with_sim_time_stamps(live):
     assert n == s.tlog.count == sum(tx + rx for tx, rx in live["counts"].values())
     types = Counter(m.get_type() for m in data.messages)
     n_frames = len(live["frames"])
+    # frames before the first answer run on the loop's default command (PX4's rule: the sim sends sensors on its
+    # own until the first actuator message); how many depends on when the autopilot's first answer lands
+    n_default = sum(1 for f in live["frames"] if f[3] == "default")
+    assert 1 <= n_default <= 10
     assert types["HIL_SENSOR"] == n_frames                     # sent by the sim, one per frame
-    assert types["HIL_ACTUATOR_CONTROLS"] == n_frames - 1       # received: answers to all but the last
+    # received: one answer per lockstep frame, each answering the sensor message of the frame before
+    assert types["HIL_ACTUATOR_CONTROLS"] == n_frames - n_default
     assert types["ATTITUDE"] >= 170 and types["HEARTBEAT"] >= 18   # GCS telemetry (20 Hz), heartbeats both ways
     # timestamps: the start wall time + sim time. A sensor message is stamped with its own time_usec; a lockstep
     # answer is stamped with the sim time of the poll that took it: the time of the sensor it answers
     t, sens = data.of_type("HIL_SENSOR")
     assert [int(v) - EPOCH_US for v in t] == [m.time_usec for m in sens] == [f[0] for f in live["frames"]]
     t, act = data.of_type("HIL_ACTUATOR_CONTROLS")
-    assert np.all(np.diff(t) == FRAME_US)
+    assert np.all(np.diff(t)[n_default:] == FRAME_US)      # lockstep: one answer per frame
     assert [int(v) - EPOCH_US for v in t] == [m.time_usec for m in act]
     assert np.all(np.diff(np.asarray(data.t_us, dtype=np.int64)) >= 0)
     # pymavlink's own tlog reader reads the same number of messages
@@ -128,19 +133,24 @@ def test_tlog_replay_reproduces_the_live_trajectory_exactly(live):
 
     Timing: the answer to the sensor message of time t arrives while the loop waits at t; the loop applies it to
     the step [t, t + 4 ms). The .tlog stamps it t, and replay holds a row from its time on: the same step. The
-    first answer answers the first HIL_SENSOR (sent after frame 1), so the replay starts from the live state at
-    that time (4 ms): frame 1 ran with the loop's default command, which is not in the file. The last answer
+    first answer arrives after one or a few frames run on the loop's default command (not in the file), so the
+    replay starts from the live state at the first answer's time. The last answer
     (stamped 8.996 s) drove the last step; replay's duration_s holds it for that frame too."""
     frames = live["frames"]
     times = np.array([f[0] for f in frames])
     sched = load_schedule(live["tlog"])                              # source auto: the actuator outputs
-    assert sched.source.startswith("HIL_ACTUATOR_CONTROLS") and sched.rejected == 0
     data = read_tlog(live["tlog"])
     t_act, _ = data.of_type("HIL_ACTUATOR_CONTROLS")
+    # before lockstep starts two answers can land in one poll (same stamp): the reader keeps the last, which is
+    # the one the live link applied, and counts the other as rejected
+    n_same = int(np.sum(np.diff(np.asarray(t_act, dtype=np.int64)) == 0))
+    assert sched.source.startswith("HIL_ACTUATOR_CONTROLS") and sched.rejected == n_same
+    assert len(sched.t_s) == len(t_act) - n_same
     t_first = int(t_act[0]) - EPOCH_US
-    assert t_first == FRAME_US and frames[0][3] == "default" and all(f[3] == "px4" for f in frames[1:])
-    assert len(sched.t_s) == len(t_act)                     # no equal-time rows dropped by the reader
     j0 = int(np.nonzero(times == t_first)[0][0])
+    # a frame is reported at the end of its step: the frame stamped t_first still ran on the default command,
+    # every later one on the autopilot's answers
+    assert all(f[3] == "default" for f in frames[:j0 + 1]) and all(f[3] == "px4" for f in frames[j0 + 1:])
     s = live["s"]
     opt = SimOptions(flybar="rotating", rotor="governor")    # serve's defaults
     res = replay(sched, s.sim.params, opt, x0=frames[j0][1], duration_s=(times[-1] - t_first) * 1e-6)
@@ -175,7 +185,8 @@ def test_rrd_holds_every_frame_and_the_beta_max_values(live):
     # extra channels: actuator outputs while PX4 drives (all frames but the first), IMU every frame, GPS at
     # 10 Hz, link counters on the first frame and then at 2 Hz of sim time
     t_a, motor = read_scalars(rrd, "/actuators/0")
-    assert len(t_a) == len(frames) - 1 and motor[:, 0].max() > 0.9     # Motor1: spooled up
+    n_default = sum(1 for f in frames if f[3] == "default")
+    assert len(t_a) == len(frames) - n_default and motor[:, 0].max() > 0.9     # Motor1: spooled up
     assert len(read_scalars(rrd, "/sensors/accel_z_m_s2")[0]) == len(frames)
     assert len(read_scalars(rrd, "/gps/lat_deg")[0]) == 90
     t_c, rx = read_scalars(rrd, "/link/px4/rx_msgs")
