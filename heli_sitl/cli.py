@@ -1,4 +1,6 @@
-"""`heli-sitl` command line: one module per command (pyulog style), imported only when that command runs.
+"""heli_sitl: a MAVLink SITL simulator of a flybar RC helicopter (Kim & Tilbury 2004).
+
+The command line: one module per command (pyulog style), listed in COMMANDS.
 
 This is the composition root: it may name autopilot_bridge (for `serve`), the simulator library never does.
 Each command module provides ``add_arguments(parser)`` and ``main(args) -> int``.
