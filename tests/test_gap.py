@@ -238,3 +238,39 @@ def test_cli_end_to_end(tmp_path, capsys):
     assert js["verdict"] == "effect" and js["named"][0] == "input_offset"
     off = js["effects"][0]["params"]["d_delta_theta_m"]
     assert off["value"] == pytest.approx(g.truth["input_offset"]["offset"][2], rel=0.2)
+
+
+def test_frequency_response_misfit_tells_a_delay_from_a_lag():
+    """The tie-break statistic: residual power coherent with the commanded response. Analytic: a residual that
+    is half the response leaves exactly 1/4 of its power; white noise leaves ~1/K of its own. Physics: the
+    response of a 60 ms delay is fitted by the delay (nothing coherent left) and not by a first-order lag of the
+    same low-frequency phase (tau = 60 ms): the lag's gain roll-off leaves a coherent residual, many jackknife
+    standard errors above the delay's."""
+    from scipy import signal as sps
+
+    from heli_sitl.gap.diagnose import Diagnoser
+    rng = np.random.default_rng(3)
+    K, L, fs = 24, 100, 50.0
+    segk = np.repeat(np.arange(K), L)
+    s = rng.standard_normal((K * L, 1))
+    S = Diagnoser._spec(s, segk)
+    assert S.shape == (K, L // 2, 1)
+    R_half = Diagnoser._spec(0.5 * s, segk)
+    assert Diagnoser.fr_misfit_of(S, R_half) == pytest.approx(0.25 * np.sum(np.abs(S) ** 2), rel=1e-12)
+    R_noise = Diagnoser._spec(rng.standard_normal((K * L, 1)), segk)
+    assert Diagnoser.fr_misfit_of(S, R_noise) < 3.0 / K * np.sum(np.abs(R_noise) ** 2)
+    # a band-limited command through a 60 ms delay (3 samples) is the "measured" response
+    u = sps.lfilter(*sps.butter(2, 8.0 / (fs / 2)), rng.standard_normal(K * L + 50))
+    tau = 0.06
+    nom = u[50:].reshape(K, L)
+    meas = u[50 - 3:-3].reshape(K, L)
+    a = np.exp(-1.0 / (fs * tau))
+    lag = sps.lfilter([1 - a], [1, -a], u)[50:].reshape(K, L)
+    noise = 0.02 * rng.standard_normal((K, L))
+    col = lambda x: x.reshape(-1, 1)
+    S = Diagnoser._spec(col(nom), segk)
+    R_delay = Diagnoser._spec(col(meas + noise - meas), segk)       # the delay hypothesis predicts meas exactly
+    R_lag = Diagnoser._spec(col(meas + noise - lag), segk)
+    assert Diagnoser.fr_misfit_of(S, R_lag) > 10 * Diagnoser.fr_misfit_of(S, R_delay)
+    assert Diagnoser.fr_z(S, R_lag, R_delay) > 3.0
+    assert Diagnoser.fr_z(S, R_delay, R_lag) < -3.0

@@ -33,6 +33,10 @@ NOISE_LEVEL = 1.5     # nominal held-out mean square, relative to the noise-only
                       # nominal model "fits" (engine.noise_ms: noise plus its effect through the initial states)
 MIN_GAP_FRACTION = 0.05  # the first effect must explain this fraction of the nominal gap above the noise floor
 CUR_GAP_FRACTION = 0.5   # a second or third one this fraction of the gap still left above the noise floor
+FR_Z = 2.0            # a tied runner-up with a frequency-response misfit this many standard errors below the best's
+                      # is ranked first
+FR_DROP_Z = 3.0       # a tied runner-up (not a structural partner) with a misfit this many standard errors above the
+                      # first's is told apart: not named
 MAX_EFFECTS = 3
 DIAG_DT = 0.01       # RK4 step of the averaged-flybar replay (fast states are well inside its stability limit)
 FIT_BUDGET_S = 40.0   # seconds of training data used by the fits (long logs are thinned evenly)
@@ -53,6 +57,7 @@ class EffectFit:
     n_params: int
     n_eval: int
     screened: bool = False   # only screened (stage A), not refitted
+    fr_misfit: float = np.nan  # held-out residual power coherent with the nominal response (noise variances)
 
     def params_dict(self) -> dict:
         return {n: (float(v), float(c), u) for n, v, c, u in zip(self.param_names, self.theta, self.ci95,
@@ -131,6 +136,7 @@ class Diagnoser:
         self.train_a = _thin(self.train, max(2, int(SCREEN_TRAIN_S / self.engine.seg_len_s)))
         self.test_a = _thin(self.test, max(2, int(SCREEN_TEST_S / self.engine.seg_len_s)))
         self.max_iter = max_iter
+        self._fr_nom = None
         self.timings = {"segments_s": time.perf_counter() - t0}
         self.library = [c for c in library(data.stand, data.channels) if c.n_params and c.relevant(self.engine.ctx)]
 
@@ -155,6 +161,56 @@ class Diagnoser:
         r = eng.residuals([build_case(parts, eng.ctx)], seg)[0].reshape(-1, len(eng.channels))
         _, segk = eng._rows(seg)
         return np.bincount(segk, weights=np.sum(r * r, axis=1), minlength=len(seg))
+
+    def fr_spectra(self, parts, seg):
+        """Per-segment spectra for the frequency-response test: (S (K, F, nch) of the nominal prediction,
+        R (K, F, nch) of this hypothesis' weighted residual), Hann-windowed, each segment detrended."""
+        eng = self.engine
+        if self._fr_nom is None or self._fr_nom[0] is not seg:
+            rows, pred = eng.predict([build_case([], eng.ctx)], seg)
+            _, segk = eng._rows(seg)
+            self._fr_nom = (seg, segk, self._spec(pred[0] / eng.sigma, segk))
+        _, segk, S = self._fr_nom
+        r = eng.residuals([build_case(parts, eng.ctx)], seg)[0].reshape(-1, len(eng.channels))
+        return S, self._spec(r, segk)
+
+    @staticmethod
+    def _spec(y, segk):
+        ks = [np.nonzero(segk == k)[0] for k in range(int(segk.max()) + 1)] if len(segk) else []
+        ks = [k for k in ks if len(k) >= 8]
+        if not ks:
+            return np.zeros((0, 0, y.shape[1]))
+        L = min(len(k) for k in ks)
+        Y = np.stack([y[k[:L]] for k in ks])                      # (K, L, nch)
+        Y = np.where(np.isfinite(Y), Y, 0.0)
+        tt = np.arange(L) - (L - 1) / 2.0
+        Y = Y - Y.mean(axis=1, keepdims=True)
+        Y = Y - tt[None, :, None] * (np.sum(Y * tt[None, :, None], axis=1, keepdims=True) / np.sum(tt * tt))
+        return np.fft.rfft(Y * np.hanning(L)[None, :, None], axis=1)[:, 1:]
+
+    @classmethod
+    def fr_z(cls, S, R_hi, R_lo) -> float:
+        """(misfit(R_hi) - misfit(R_lo)) in jackknife (leave one segment out) standard errors."""
+        K = S.shape[0]
+        d = cls.fr_misfit_of(S, R_hi) - cls.fr_misfit_of(S, R_lo)
+        idx = np.arange(K)
+        dk = np.array([cls.fr_misfit_of(S, R_hi, idx != k) - cls.fr_misfit_of(S, R_lo, idx != k) for k in range(K)])
+        se = float(np.sqrt((K - 1) / K * np.sum((dk - dk.mean()) ** 2)))
+        return d / se if se > 0 else (np.inf if d > 0 else -np.inf if d < 0 else 0.0)
+
+    @staticmethod
+    def fr_misfit_of(S, R, keep=None) -> float:
+        """Residual power linearly coherent with the nominal prediction, summed over frequencies and channels:
+        sum |sum_k conj(S) R|^2 / sum_k |S|^2. It is what a wrong frequency response (gain and phase) of the
+        hypothesis leaves; residual power that no linear filter of the commanded response explains (noise,
+        initial-state errors) drops out. keep: segment indices (jackknife)."""
+        if S.size == 0:
+            return np.nan
+        if keep is not None:
+            S, R = S[keep], R[keep]
+        num = np.abs(np.sum(np.conj(S) * R, axis=0)) ** 2
+        den = np.sum(np.abs(S) ** 2, axis=0)
+        return float(np.sum(np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)))
 
     def fit_candidate(self, accepted, cand: Candidate, train, warm=None) -> tuple:
         """Joint fit of the accepted effects (warm) and cand on the training segments `train`. warm: parts of
@@ -206,9 +262,12 @@ class Diagnoser:
                     keep.append(item)
             fits = []
             seg_cost: dict = {}
+            fr_R: dict = {}
             for gain_a, cand, parts_a in keep:
                 parts, res = self.fit_candidate(accepted, cand, self.train, warm=parts_a)
                 sc = self.seg_costs(parts, self.test)
+                S_fr, R_fr = self.fr_spectra(parts, self.test)
+                fr_R[cand.name] = R_fr
                 j_test = float(sc.sum())
                 seg_cost[cand.name] = sc
                 k_eff = int(res.identified[-cand.n_params:].sum()) if cand.n_params else 0
@@ -217,7 +276,7 @@ class Diagnoser:
                 fits.append((EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
                                        tuple(p.unit for p in cand.params), res.theta[-cand.n_params:],
                                        res.ci95[-cand.n_params:], res.cost, j_test, gain, score, k_eff,
-                                       res.n_eval), parts, res))
+                                       res.n_eval, fr_misfit=self.fr_misfit_of(S_fr, R_fr)), parts, res))
             fits.sort(key=lambda f: -f[0].score)
             ranked = [f[0] for f in fits]
             for gain_a, cand, _ in [x for x in screened if all(x is not k for k in keep)]:
@@ -235,23 +294,56 @@ class Diagnoser:
                          else (j_cur - best.test_cost) >= CUR_GAP_FRACTION * max(j_cur - floor, 0.0)))
             if not pays:
                 break
-            group = [best.effect]
-            for other, _, _ in fits[1:]:
-                if other.effect in group:
+            # the near-ties: runner-ups of other classes whose held-out cost is not significantly above the best's
+            # (paired over the held-out segments, TIE_Z standard errors) or within `tie` (relative) of it
+            tied, seen = [fits[0]], {best.effect}
+            for f in fits[1:]:
+                other = f[0]
+                if other.effect in seen:
                     continue
-                structural = _pair_structural(best.effect, other.effect)
-                tie = TIE_STRUCTURAL if structural else TIE
-                # a tie: the other effect's held-out cost is not significantly above the best's (paired over the
-                # held-out segments, TIE_Z standard errors), or within `tie` (relative) of it
+                seen.add(other.effect)
+                tie = TIE_STRUCTURAL if _pair_structural(best.effect, other.effect) else TIE
                 d = seg_cost[other.candidate] - seg_cost[best.candidate]
                 se = float(np.sqrt(len(d)) * np.std(d)) if len(d) > 1 else np.inf
                 if other.gain > 0 and (other.test_cost <= best.test_cost * (1.0 + tie)
                                        or float(d.sum()) <= TIE_Z * se):
-                    group.append(other.effect)
-                    ambiguous.append((best.effect, other.effect,
-                                      f"held-out cost left {other.test_cost / best.test_cost:.3f} x the best's "
-                                      f"(reductions {100 * other.gain:.0f}% vs {100 * best.gain:.0f}%): "
-                                      f"the data do not tell them apart"))
+                    tied.append(f)
+            # the physical signature: which hypothesis leaves the least residual that is linearly coherent with
+            # the commanded response (a wrong gain / phase vs frequency). A delay and a lag of equal low-frequency
+            # phase differ in gain roll-off; a static gain and a droop with dynamics differ in its frequency shape.
+            fr_note = {}
+            S_nom = self._fr_nom[2] if self._fr_nom is not None else np.zeros(0)
+            if len(tied) > 1 and S_nom.size and S_nom.shape[0] >= 4:
+                win = min(tied, key=lambda f: f[0].fr_misfit)
+                first = tied[0]
+                if win is not first and not _pair_structural(win[0].effect, first[0].effect):
+                    z = self.fr_z(S_nom, fr_R[first[0].candidate], fr_R[win[0].candidate])
+                    if z > FR_Z:
+                        tied.remove(win)
+                        tied.insert(0, win)
+                        fr_note[win[0].effect] = (f"ranked first by its frequency response: coherent residual "
+                                                  f"{win[0].fr_misfit:.0f} vs {first[0].fr_misfit:.0f} "
+                                                  f"({z:.1f} standard errors)")
+                first = tied[0]
+                kept = [first]
+                for f in tied[1:]:
+                    if _pair_structural(f[0].effect, first[0].effect):
+                        kept.append(f)
+                        continue
+                    z = self.fr_z(S_nom, fr_R[f[0].candidate], fr_R[first[0].candidate])
+                    if z <= FR_DROP_Z:
+                        kept.append(f)
+                tied = kept
+            best, parts, res = tied[0]
+            group = [best.effect]
+            for other, _, _ in tied[1:]:
+                group.append(other.effect)
+                why = ("the same system in (command, measurement) data" if _pair_structural(best.effect, other.effect)
+                       else "no frequency-response difference beyond its uncertainty")
+                ambiguous.append((best.effect, other.effect,
+                                  f"held-out cost left {other.test_cost / best.test_cost:.3f} x the best's "
+                                  f"(reductions {100 * other.gain:.0f}% vs {100 * best.gain:.0f}%), coherent "
+                                  f"residual {other.fr_misfit:.0f} vs {best.fr_misfit:.0f}: {why}"))
             groups.append(group)
             for e in group:
                 if e not in named:
