@@ -685,15 +685,21 @@ class MavLink:
                     return False
         return True
 
-    def send_values(self, packer: Packer, values) -> bool:
-        """As send(), for a message given as a Packer and its wire-order values (the same bytes, the same
-        sequence numbers and counters as pymavlink's MAVLink.send; no message object)."""
+    def _ready_to_send(self) -> bool:
+        """Connected (a TCP client retries its connection here); a message with nobody to take it is counted."""
         if self._closed or not self.connected:
             if self.endpoint.scheme == "tcp" and not self._closed:
                 self._try_connect()
             if not self.connected:
                 self.counters.tx_dropped += 1
                 return False
+        return True
+
+    def send_values(self, packer: Packer, values) -> bool:
+        """As send(), for a message given as a Packer and its wire-order values (the same bytes, the same
+        sequence numbers and counters as pymavlink's MAVLink.send; no message object)."""
+        if not self._ready_to_send():
+            return False
         mav = self.mav
         buf = packer.pack(mav, values)
         before = self.counters.tx_msgs
@@ -708,12 +714,8 @@ class MavLink:
 
     def send(self, msg) -> bool:
         """Pack (sequence, signature) and send one pymavlink message. False if nobody to send to."""
-        if self._closed or not self.connected:
-            if self.endpoint.scheme == "tcp" and not self._closed:
-                self._try_connect()
-            if not self.connected:
-                self.counters.tx_dropped += 1
-                return False
+        if not self._ready_to_send():
+            return False
         if self._batch is not None:
             self.mav.send(msg)
             return True

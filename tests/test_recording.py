@@ -226,7 +226,8 @@ def test_two_recorders_in_one_process_stay_apart(tmp_path):
     assert RrdReader(str(tmp_path / "a.rrd")).recordings()[0].recording_id == "A"
 
 
-@pytest.mark.skipif(find_viewer() is None, reason="the rerun CLI (from the rerun-sdk wheel) is not installed")
+@pytest.mark.skipif(find_viewer() is None and not os.environ.get("CI"),
+                    reason="the rerun CLI (from the rerun-sdk wheel) is not installed")  # CI: must run
 def test_closed_file_passes_rrd_verify(tmp_path, fig14_run):
     p, _, _, delta, traj = fig14_run
     path = tmp_path / "v.rrd"
@@ -331,7 +332,8 @@ FORGETFUL = textwrap.dedent("""
 """)
 
 
-@pytest.mark.skipif(find_viewer() is None, reason="the rerun CLI (from the rerun-sdk wheel) is not installed")
+@pytest.mark.skipif(find_viewer() is None and not os.environ.get("CI"),
+                    reason="the rerun CLI (from the rerun-sdk wheel) is not installed")  # CI: must run
 def test_normal_exit_without_close_keeps_everything(tmp_path):
     path = tmp_path / "forgot.rrd"
     env = dict(os.environ, PYTHONPATH=str(REPO))
