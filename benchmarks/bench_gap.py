@@ -59,6 +59,17 @@ def correct_top(r) -> bool:
     return r["effects"][0] in r["groups"][0] if len(r["effects"]) == 1 else False
 
 
+def correct_structural(r) -> bool:
+    """The narrowest reading of issue 6, point 7: the first name is the truth, or the first group is exactly a
+    structural pair the data cannot separate (servo delay / sensor latency, offset / bias, compliance / a
+    parameter re-fit) and holds the truth."""
+    from heli_sitl.gap.candidates import STRUCTURAL_PAIRS
+    if len(r["effects"]) != 1 or not r["groups"]:
+        return False
+    g = r["groups"][0]
+    return g[0] == r["effects"][0] or (r["effects"][0] in g and set(g) in STRUCTURAL_PAIRS)
+
+
 def both_named(r) -> bool:
     return all(e in r["named"] for e in r["effects"])
 
@@ -125,8 +136,10 @@ def main(argv=None) -> int:
         else float("nan")
     alone = np.mean([bool(r["groups"]) and r["groups"][0] == [r["effects"][0]] for r in single]) if single \
         else float("nan")
+    struct = np.mean([correct_structural(r) for r in single]) if single else float("nan")
     print(f"\ntop-1 accuracy (single effect, {len(single)} logs): {100 * top1:.1f}% (true effect in the first named "
-          f"group, ambiguity flagged); first name = truth: {100 * strict:.1f}%; named alone: {100 * alone:.1f}%")
+          f"group, ambiguity flagged); first name = truth, or a structural pair holding it: {100 * struct:.1f}%; "
+          f"first name = truth: {100 * strict:.1f}%; named alone: {100 * alone:.1f}%")
     if pairs:
         print(f"two-effect logs: both named in {sum(map(both_named, pairs))}/{len(pairs)}")
     print(f"median held-out rms shrink where an effect is present: {np.median(shr):.1f}% "

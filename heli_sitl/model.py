@@ -83,6 +83,7 @@ _a1, _a2, _a3, _a4, _lr, _hr = PV["alpha1"], PV["alpha2"], PV["alpha3"], PV["alp
 _p1c, _p2, _p3c, _tc, _area = PV["p1_coef"], PV["p2"], PV["p3_coef"], PV["thrust_coef"], PV["disc_area"]
 _l1, _l2, _l3, _l4, _l89, _swph = PV["l1"], PV["l2"], PV["l3"], PV["l4"], PV["l8_l9"], PV["swash_phase"]
 _k4, _k5, _k6 = PV["k4"], PV["k5"], PV["k6"]
+_relief = PV["relief"]
 _lt, _kg, _km, _mdpsi = PV["l_t"], PV["k_g"], PV["k_m"], PV["m_dpsi"]
 _cdx, _cdy, _cdz = PV["cdax"], PV["cday"], PV["cdaz"]
 _sx, _sy, _sz, _kn, _cn, _mu, _vsl = (PV["skid_x"], PV["skid_y"], PV["skid_z"], PV["k_n"], PV["c_n"], PV["mu"],
@@ -257,6 +258,10 @@ def derivative_core(x, u, dist, wind, pv, opt, aux, xdot, out, want_out):
     # ---- collective compliance (eq. 19), rotor speed, inflow state ---------------------------------------
     xdot[_TH0] = x[_TH0D]
     xdot[_TH0D] = collective_accel(theta_o, x[_TH0D], d_o, pv[_k4], pv[_k5], pv[_k6])   # eq. 19
+    if pv[_relief] != 0.0:
+        # a compliant linkage under the blade load: the spring of eq. 19 settles at K4/K6 delta_o - k_r T
+        # (not in the paper; off by default; heli_sitl.gap's linkage-compliance candidate)
+        xdot[_TH0D] -= pv[_k6] * pv[_relief] * t_main
     if rotor_mode == 1:
         xdot[_OM] = governor_accel(omega, u[4], pv[_omn], pv[_tsp], pv[_droop], pv[_km] * d_o)
     else:

@@ -31,7 +31,7 @@ SCHEMA: dict[str, tuple[str, ...]] = {
     "fuselage": ("cd_a_x_m2", "cd_a_y_m2", "cd_a_z_m2"),
     "ground": ("skid_x_m", "skid_y_m", "skid_z_m", "k_n_per_m", "c_n_s_per_m", "mu", "v_slip_m_s"),
     "rotor_speed": ("tau_spool_s", "droop_rad_s_per_n_m"),
-    "effects": ("ground_effect", "tau_inflow_s"),
+    "effects": ("ground_effect", "tau_inflow_s", "pitch_relief_rad_per_n"),
 }
 KEY_SECTION = {k: s for s, keys in SCHEMA.items() for k in keys}
 FIELDS = tuple(KEY_SECTION)
@@ -47,7 +47,7 @@ POSITIVE = {
 NON_NEGATIVE = {
     "alpha1", "alpha2", "alpha3", "alpha4", "k_g_n_m_s_per_rad", "k_m_n_m_per_deg", "m_delta_psi_n_m_per_deg",
     "cd_a_x_m2", "cd_a_y_m2", "cd_a_z_m2", "skid_x_m", "skid_y_m", "c_n_s_per_m", "mu", "droop_rad_s_per_n_m",
-    "ground_effect", "k1_per_s", "k2_per_s2", "k3k4_as_printed",
+    "ground_effect", "k1_per_s", "k2_per_s2", "k3k4_as_printed", "pitch_relief_rad_per_n",
 }
 
 DEFAULT_PATH = Path(__file__).resolve().parent.parent / "params" / "ikarus_eco.toml"
@@ -238,7 +238,7 @@ PV_FIELDS = (
     "cdax", "cday", "cdaz",
     "skid_x", "skid_y", "skid_z", "k_n", "c_n", "mu", "v_slip",
     "tau_spool", "droop",
-    "ground_effect", "tau_inflow",
+    "ground_effect", "tau_inflow", "relief",
 )
 PV = {name: i for i, name in enumerate(PV_FIELDS)}
 N_PV = len(PV_FIELDS)
@@ -260,6 +260,7 @@ def to_vector(p: HeliParams) -> np.ndarray:
         "skid_y": p.skid_y_m, "skid_z": p.skid_z_m, "k_n": p.k_n_per_m, "c_n": p.c_n_s_per_m, "mu": p.mu,
         "v_slip": p.v_slip_m_s, "tau_spool": p.tau_spool_s, "droop": p.droop_rad_s_per_n_m,
         "ground_effect": p.ground_effect, "tau_inflow": p.tau_inflow_s,
+        "relief": p.pitch_relief_rad_per_n,
     }
     for name, i in PV.items():
         v[i] = vals[name]

@@ -263,6 +263,7 @@ def hover_trim(p: HeliParams, options: SimOptions | None = None, *, psi: float =
     x[S["psi"]] = psi
     x[S["lambda_i"]] = 0.04
     k_static = p.k4_per_s2 / p.k6_per_s2
+    relief = p.pitch_relief_rad_per_n
     # unknowns: delta_o, delta_phi, delta_theta, delta_psi, phi, theta, A, C, Omega (governor: droop under load)
     zv = np.array([math.radians(2.0), 0.0, 0.0, math.radians(4.0), 0.0, 0.0, 0.0, 0.0, p.omega_rad_s])
     use_ac = solve_opts.flybar == "averaged"
@@ -277,6 +278,19 @@ def hover_trim(p: HeliParams, options: SimOptions | None = None, *, psi: float =
         xx[S["fb_a"]], xx[S["fb_c"]] = zv_[6], zv_[7]
         xx[S["theta_o"]] = k_static * zv_[0]
         xx[S["omega_rotor"]] = zv_[8]
+        if relief != 0.0:
+            # load-relieved linkage: solve g(theta_o) = theta_o - K4/K6 delta_o + k_r T(theta_o) = 0 (secant)
+            def g(th):
+                xx[S["theta_o"]] = th
+                return th - k_static * zv_[0] + relief * derivative(pv, solve_opts, xx, zv_[:4])[1][O["thrust"]]
+            a, b = k_static * zv_[0], k_static * zv_[0] * 0.9 - 1e-4
+            ga, gb = g(a), g(b)
+            for _ in range(60):
+                if gb == ga or abs(gb) < 1e-16:
+                    break
+                a, b, ga = b, b - gb * (b - a) / (gb - ga), gb
+                gb = g(b)
+            xx[S["theta_o"]] = b
         return xx
 
     def resid(zv_):

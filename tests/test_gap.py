@@ -101,6 +101,22 @@ def test_nominal_replay_reproduces_the_flown_model(roll_log):
     assert rms[1] < 2e-3 and rms[1] < 0.02 * spread[1]      # p, rad/s
 
 
+def test_a_diverging_hypothesis_scores_the_cap_not_zero():
+    """A hypothesis whose replay blows up (eq. 19 made 1700x stiffer: far past RK4's limit at 10 ms) must score
+    worst, not best: its non-finite predictions count RES_CAP sigmas per sample (they used to count 0)."""
+    from heli_sitl.gap.engine import RES_CAP
+    g = generate([], stand="heave", seed=4, duration_s=12.0, noise_scale=0.0)
+    eng = Engine(GapData.from_arrays(g.t_s, g.delta, g.meas, stand="heave"), P, dt=0.01)
+    eng.set_segments(2.0)
+    seg = np.arange(len(eng.starts))
+    stiff = Case(overrides={"k6_per_s2": 1e7, "k4_per_s2": 1e7})
+    _, pred = eng.predict([stiff], seg)
+    assert not np.all(np.isfinite(pred))                     # it really diverges
+    r_nom, r_bad = eng.residuals([Case(), stiff], seg)
+    assert np.all(np.isfinite(r_bad)) and np.max(np.abs(r_bad)) == RES_CAP
+    assert r_bad @ r_bad > 1e3 * (r_nom @ r_nom)
+
+
 def test_delay_is_a_shift_of_the_command(roll_log):
     eng = Engine(roll_log, P, dt=0.01)
     h = eng.h
@@ -126,6 +142,29 @@ def test_first_and_second_order_servo_step_responses():
     tt = k * eng.h
     exact = 1 - np.exp(-z * wn * tt) * (np.cos(wd * tt) + z / math.sqrt(1 - z * z) * np.sin(wd * tt))
     np.testing.assert_allclose(y2, exact, atol=1e-9)
+
+
+def test_rate_limited_servo_ramps_then_settles_like_its_lag():
+    """servo_slew: a step far larger than rate * tau moves at exactly the rate limit, then (within the linear
+    range) approaches like the first-order lag; with a loose limit it equals the plain lag to rounding."""
+    t = np.arange(600) * 0.02
+    d = np.zeros((600, 4))
+    d[250:, 1] = 2e-3                                    # cyclic step 2 mm at t = 5 s
+    d[250:, 3] = 0.2                                     # tail step 0.2 rad
+    data = GapData.from_arrays(t, d, {"phi": np.zeros(600)}, stand="roll")
+    eng = Engine(data, P, dt=0.01)
+    i0 = int(round(5.0 / eng.h))
+    tau, rate_c, rate_r = 0.02, 0.02, 1.0                # m/s, rad/s
+    y = eng.inputs(Case(servo=[("slew1", tau, rate_c, rate_r)]))
+    k = np.arange(1, 40)
+    # slewing: 0.2 mm and 10 mrad per 10 ms step until the lag's own step (1 - a) * error falls below it
+    np.testing.assert_allclose(y[i0 + k[:5], 1], rate_c * eng.h * k[:5], rtol=1e-12)
+    np.testing.assert_allclose(y[i0 + k[:5], 3], rate_r * eng.h * k[:5], rtol=1e-12)
+    assert np.all(np.diff(y[i0:i0 + 200, 1]) <= rate_c * eng.h + 1e-15)
+    assert abs(y[i0 + 199, 1] - 2e-3) < 1e-9                # settled
+    loose = eng.inputs(Case(servo=[("slew1", 0.05, 1e3, 1e3)]))
+    lag = eng.inputs(Case(servo=[("lag1", 0.05)]))
+    np.testing.assert_allclose(loose, lag, atol=1e-15)
 
 
 def test_fit_recovers_a_delay_with_its_interval(roll_log):

@@ -323,3 +323,32 @@ def test_batch_of_one_vehicle_with_broadcast_inputs():
     Xb, _ = simulate_batch(P, o, tr.state, np.tile(tr.delta, (1, 50, 1)))
     Xs, _ = simulate(P, o, tr.state, np.tile(tr.delta, (50, 1)))
     assert np.array_equal(Xb[0], Xs)
+
+
+@pytest.mark.parametrize("flybar,inflow", [("averaged", "uniform"), ("rotating", "none")])
+def test_pitch_relief_trim_and_reduced_collective_gain(flybar, inflow):
+    """Collective linkage compliance under load (pitch_relief_rad_per_n = k_r): eq. 19's spring settles at
+    theta_o = K4/K6 delta_o - k_r T. Hover trim is an equilibrium with it, and on the heave rig a collective step
+    changes the thrust by dT/dtheta / (1 + k_r dT/dtheta) per radian instead of dT/dtheta."""
+    kr = 2e-3
+    pr = load_params().replace(pitch_relief_rad_per_n=kr)
+    o = SimOptions(flybar=flybar, inflow=inflow)
+    tr = hover_trim(pr, o)
+    xdot, out = derivative(to_vector(pr), o, tr.state, tr.delta)
+    assert abs(xdot[S["theta_o_dot"]]) < 1e-9
+    assert np.max(np.abs(xdot[[S[n] for n in ("vx", "vy", "vz", "p", "q", "r")]])) < 1e-9
+    k_static = pr.k4_per_s2 / pr.k6_per_s2
+    assert tr.state[S["theta_o"]] == pytest.approx(k_static * tr.delta[0] - kr * out[O["thrust"]], abs=1e-12)
+    # on the roll rig (height held, so the inflow sees no climb) a small collective step changes the steady
+    # thrust by K4/K6 T' / (1 + k_r T'), T' = dT/dtheta_o, instead of K4/K6 T'
+    orr = SimOptions(flybar="averaged", inflow=inflow, stand="roll")
+    d = 1e-3
+    gains = []
+    for k in (0.0, kr):
+        pk = load_params().replace(pitch_relief_rad_per_n=k)
+        th = hover_trim(pk, orr)
+        X, Y = simulate(pk, orr, th.state, np.tile(th.delta + [d, 0, 0, 0], (100, 1)))   # 0.4 s: eq. 19 settles
+        gains.append((Y[-1, O["thrust"]] - th.thrust) / d)
+    t_prime = gains[0] / k_static
+    assert gains[1] == pytest.approx(k_static * t_prime / (1.0 + kr * t_prime), rel=0.01)
+    assert gains[1] < 0.8 * gains[0]

@@ -38,7 +38,8 @@ class Case:
     scales: dict = field(default_factory=dict)         # HeliParams field -> multiplier of the nominal value
     options: dict = field(default_factory=dict)        # SimOptions field -> value
     input_offset: np.ndarray = field(default_factory=lambda: np.zeros(4))   # added to delta (rad, m, m, rad)
-    servo: list = field(default_factory=list)          # ("lag1", tau_s) or ("lag2", wn_rad_s, zeta)
+    servo: list = field(default_factory=list)          # ("lag1", tau_s), ("lag2", wn_rad_s, zeta) or
+    #                                                    ("slew1", tau_s, cyclic rate m/s, collective/tail rad/s)
     delay_s: float = 0.0                               # servo transport delay of all four commands
     latency_s: float = 0.0                             # sensor latency of all measured channels
     bias: dict = field(default_factory=dict)           # state field -> sensor bias (rad, rad/s)
@@ -123,12 +124,28 @@ class ServoLag2(Candidate):
         case.servo.append(("lag2", float(theta[0]), float(theta[1])))
 
 
+class ServoSlew(Candidate):
+    name, effect = "servo_slew", "servo_bandwidth"
+    description = ("rate-limited first-order servo: the output follows (delta - delta_act) / tau but moves at most "
+                   "at its slew rate (hobby servos: a few tenths of a second per 60 deg of arm)")
+    params = (Param("tau_s", "s", 0.001, 0.25, (0.02, 0.05, 0.01)),
+              Param("cyclic_rate_m_s", "m/s", 0.003, 1.0, (0.05, 0.1, 0.02)),
+              Param("rate_rad_s", "rad/s", 0.05, 20.0, (1.0, 2.0, 0.5)))
+
+    def apply(self, case, theta, ctx):
+        case.servo.append(("slew1", float(theta[0]), float(theta[1]), float(theta[2])))
+
+
 class LinkageCompliance(Candidate):
     name, effect = "linkage_compliance", "linkage_compliance"
-    description = ("collective linkage compliance (eq. 19): static gain K4/K6 and stiffness "
-                   "(K6 scaled by s^2, K5 by s: same damping ratio)")
-    params = (Param("static_gain", "-", 0.4, 1.4, (0.9, 0.8, 1.0)),
-              Param("stiffness_scale", "-", 0.1, 2.0, (1.0, 0.5, 0.3)))
+    description = ("collective linkage compliance (eq. 19): static gain K4/K6, stiffness (K6 scaled by s^2, K5 "
+                   "by s: same damping ratio) and pitch relief under the blade load (theta_o settles k_r T lower)")
+    params = (Param("static_gain", "-", 0.4, 1.4, (1.0, 0.9, 1.0)),
+              Param("stiffness_scale", "-", 0.1, 2.0, (1.0, 0.5, 0.3)),
+              Param("relief_mrad_per_n", "mrad/N", 0.0, 4.0, (1.0, 0.3, 3.0)))
+
+    # relief bound: 4 mrad/N gives up ~60 % of the hover blade pitch at hover thrust, beyond a flyable linkage
+    # (and a stiffer loop than RK4 at 10 ms can carry with the stiffness scale at its top)
 
     def relevant(self, ctx):
         return ctx.stand in ("free", "heave")
@@ -136,7 +153,8 @@ class LinkageCompliance(Candidate):
     def apply(self, case, theta, ctx):
         g, s = float(theta[0]), float(theta[1])
         k6 = ctx.params.k6_per_s2 * s * s
-        case.overrides.update(k6_per_s2=k6, k4_per_s2=g * k6, k5_per_s=ctx.params.k5_per_s * s)
+        case.overrides.update(k6_per_s2=k6, k4_per_s2=g * k6, k5_per_s=ctx.params.k5_per_s * s,
+                              pitch_relief_rad_per_n=1e-3 * float(theta[2]))
 
 
 class GroundEffect(Candidate):
@@ -291,7 +309,7 @@ class NominalRefit(Candidate):
 
 def library(stand: str, channels) -> list[Candidate]:
     """All candidates for a log on this stand with these measured channels."""
-    return [ServoDelay(), ServoLag1(), ServoLag2(), LinkageCompliance(), GroundEffect(), RotorDroop(),
+    return [ServoDelay(), ServoLag1(), ServoLag2(), ServoSlew(), LinkageCompliance(), GroundEffect(), RotorDroop(),
             InflowDynamics(), ProductOfInertia(), SwashPhase(), FuselageDrag(), SensorLatency(), InputOffset(),
             SensorBias(channels), SteadyWind(), NominalRefit(stand)]
 

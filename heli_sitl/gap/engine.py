@@ -57,6 +57,21 @@ def _fill_nan(y: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _lag_slew_run(u, a, step, y):
+    """First-order servo with a rate limit, per channel: y_k = y_{k-1} + clip((1 - a)(u_{k-1} - y_{k-1}),
+    -step, step); y_0 = u_0 (the servo at rest at the first command). u, y (G, 4); step (4,) = rate * h."""
+    for j in range(u.shape[1]):
+        y[0, j] = u[0, j]
+        for k in range(1, u.shape[0]):
+            d = (1.0 - a) * (u[k - 1, j] - y[k - 1, j])
+            if d > step[j]:
+                d = step[j]
+            elif d < -step[j]:
+                d = -step[j]
+            y[k, j] = y[k - 1, j] + d
+
+
+@njit(cache=True)
 def _lin2_run(Ad, Bd, u, x, xs):
     for k in range(u.shape[0]):
         xs[k, 0] = x[0]
@@ -109,6 +124,9 @@ def _euler_rates_to_body(phi, theta, dphi, dtheta, dpsi):
     q = dtheta * np.cos(phi) + dpsi * np.sin(phi) * np.cos(theta)
     r = -dtheta * np.sin(phi) + dpsi * np.cos(phi) * np.cos(theta)
     return p, q, r
+
+
+RES_CAP = 1e4        # weighted residual cap (sigmas): a diverged hypothesis scores this per sample
 
 
 class Engine:
@@ -229,6 +247,13 @@ class Engine:
         u = self.u_grid + case.input_offset
         h = self.h
         for spec in case.servo:
+            if spec[0] == "slew1":
+                y = np.empty_like(u)
+                a = math.exp(-h / max(spec[1], 1e-6))
+                step = h * np.array([spec[3], spec[2], spec[2], spec[3]])
+                _lag_slew_run(np.ascontiguousarray(u), a, step, y)
+                u = y
+                continue
             if spec[0] == "lag1":
                 a = math.exp(-h / max(spec[1], 1e-6))
                 b, den = np.array([0.0, 1.0 - a]), np.array([1.0, -a])
@@ -330,6 +355,10 @@ class Engine:
         # collective pitch (eq. 19) and governed rotor speed: linear filters of the command history, exact
         th, thd = self._collective_history(u[:, 0], pv)
         x0[:, S["theta_o"]] = th[self.starts[seg]]
+        if pv[PV["relief"]] != 0.0:
+            # a load-relieved linkage settles k_r T lower; T ~ the weight at the start (the rest of k_r T is
+            # a transient of eq. 19 that decays within the unscored first rows of the segment)
+            x0[:, S["theta_o"]] -= pv[PV["relief"]] * pv[PV["m"]] * pv[PV["g"]]
         x0[:, S["theta_o_dot"]] = thd[self.starts[seg]]
         if opt.rotor == "governor":
             x0[:, S["omega_rotor"]] = self._governor_history(u[:, 0], pv)[self.starts[seg]]
@@ -438,11 +467,6 @@ class Engine:
                 thr = np.broadcast_to(self.thr_grid[win][None], (m, ns, lg)).reshape(m * ns, lg)
             pv_, x0_, d_ = pv.reshape(m * ns, -1), x0.reshape(m * ns, N_STATE), delta.reshape(m * ns, lg, 4)
             w_ = None if not np.any(wind) else wind.reshape(m * ns, 1, 3)
-            if m * ns == 1:
-                # simulate_batch with a single vehicle hands numba a read-only aux array: run two
-                pv_, x0_, d_ = (np.concatenate([a, a]) for a in (pv_, x0_, d_))
-                w_ = None if w_ is None else np.concatenate([w_, w_])
-                thr = None if thr is None else np.concatenate([thr, thr])
             xs, _ = simulate_batch(pv_, opt, x0_, d_, wind_ned=w_, throttle=thr, every=self.every)
             X[members] = xs[:m * ns].reshape(m, ns, nr, N_STATE)
         return X
@@ -482,7 +506,10 @@ class Engine:
         r = meas - pred
         r[..., self.is_angle] = wrap(r[..., self.is_angle])
         r = r / self.sigma
-        r = np.where(np.isfinite(r), r, 0.0)
+        # a missing measurement scores nothing; a diverged prediction (non-finite, or beyond 1e4 sigma) scores
+        # the cap: before, a NaN prediction scored 0 (perfect) and a divergent hypothesis could win
+        r = np.where(np.isfinite(r), np.clip(r, -RES_CAP, RES_CAP), RES_CAP)
+        r = np.where(np.isfinite(meas), r, 0.0)
         return r.reshape(len(cases), -1)
 
     def residual_rows(self, case: Case, seg: np.ndarray):
