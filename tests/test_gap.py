@@ -117,6 +117,32 @@ def test_a_diverging_hypothesis_scores_the_cap_not_zero():
     assert r_bad @ r_bad > 1e3 * (r_nom @ r_nom)
 
 
+def test_a_sensor_dropout_costs_its_segments_not_the_verdict():
+    """phi and p missing for 3.2 s (NaN cells are legal flight-log v1): segments whose start has no samples
+    near it, or only on one side (a cubic extrapolated), get no trustworthy initial state and are left out;
+    the rest scores as without the dropout. Kept in, they leave ~100x the noise floor (an effect-free log read
+    "unexplained")."""
+    from heli_sitl.gap.diagnose import Diagnoser
+    g = generate([], stand="free", seed=5, duration_s=30.0)
+    meas = {c: v.copy() for c, v in g.meas.items()}
+    gap = (g.t_s > 11.5) & (g.t_s < 14.7)
+    meas["phi"][gap] = np.nan
+    meas["p"][gap] = np.nan
+    full = Diagnoser(GapData.from_arrays(g.t_s, g.delta, g.meas, stand="free"), P, seg_len_s=2.0)
+    drop = Diagnoser(GapData.from_arrays(g.t_s, g.delta, meas, stand="free"), P, seg_len_s=2.0)
+    eng = drop.engine
+    t0 = eng.t_grid[eng.starts]
+    inside = (t0 > 11.6) & (t0 < 14.6)
+    assert inside.sum() >= 1 and not eng.seg_ok[inside].any()
+    used = np.concatenate([drop.train, drop.test])
+    assert not np.isin(np.nonzero(~eng.seg_ok)[0], used).any()
+    per_obs = lambda d, seg: d.cost([], seg) / d.engine.n_finite(seg)      # noqa: E731
+    assert per_obs(drop, drop.test) < 1.25 * per_obs(full, drop.test)
+    # the failure it prevents: the same segments with the excluded ones put back
+    test_all = np.arange(1, len(eng.starts), 2)             # every held-out segment, the excluded ones too
+    assert per_obs(drop, test_all) > 10 * per_obs(full, test_all)
+
+
 def test_delay_is_a_shift_of_the_command(roll_log):
     eng = Engine(roll_log, P, dt=0.01)
     h = eng.h
@@ -134,14 +160,17 @@ def test_first_and_second_order_servo_step_responses():
     eng = Engine(data, P, dt=0.01)
     k = np.arange(1, 100)
     i0 = int(round(5.0 / eng.h))
-    y1 = eng.inputs(Case(servo=[("lag1", 0.05)]))[i0 + k, 1] / 1e-3
-    np.testing.assert_allclose(y1, 1.0 - np.exp(-k * eng.h / 0.05), atol=1e-12)
+    # each RK4 step sees the servo output averaged over that step (the continuous response's mean)
+    h, tau = eng.h, 0.05
+    y1 = eng.inputs(Case(servo=[("lag1", tau)]))[i0 + k, 1] / 1e-3
+    np.testing.assert_allclose(y1, 1.0 - tau / h * (np.exp(-k * h / tau) - np.exp(-(k + 1) * h / tau)), atol=1e-12)
     wn, z = 20.0, 0.5
     y2 = eng.inputs(Case(servo=[("lag2", wn, z)]))[i0 + k, 1] / 1e-3
     wd = wn * math.sqrt(1 - z * z)
-    tt = k * eng.h
+    xg, wg = np.polynomial.legendre.leggauss(12)
+    tt = (k[:, None] + 0.5 + 0.5 * xg[None, :]) * h                  # Gauss points inside each step
     exact = 1 - np.exp(-z * wn * tt) * (np.cos(wd * tt) + z / math.sqrt(1 - z * z) * np.sin(wd * tt))
-    np.testing.assert_allclose(y2, exact, atol=1e-9)
+    np.testing.assert_allclose(y2, exact @ wg / 2.0, atol=1e-10)
 
 
 def test_rate_limited_servo_ramps_then_settles_like_its_lag():
@@ -157,9 +186,11 @@ def test_rate_limited_servo_ramps_then_settles_like_its_lag():
     tau, rate_c, rate_r = 0.02, 0.02, 1.0                # m/s, rad/s
     y = eng.inputs(Case(servo=[("slew1", tau, rate_c, rate_r)]))
     k = np.arange(1, 40)
-    # slewing: 0.2 mm and 10 mrad per 10 ms step until the lag's own step (1 - a) * error falls below it
-    np.testing.assert_allclose(y[i0 + k[:5], 1], rate_c * eng.h * k[:5], rtol=1e-12)
-    np.testing.assert_allclose(y[i0 + k[:5], 3], rate_r * eng.h * k[:5], rtol=1e-12)
+    # slewing: 0.2 mm and 10 mrad per 10 ms step until the lag's own step (1 - a) * error falls below it; each
+    # step sees the ramp's mean
+    k5 = np.arange(5)
+    np.testing.assert_allclose(y[i0 + k5, 1], rate_c * eng.h * (k5 + 0.5), rtol=1e-12)
+    np.testing.assert_allclose(y[i0 + k5, 3], rate_r * eng.h * (k5 + 0.5), rtol=1e-12)
     assert np.all(np.diff(y[i0:i0 + 200, 1]) <= rate_c * eng.h + 1e-15)
     assert abs(y[i0 + 199, 1] - 2e-3) < 1e-9                # settled
     loose = eng.inputs(Case(servo=[("slew1", 0.05, 1e3, 1e3)]))
@@ -201,7 +232,13 @@ def test_segment_length_is_the_predictability_horizon():
     assert L <= 3.0
     assert table[-1][0] == pytest.approx(L) and table[-1][1] < 3.0
     assert all(w >= 3.0 for _, w in table[:-1]) and len(table) >= 2
-    assert eng.noise_ms > 1.0
+    # the noise floor: per channel 1 + (noise through the initial states)^2, their mean the floor
+    assert np.all(eng.chan_ms >= 1.0) and eng.chan_ms.max() > 1.2
+    assert eng.noise_ms == pytest.approx(np.mean(eng.chan_ms), rel=1e-12) and eng.noise_ms > 1.0
+    # optional whitening (not the default: see docs/gap.md): a perfect model then leaves unit mean square
+    eng.set_noise_weights(np.sqrt(eng.chan_ms - 1.0), whiten=True)
+    assert eng.noise_ms == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(eng.chan_w, 1.0 / np.sqrt(eng.chan_ms))
 
 
 # --------------------------------------------------------------------------------------------------------

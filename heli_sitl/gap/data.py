@@ -149,3 +149,11 @@ class GapData:
                                    stand=self.stand, throttle=None if self.throttle is None else self.throttle[k],
                                    source=self.source, meta=self.meta)
 
+
+def nanmean(x, axis=None):
+    """np.nanmean that returns NaN for an all-NaN slice without a RuntimeWarning (a sensor dropout is legal
+    data, not a reason to print warnings)."""
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(x, axis=axis)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from heli_sitl.gap.candidates import PARTNERS, STRUCTURAL_PAIRS, Candidate, build_case, library
-from heli_sitl.gap.data import GapData
+from heli_sitl.gap.data import GapData, nanmean
 from heli_sitl.gap.engine import Engine
 from heli_sitl.gap.fit import fit
 
@@ -131,6 +131,7 @@ class Diagnoser:
             self.seg_len_s, self.seg_table = self.engine.choose_segment_length()
         else:
             self.engine.set_segments(seg_len_s)
+            self.engine.set_noise_weights(self.engine.noise_ratios(np.random.default_rng(0)), whiten=False)
             self.seg_len_s, self.seg_table = self.engine.seg_len_s, []
         self.train, self.test = self.engine.split(fit_budget_s)
         self.train_a = _thin(self.train, max(2, int(SCREEN_TRAIN_S / self.engine.seg_len_s)))
@@ -369,7 +370,7 @@ class Diagnoser:
 
     def _rms(self, case) -> dict:
         _, r, _ = self.engine.residual_rows(case, self.test)
-        return {c: float(np.sqrt(np.nanmean(r[:, j] ** 2))) for j, c in enumerate(self.engine.channels)}
+        return {c: float(np.sqrt(nanmean(r[:, j] ** 2))) for j, c in enumerate(self.engine.channels)}
 
 
 def diagnose(data: GapData, params, options=None, **kw) -> Diagnosis:

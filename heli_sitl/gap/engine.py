@@ -14,12 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import signal
+from scipy.linalg import expm
 
 from numba import njit
 
 from heli_sitl.dynamics.flybar import averaged_rates
 from heli_sitl.gap.candidates import Case
-from heli_sitl.gap.data import ANGLES, NOISE_FLOOR, GapData
+from heli_sitl.gap.data import ANGLES, NOISE_FLOOR, GapData, nanmean
 from heli_sitl.model import SimOptions, derivative
 from heli_sitl.params import PV, HeliParams, to_vector
 from heli_sitl.sim import simulate_batch
@@ -57,18 +58,24 @@ def _fill_nan(y: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _lag_slew_run(u, a, step, y):
-    """First-order servo with a rate limit, per channel: y_k = y_{k-1} + clip((1 - a)(u_{k-1} - y_{k-1}),
-    -step, step); y_0 = u_0 (the servo at rest at the first command). u, y (G, 4); step (4,) = rate * h."""
+def _lag_slew_run(u, a, tau_h, step, y):
+    """First-order servo with a rate limit, per channel, as the mean output over each step: the state moves by
+    clip((1 - a)(u_k - x_k), -step, step) over step k (x_0 = u_0: at rest at the first command); y_k is the
+    mean over the step (mid-ramp when slewing, the lag's exact mean otherwise). u, y (G, 4); step = rate h."""
+    c = tau_h * (1.0 - a)
     for j in range(u.shape[1]):
-        y[0, j] = u[0, j]
-        for k in range(1, u.shape[0]):
-            d = (1.0 - a) * (u[k - 1, j] - y[k - 1, j])
+        x = u[0, j]
+        for k in range(u.shape[0]):
+            d = (1.0 - a) * (u[k, j] - x)
             if d > step[j]:
-                d = step[j]
+                y[k, j] = x + 0.5 * step[j]            # slewing: a ramp, its mean at mid-step
+                x += step[j]
             elif d < -step[j]:
-                d = -step[j]
-            y[k, j] = y[k - 1, j] + d
+                y[k, j] = x - 0.5 * step[j]
+                x -= step[j]
+            else:
+                y[k, j] = u[k, j] + (x - u[k, j]) * c  # the lag's exact mean over the step
+                x += d
 
 
 @njit(cache=True)
@@ -129,6 +136,21 @@ def _euler_rates_to_body(phi, theta, dphi, dtheta, dpsi):
 RES_CAP = 1e4        # weighted residual cap (sigmas): a diverged hypothesis scores this per sample
 
 
+def zoh_mean_tf(num, den, h: float):
+    """Discrete transfer function (b, a) from a command held over each step of h to the continuous system's
+    output averaged over that step (exact: the system augmented with the integral of its output, ZOH)."""
+    A, B, C, D = signal.tf2ss(num, den)
+    n = A.shape[0]
+    M = np.zeros((n + 2, n + 2))
+    M[:n, :n], M[:n, n + 1] = A, B[:, 0]
+    M[n, :n], M[n, n + 1] = C[0], D[0, 0]
+    E = expm(M * h)
+    Ad, Bd = E[:n, :n], E[:n, n + 1:n + 2]
+    Cm, Dm = E[n, :n][None] / h, np.array([[E[n, n + 1] / h]])
+    b, a = signal.ss2tf(Ad, Bd, Cm, Dm)
+    return np.ravel(b), np.ravel(a)
+
+
 class Engine:
     """The compiled replay of one log under hypotheses (Cases)."""
 
@@ -154,6 +176,10 @@ class Engine:
         self._fast_cache: dict = {}
         self._coll_cache: dict = {}
         self.noise_ms = 1.0
+        # per-channel weights on top of 1/sigma: 1/sqrt(expected mean square of a perfect model in that channel),
+        # i.e. the residual whitened by what noise alone leaves (set by set_noise_weights)
+        self.chan_ms = np.ones(len(self.channels))
+        self.chan_w = np.ones(len(self.channels))
         # store every k-th step when the rows sit on multiples of k steps (a uniform log): less to copy
         k = max(1, int(round(data.dt_row_s / self.h)))
         on_grid = np.allclose(t / (k * self.h), np.round(t / (k * self.h)), atol=1e-6)
@@ -190,6 +216,9 @@ class Engine:
         t = self.data.t_s
         nseg, nch = len(t0), len(self.channels)
         coef = np.zeros((nseg, nch, 4))
+        # a segment whose start has (nearly) no samples of some channel (a sensor dropout) gets no trustworthy
+        # initial state: it is neither fitted nor scored (split() leaves it out)
+        self.seg_ok = np.ones(nseg, dtype=bool)
         quiet = [self.sigma[j] <= 1.5 * NOISE_FLOOR[c] for j, c in enumerate(self.channels)]
         self.quiet = np.array(quiet, dtype=bool)
         for i, ts in enumerate(t0):
@@ -204,6 +233,11 @@ class Engine:
                 y = self.meas[lo:hi, j]
                 ok = np.isfinite(y)
                 n = int(ok.sum())
+                tf = tt[ok]
+                if (n < (2 if quiet[j] else 4) or not np.any(tf <= 0.0) or not np.any(tf >= 0.0)
+                        or np.min(np.abs(tf)) > 1.5 * self.data.dt_row_s):
+                    # too few samples, all on one side of t0 (a cubic extrapolated), or none near t0
+                    self.seg_ok[i] = False
                 if n == 0:
                     # no sample nearby: the nearest finite sample
                     fin = np.nonzero(np.isfinite(self.meas[:, j]))[0]
@@ -223,6 +257,9 @@ class Engine:
         train, test = idx[idx % stride == 0], idx[idx % stride != 0]
         if n == 1:
             train = test = idx
+        good = self.seg_ok
+        if good[train].sum() >= 1 and good[test].sum() >= 1:
+            train, test = train[good[train]], test[good[test]]
         if fit_budget_s is not None:
             cap = max(2, int(fit_budget_s / self.seg_len_s))
             if len(train) > cap:
@@ -251,20 +288,23 @@ class Engine:
                 y = np.empty_like(u)
                 a = math.exp(-h / max(spec[1], 1e-6))
                 step = h * np.array([spec[3], spec[2], spec[2], spec[3]])
-                _lag_slew_run(np.ascontiguousarray(u), a, step, y)
+                _lag_slew_run(np.ascontiguousarray(u), a, max(spec[1], 1e-6) / h, step, y)
                 u = y
                 continue
             if spec[0] == "lag1":
-                a = math.exp(-h / max(spec[1], 1e-6))
-                b, den = np.array([0.0, 1.0 - a]), np.array([1.0, -a])
+                # the servo output averaged over each RK4 step (the step holds one value): the state at the
+                # step's start alone would add h/2 of lag that a fitted tau absorbs (17 % at tau = 40 ms)
+                tau = max(spec[1], 1e-6)
+                a = math.exp(-h / tau)
+                c = tau / h * (1.0 - a)
+                b, den = np.array([1.0 - c, c - a]), np.array([1.0, -a])
             else:
                 key = ("lag2", spec[1], spec[2])
                 if key not in self._fast_cache:
                     wn, zeta = spec[1], spec[2]
-                    num, dd, _ = signal.cont2discrete(([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn]), h, method="zoh")
                     if len(self._fast_cache) > 256:
                         self._fast_cache = {k: v for k, v in self._fast_cache.items() if k[0] != "lag2"}
-                    self._fast_cache[key] = (np.ravel(num), np.ravel(dd))
+                    self._fast_cache[key] = zoh_mean_tf([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn], h)
                 b, den = self._fast_cache[key]
             zi = signal.lfilter_zi(b, den)[:, None] * u[0][None, :]
             u, _ = signal.lfilter(b, den, u, axis=0, zi=zi)
@@ -505,7 +545,7 @@ class Engine:
         meas = self.meas[rows][None]
         r = meas - pred
         r[..., self.is_angle] = wrap(r[..., self.is_angle])
-        r = r / self.sigma
+        r = r * (self.chan_w / self.sigma)
         # a missing measurement scores nothing; a diverged prediction (non-finite, or beyond 1e4 sigma) scores
         # the cap: before, a NaN prediction scored 0 (perfect) and a divergent hypothesis could win
         r = np.where(np.isfinite(r), np.clip(r, -RES_CAP, RES_CAP), RES_CAP)
@@ -524,8 +564,39 @@ class Engine:
         return int(np.isfinite(self.meas[rows]).sum())
 
     # ------------------------------------------------------------------------------------------------
+    def noise_ratios(self, rng) -> np.ndarray:
+        """Per channel, the rms change (in sigmas) of the nominal prediction at the current segments when the
+        measurement noise is re-drawn: the noise's effect through the segments' initial states."""
+        seg = np.arange(len(self.starts))
+        meas0 = self.meas
+        _, pred0 = self.predict([Case()], seg)
+        self.meas = meas0 + rng.standard_normal(meas0.shape) * self.sigma
+        self._init_fit(self.t_grid[self.starts])
+        self._fast_cache = {}
+        try:
+            _, pred1 = self.predict([Case()], seg)
+        finally:
+            self.meas = meas0
+            self._init_fit(self.t_grid[self.starts])
+            self._fast_cache = {}
+        d = pred1[0] - pred0[0]
+        d[:, self.is_angle] = wrap(d[:, self.is_angle])
+        d = d / self.sigma
+        ratio = np.sqrt(nanmean(d ** 2, axis=0))
+        return np.where(np.isfinite(ratio), ratio, 0.0)
+
+    def set_noise_weights(self, ratio: np.ndarray, whiten: bool = False) -> None:
+        """Expected mean square of a perfect model per channel, chan_ms = 1 + ratio^2 (noise plus its effect
+        through the initial states). whiten: weight each channel by 1/sqrt(chan_ms), so that the residual of a
+        perfect model has unit mean square in every channel (generalised least squares, channel by channel):
+        free-flight position and velocity, whose residuals are mostly initial-state noise through an
+        integrator, no longer outweigh the attitude and rate channels that carry the dynamics."""
+        self.chan_ms = 1.0 + np.asarray(ratio, dtype=float) ** 2
+        self.chan_w = 1.0 / np.sqrt(self.chan_ms) if whiten else np.ones_like(self.chan_ms)
+        self.noise_ms = float(np.mean(self.chan_ms * self.chan_w ** 2))
+
     def choose_segment_length(self, ladder=SEG_LADDER_S, min_segments: int = 8, limit: float = 3.0,
-                              seed: int = 0):
+                              seed: int = 0, whiten: bool = False):
         """Multiple shooting: the longest segment length (s) over which the nominal model's prediction is still
         determined by the data, i.e. re-drawing the measurement noise (sigma per channel) changes the
         predictions, through the segments' initial states, by less than `limit` sigma rms in every channel (the
@@ -536,30 +607,17 @@ class Engine:
         cands = [L for L in ladder if self.data.duration_s / L >= min_segments]
         if not cands:
             cands = [self.data.duration_s / min_segments]
-        choice = None
-        meas0 = self.meas
+        choice, ratio_chosen = None, None
         for L in cands:
             self.set_segments(L)
-            seg = np.arange(len(self.starts))
-            _, pred0 = self.predict([Case()], seg)
-            self.meas = meas0 + rng.standard_normal(meas0.shape) * self.sigma
-            self._init_fit(self.t_grid[self.starts])
-            self._fast_cache = {}
-            _, pred1 = self.predict([Case()], seg)
-            self.meas = meas0
-            self._init_fit(self.t_grid[self.starts])
-            self._fast_cache = {}
-            d = pred1[0] - pred0[0]
-            d[:, self.is_angle] = wrap(d[:, self.is_angle])
-            ratio = np.sqrt(np.nanmean((d / self.sigma) ** 2, axis=0))
+            ratio = self.noise_ratios(rng)
             worst = float(np.max(ratio))
-            # expected weighted mean square of a perfect model: measurement noise plus the initial-state part
-            self.noise_ms = float(1.0 + np.mean(ratio ** 2))
             table.append((self.seg_len_s, worst))
             if worst < limit:
-                choice = L
+                choice, ratio_chosen = L, ratio
                 break
         if choice is None:
             choice = min(table, key=lambda lw: lw[1])[0]
         self.set_segments(choice)
+        self.set_noise_weights(ratio_chosen if ratio_chosen is not None else self.noise_ratios(rng), whiten=whiten)
         return self.seg_len_s, table

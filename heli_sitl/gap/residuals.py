@@ -12,7 +12,7 @@ import numpy as np
 from scipy import signal
 
 from heli_sitl.gap.candidates import Case
-from heli_sitl.gap.data import ANGLES
+from heli_sitl.gap.data import ANGLES, nanmean
 from heli_sitl.gap.engine import Engine
 
 BANDS_HZ = ((0.0, 0.5), (0.5, 2.0), (2.0, 5.0), (5.0, np.inf))
@@ -49,7 +49,7 @@ def analyse(eng: Engine, case: Case | None = None) -> WhereAnalysis:
     rows, r, pred = eng.residual_rows(case, seg)
     chans = eng.channels
     fs = 1.0 / eng.data.dt_row_s
-    rms = {c: float(np.sqrt(np.nanmean(r[:, j] ** 2))) for j, c in enumerate(chans)}
+    rms = {c: float(np.sqrt(nanmean(r[:, j] ** 2))) for j, c in enumerate(chans)}
     rmsw = {c: rms[c] / eng.sigma[j] for j, c in enumerate(chans)}
     pieces = [p for p in _segments(eng, rows) if len(p) >= 16]
     notes = []
@@ -59,7 +59,7 @@ def analyse(eng: Engine, case: Case | None = None) -> WhereAnalysis:
     for j, c in enumerate(chans):
         acc, n = None, 0
         for p in pieces:
-            x = np.nan_to_num(r[p, j] - np.nanmean(r[p, j]))
+            x = np.nan_to_num(r[p, j] - nanmean(r[p, j]))
             f, pxx = signal.welch(x, fs=fs, nperseg=min(nper, len(x)))
             if acc is None or len(pxx) != len(acc):
                 if acc is None:
@@ -89,8 +89,11 @@ def analyse(eng: Engine, case: Case | None = None) -> WhereAnalysis:
         for p in pieces:
             if len(p) < nper:
                 continue
+            mp = eng.meas[rows[p], j]
+            if not np.isfinite(mp).any():          # a dropout over the whole piece: nothing to compare
+                continue
             u = u_rows[p, i] - u_rows[p, i].mean()
-            ym = np.nan_to_num(eng.meas[rows[p], j] - np.nanmean(eng.meas[rows[p], j]))
+            ym = np.nan_to_num(mp - nanmean(mp))
             ys = pred[p, j] - pred[p, j].mean()
             f, a = signal.csd(u, ym, fs=fs, nperseg=nper)
             _, b = signal.csd(u, ys, fs=fs, nperseg=nper)
@@ -109,7 +112,7 @@ def analyse(eng: Engine, case: Case | None = None) -> WhereAnalysis:
     # --- flight regimes ------------------------------------------------------------------------------
     x0_rows = {c: eng.meas[rows, j] for j, c in enumerate(chans)}
     regimes = {}
-    wr = np.sqrt(np.nanmean((r / eng.sigma) ** 2, axis=1))
+    wr = np.sqrt(nanmean((r / eng.sigma) ** 2, axis=1))
     cand = {}
     if "z" in x0_rows:
         cand["height_above_ground_m"] = -x0_rows["z"]
