@@ -32,7 +32,7 @@ def _multisine(t, rng, f_lo, f_hi, n, amp):
     return amp * np.sum(np.sin(2 * np.pi * f[:, None] * t[None, :] + ph[:, None]), axis=0) / np.sqrt(n / 2)
 
 
-def fly(path, seed, delay_rows=0, lag_s=None, duration_s=60.0, rate_hz=50.0):
+def fly(path, seed, delay_rows=0, lag_s=None, bias_phi_deg=0.0, duration_s=60.0, rate_hz=50.0):
     rng = np.random.default_rng(seed)
     opt = SimOptions(flybar="rotating", dt=0.004)
     trim = hover_trim(P, opt, z=-2.5)
@@ -54,6 +54,7 @@ def fly(path, seed, delay_rows=0, lag_s=None, duration_s=60.0, rate_hz=50.0):
     meas = {c: np.empty(n) for c in COLS}
     for k in range(n):
         m = {c: x[S[c]] + SIGMA[c] * rng.standard_normal() for c in COLS}
+        m["phi"] += math.radians(bias_phi_deg)          # a sensor bias: logged, and seen by the loops
         for c in COLS:
             meas[c][k] = m[c]
         cp, sp = math.cos(m["psi"]), math.sin(m["psi"])
@@ -107,3 +108,17 @@ def test_first_order_servo_in_closed_loop_free_flight(tmp_path):
     assert dg.verdict == "effect" and dg.groups[0][0] == "servo_bandwidth"
     f = _fit(dg, ("servo_lag1", "servo_slew"))
     assert f is not None and abs(float(f.theta[0]) - 0.040) < 0.004
+
+
+@pytest.mark.slow
+def test_sensor_bias_beats_a_wind_with_fewer_parameters(tmp_path):
+    """A +3 deg phi sensor bias, seen by the loops too: a steady wind (3 parameters) explains most of it and
+    wins on the score's parameter penalty, but the bias (6 parameters) leaves a held-out cost 4x lower, a
+    significant difference: the bias is named first, the wind kept as its flagged tie, the bias value back
+    within 0.3 deg."""
+    dg = diagnose(GapData.from_log(read_flight_log(fly(tmp_path / "b.csv", seed=6, bias_phi_deg=3.0))), P)
+    by_score = sorted([f for f in dg.rounds[0] if not f.screened], key=lambda f: -f.score)
+    assert by_score[0].effect == "wind"                   # the case the rule is for
+    assert dg.groups[0][0] == "sensor_bias"
+    f = _fit(dg, ("sensor_bias",))
+    assert abs(math.degrees(float(f.theta[list(f.param_names).index("bias_phi")])) - 3.0) < 0.3

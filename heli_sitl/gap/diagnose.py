@@ -309,6 +309,17 @@ class Diagnoser:
                 if other.gain > 0 and (other.test_cost <= best.test_cost * (1.0 + tie)
                                        or float(d.sum()) <= TIE_Z * se):
                     tied.append(f)
+            # the parameter penalty only breaks near-ties: a tied runner-up whose held-out cost is significantly
+            # lower (paired test) and lower by more than TIE goes first (near 100 % reduction the score compresses
+            # a 3x cost ratio into less than the penalty of three parameters)
+            if len(tied) > 1:
+                low = min(tied, key=lambda f: f[0].test_cost)
+                if low is not tied[0]:
+                    d = seg_cost[low[0].candidate] - seg_cost[tied[0][0].candidate]
+                    se = float(np.sqrt(len(d)) * np.std(d)) if len(d) > 1 else np.inf
+                    if float(d.sum()) < -TIE_Z * se and low[0].test_cost < (1.0 - TIE) * tied[0][0].test_cost:
+                        tied.remove(low)
+                        tied.insert(0, low)
             # the physical signature: which hypothesis leaves the least residual that is linearly coherent with
             # the commanded response (a wrong gain / phase vs frequency). A delay and a lag of equal low-frequency
             # phase differ in gain roll-off; a static gain and a droop with dynamics differ in its frequency shape.
