@@ -143,6 +143,23 @@ def test_a_sensor_dropout_costs_its_segments_not_the_verdict():
     assert per_obs(drop, test_all) > 10 * per_obs(full, test_all)
 
 
+def test_a_slower_channel_is_not_a_dropout():
+    """Position and velocity at 10 Hz in 50 Hz rows (NaN between): every segment keeps its start; the
+    dropout rule measures each channel against its own sample interval."""
+    g = generate([], stand="free", seed=5, duration_s=20.0)
+    meas = {c: v.copy() for c, v in g.meas.items()}
+    for c in ("x", "y", "z", "vx", "vy", "vz"):
+        meas[c][np.arange(len(g.t_s)) % 5 != 0] = np.nan
+    eng = Engine(GapData.from_arrays(g.t_s, g.delta, meas, stand="free"), P, dt=0.01)
+    eng.set_segments(2.0)
+    assert eng.seg_ok.all()
+    meas["z"][(g.t_s > 8.0) & (g.t_s < 11.0)] = np.nan          # a real dropout still counts
+    eng = Engine(GapData.from_arrays(g.t_s, g.delta, meas, stand="free"), P, dt=0.01)
+    eng.set_segments(2.0)
+    t0 = eng.t_grid[eng.starts]
+    assert not eng.seg_ok[(t0 > 8.3) & (t0 < 10.7)].any() and eng.seg_ok[(t0 < 7.5) | (t0 > 11.5)].all()
+
+
 def test_delay_is_a_shift_of_the_command(roll_log):
     eng = Engine(roll_log, P, dt=0.01)
     h = eng.h

@@ -176,8 +176,8 @@ class Engine:
         self._fast_cache: dict = {}
         self._coll_cache: dict = {}
         self.noise_ms = 1.0
-        # per-channel weights on top of 1/sigma: 1/sqrt(expected mean square of a perfect model in that channel),
-        # i.e. the residual whitened by what noise alone leaves (set by set_noise_weights)
+        # per channel: expected mean square of a perfect model, and a weight on top of 1/sigma (ones unless
+        # set_noise_weights(whiten=True): the residual whitened by what noise alone leaves)
         self.chan_ms = np.ones(len(self.channels))
         self.chan_w = np.ones(len(self.channels))
         # store every k-th step when the rows sit on multiples of k steps (a uniform log): less to copy
@@ -219,6 +219,11 @@ class Engine:
         # a segment whose start has (nearly) no samples of some channel (a sensor dropout) gets no trustworthy
         # initial state: it is neither fitted nor scored (split() leaves it out)
         self.seg_ok = np.ones(nseg, dtype=bool)
+        # each channel's own sample interval (a multi-rate log: position at 10 Hz in 50 Hz rows)
+        dt_ch = []
+        for j in range(nch):
+            tf_all = t[np.isfinite(self.meas[:, j])]
+            dt_ch.append(float(np.median(np.diff(tf_all))) if len(tf_all) > 1 else np.inf)
         quiet = [self.sigma[j] <= 1.5 * NOISE_FLOOR[c] for j, c in enumerate(self.channels)]
         self.quiet = np.array(quiet, dtype=bool)
         for i, ts in enumerate(t0):
@@ -235,7 +240,7 @@ class Engine:
                 n = int(ok.sum())
                 tf = tt[ok]
                 if (n < (2 if quiet[j] else 4) or not np.any(tf <= 0.0) or not np.any(tf >= 0.0)
-                        or np.min(np.abs(tf)) > 1.5 * self.data.dt_row_s):
+                        or np.min(np.abs(tf)) > 1.5 * max(self.data.dt_row_s, dt_ch[j])):
                     # too few samples, all on one side of t0 (a cubic extrapolated), or none near t0
                     self.seg_ok[i] = False
                 if n == 0:
