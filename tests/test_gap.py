@@ -9,6 +9,7 @@ import pytest
 
 from heli_sitl.gap.candidates import Case, ServoDelay
 from heli_sitl.gap.data import GapData, GapInputError
+from heli_sitl.gap.diagnose import diagnose
 from heli_sitl.gap.engine import Engine
 from heli_sitl.gap.fit import fit
 from heli_sitl.gap.generator import generate
@@ -367,3 +368,14 @@ def test_frequency_response_misfit_tells_a_delay_from_a_lag():
     assert Diagnoser.fr_misfit_of(S, R_lag) > 10 * Diagnoser.fr_misfit_of(S, R_delay)
     assert Diagnoser.fr_z(S, R_lag, R_delay) > 3.0
     assert Diagnoser.fr_z(S, R_delay, R_lag) < -3.0
+
+
+def test_no_further_effect_is_sought_within_the_noise_floor():
+    """Once the held-out mean square is within the "no effect" level (1.5x the noise floor) the search stops:
+    one round only, so noise and model-form residue cannot be named as a second effect."""
+    from heli_sitl.gap.diagnose import NOISE_LEVEL
+    g = generate(["input_offset"], stand="pitch", seed=13, duration_s=24.0)
+    dg = diagnose(GapData.from_arrays(g.t_s, g.delta, g.meas, stand="pitch"), P)
+    assert dg.groups[0][0] == "input_offset"
+    assert dg.test_cost_final <= NOISE_LEVEL * dg.noise_ms * dg.n_test_obs
+    assert len(dg.rounds) == 1 and len(dg.accepted) == 1

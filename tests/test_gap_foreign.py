@@ -32,9 +32,9 @@ def _multisine(t, rng, f_lo, f_hi, n, amp):
     return amp * np.sum(np.sin(2 * np.pi * f[:, None] * t[None, :] + ph[:, None]), axis=0) / np.sqrt(n / 2)
 
 
-def fly(path, seed, delay_rows=0, lag_s=None, bias_phi_deg=0.0, duration_s=60.0, rate_hz=50.0):
+def fly(path, seed, delay_rows=0, lag_s=None, bias_phi_deg=0.0, duration_s=60.0, rate_hz=50.0, dt=0.004):
     rng = np.random.default_rng(seed)
-    opt = SimOptions(flybar="rotating", dt=0.004)
+    opt = SimOptions(flybar="rotating", dt=dt)
     trim = hover_trim(P, opt, z=-2.5)
     sim = Simulator(P, opt)
     sim.reset(trim.state)
@@ -44,7 +44,8 @@ def fly(path, seed, delay_rows=0, lag_s=None, bias_phi_deg=0.0, duration_s=60.0,
     phi_ref = trim.state[S["phi"]] + _multisine(t, rng, 0.05, 1.5, 6, math.radians(3.0))
     th_ref = trim.state[S["theta"]] + _multisine(t, rng, 0.05, 1.5, 6, math.radians(3.0))
     ex_cyc = np.column_stack([_multisine(t, rng, 0.3, 4.0, 8, 2.5e-4) for _ in range(2)])
-    z_ref = -2.5 + np.repeat(rng.uniform(-0.6, 0.6, n // 200 + 2), 200)[:n]
+    hold = int(4 * rate_hz)
+    z_ref = -2.5 + np.repeat(rng.uniform(-0.6, 0.6, n // hold + 2), hold)[:n]
     ex_o, ex_psi = _multisine(t, rng, 0.2, 3.0, 6, 0.004), _multisine(t, rng, 0.2, 3.0, 6, 0.01)
     pipe = [trim.delta.copy() for _ in range(delay_rows)]
     servo = trim.delta.copy()

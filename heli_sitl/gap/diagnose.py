@@ -243,7 +243,12 @@ class Diagnoser:
         j_cur_a = self.cost([], self.test_a)
         rounds, acc_fits, groups, ambiguous, named = [], [], [], [], []
         used_effects: set = set()
+        floor = eng.noise_ms * n_test_obs
         for _ in range(MAX_EFFECTS):
+            if acc_fits and j_cur <= NOISE_LEVEL * floor:
+                # what is left is within noise (the "no effect" level): a further effect would fit noise and
+                # model-form residue (seen: a 0.7 deg psi "bias" after a delay, on 100 Hz logs)
+                break
             pool = [c for c in self.library if c.effect not in used_effects]
             if not pool:
                 break
