@@ -10,6 +10,7 @@ a gap in time, a channel that is all NaN.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -153,7 +154,6 @@ class GapData:
 def nanmean(x, axis=None):
     """np.nanmean that returns NaN for an all-NaN slice without a RuntimeWarning (a sensor dropout is legal
     data, not a reason to print warnings)."""
-    import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmean(x, axis=axis)

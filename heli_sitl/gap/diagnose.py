@@ -117,6 +117,12 @@ def _thin(idx: np.ndarray, cap: int) -> np.ndarray:
     return idx[np.linspace(0, len(idx) - 1, cap).round().astype(int)]
 
 
+def _paired(seg_cost: dict, a: str, b: str) -> tuple[float, float]:
+    """Paired comparison over the held-out segments: (sum of cost(a) - cost(b), its standard error)."""
+    d = seg_cost[a] - seg_cost[b]
+    return float(d.sum()), (float(np.sqrt(len(d)) * np.std(d)) if len(d) > 1 else np.inf)
+
+
 def _pair_structural(a: str, b: str) -> bool:
     return any({a, b} == p for p in STRUCTURAL_PAIRS)
 
@@ -294,7 +300,6 @@ class Diagnoser:
             if not fits:
                 break
             best, parts, res = fits[0]
-            floor = eng.noise_ms * n_test_obs
             pays = (best.score >= ACCEPT and (j_cur - best.test_cost) >= SIGNIF * max(best.n_params, 1)
                     and ((j_cur - best.test_cost) >= MIN_GAP_FRACTION * max(j_nom - floor, 0.0) if not acc_fits
                          else (j_cur - best.test_cost) >= CUR_GAP_FRACTION * max(j_cur - floor, 0.0)))
@@ -309,10 +314,8 @@ class Diagnoser:
                     continue
                 seen.add(other.effect)
                 tie = TIE_STRUCTURAL if _pair_structural(best.effect, other.effect) else TIE
-                d = seg_cost[other.candidate] - seg_cost[best.candidate]
-                se = float(np.sqrt(len(d)) * np.std(d)) if len(d) > 1 else np.inf
-                if other.gain > 0 and (other.test_cost <= best.test_cost * (1.0 + tie)
-                                       or float(d.sum()) <= TIE_Z * se):
+                dsum, se = _paired(seg_cost, other.candidate, best.candidate)
+                if other.gain > 0 and (other.test_cost <= best.test_cost * (1.0 + tie) or dsum <= TIE_Z * se):
                     tied.append(f)
             # the parameter penalty only breaks near-ties: a tied runner-up whose held-out cost is significantly
             # lower (paired test) and lower by more than TIE goes first (near 100 % reduction the score compresses
@@ -320,9 +323,8 @@ class Diagnoser:
             if len(tied) > 1:
                 low = min(tied, key=lambda f: f[0].test_cost)
                 if low is not tied[0]:
-                    d = seg_cost[low[0].candidate] - seg_cost[tied[0][0].candidate]
-                    se = float(np.sqrt(len(d)) * np.std(d)) if len(d) > 1 else np.inf
-                    if float(d.sum()) < -TIE_Z * se and low[0].test_cost < (1.0 - TIE) * tied[0][0].test_cost:
+                    dsum, se = _paired(seg_cost, low[0].candidate, tied[0][0].candidate)
+                    if dsum < -TIE_Z * se and low[0].test_cost < (1.0 - TIE) * tied[0][0].test_cost:
                         tied.remove(low)
                         tied.insert(0, low)
             # the physical signature: which hypothesis leaves the least residual that is linearly coherent with

@@ -296,21 +296,19 @@ class Engine:
                 _lag_slew_run(np.ascontiguousarray(u), a, max(spec[1], 1e-6) / h, step, y)
                 u = y
                 continue
-            if spec[0] == "lag1":
-                # the servo output averaged over each RK4 step (the step holds one value): the state at the
-                # step's start alone would add h/2 of lag that a fitted tau absorbs (17 % at tau = 40 ms)
-                tau = max(spec[1], 1e-6)
-                a = math.exp(-h / tau)
-                c = tau / h * (1.0 - a)
-                b, den = np.array([1.0 - c, c - a]), np.array([1.0, -a])
-            else:
-                key = ("lag2", spec[1], spec[2])
-                if key not in self._fast_cache:
+            # the servo output averaged over each RK4 step (the step holds one value): the state at the step's
+            # start alone would add h/2 of lag that a fitted tau absorbs (17 % at tau = 40 ms)
+            key = tuple(spec)
+            if key not in self._fast_cache:
+                if len(self._fast_cache) > 256:
+                    self._fast_cache = {k: v for k, v in self._fast_cache.items() if k[0] not in ("lag1", "lag2")}
+                if spec[0] == "lag1":
+                    w = 1.0 / max(spec[1], 1e-6)
+                    self._fast_cache[key] = zoh_mean_tf([w], [1.0, w], h)
+                else:
                     wn, zeta = spec[1], spec[2]
-                    if len(self._fast_cache) > 256:
-                        self._fast_cache = {k: v for k, v in self._fast_cache.items() if k[0] != "lag2"}
                     self._fast_cache[key] = zoh_mean_tf([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn], h)
-                b, den = self._fast_cache[key]
+            b, den = self._fast_cache[key]
             zi = signal.lfilter_zi(b, den)[:, None] * u[0][None, :]
             u, _ = signal.lfilter(b, den, u, axis=0, zi=zi)
         if case.delay_s > 0.0:
