@@ -22,13 +22,13 @@ received, signature included) and every frame it wrote successfully (after the w
 tapped). Rejected bytes are counted, not tapped. ``heli-sitl serve --tlog`` puts a .tlog writer there.
 
 pymavlink is the codec (the transport is ours: mavutil's udpin cannot send before it has received and
-its tcpin does not notice a disconnect). Set ``MAVLINK20=1`` before pymavlink is imported anywhere.
+its tcpin does not notice a disconnect). The MAVLink 2 dialect module is imported directly, so no MAVLINK20
+variable is needed (mavutil, which reads it, is not used).
 """
 from __future__ import annotations
 
 import hashlib
 import ipaddress
-import os
 import select
 import socket
 import struct
@@ -36,8 +36,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = ["LinkError", "Endpoint", "parse_uri", "load_signing_key", "MavLink", "LinkCounters", "Packer", "Unpacker",
            "mavlink2", "is_loopback", "signing_timestamp"]

@@ -26,9 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
-DEFAULT_MIXER = REPO / "params" / "px4_heli.toml"
-DEFAULT_RC_MAP = REPO / "params" / "rc" / "mode2.toml"
+from heli_sitl.resources import data_path
+
+DEFAULT_MIXER = data_path("params/px4_heli.toml")
+DEFAULT_RC_MAP = data_path("params/rc/mode2.toml")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from heli_sitl.jit import njit
 
 from .model import N_AUX, derivative_core
 from .state import N_OUT, N_STATE, S

@@ -45,7 +45,6 @@ import numpy as np
 
 from heli_sitl.state import N_STATE, O, OUT_FIELDS, S, STATE_FIELDS
 
-REPO = Path(__file__).resolve().parent.parent
 CHANNELS = ("delta_o", "delta_phi", "delta_theta", "delta_psi")
 INPUT_TYPES = ("step", "pulse", "hold", "doublet", "3211", "chirp", "random")
 DIST_TYPES = ("moment", "force", "wind")
@@ -197,13 +196,8 @@ def variant_names(m: Mission) -> list[str]:
 
 
 def _resolve(m: Mission, p: str) -> Path:
-    q = Path(p)
-    if q.is_absolute():
-        return q
-    for base in (m.path.parent, REPO, Path.cwd()):
-        if (base / q).exists():
-            return base / q
-    return q
+    from heli_sitl.resources import find
+    return find(p, m.path.parent)
 
 
 def _options_params(m: Mission, variant: str):

@@ -9,7 +9,7 @@ import dataclasses
 import math
 
 import numpy as np
-from numba import njit
+from heli_sitl.jit import njit
 
 from .dynamics.flybar import averaged_rates, demodulate, flybar_accel
 from .dynamics.fuselage import drag

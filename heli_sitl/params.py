@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_sitl.resources import data_path, find
+
 DEG = math.pi / 180.0
 RPM = 2.0 * math.pi / 60.0
 
@@ -50,7 +52,7 @@ NON_NEGATIVE = {
     "ground_effect", "k1_per_s", "k2_per_s2", "k3k4_as_printed", "pitch_relief_rad_per_n",
 }
 
-DEFAULT_PATH = Path(__file__).resolve().parent.parent / "params" / "ikarus_eco.toml"
+DEFAULT_PATH = data_path("params/ikarus_eco.toml")
 
 
 class ParamsError(ValueError):
@@ -212,7 +214,7 @@ def params_from_mapping(data: dict, source: str = "<mapping>") -> HeliParams:
 
 def load_params(path: str | Path | None = None, **overrides) -> HeliParams:
     """Load a params TOML (default params/ikarus_eco.toml), optionally overriding values."""
-    path = Path(path) if path is not None else DEFAULT_PATH
+    path = find(path) if path is not None else DEFAULT_PATH
     try:
         text = path.read_text()
     except OSError as exc:

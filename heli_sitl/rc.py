@@ -36,6 +36,8 @@ from typing import Sequence
 
 import numpy as np
 
+from heli_sitl.resources import data_path, find
+
 DEG = math.pi / 180.0
 FUNCTIONS = ("roll", "pitch", "throttle", "yaw")   # order of RcResult.sticks
 LETTERS = {"A": "roll", "E": "pitch", "T": "throttle", "R": "yaw"}
@@ -51,7 +53,7 @@ STICK_LAYOUTS = {
     2: {"left_x": "yaw", "left_y": "throttle", "right_x": "roll", "right_y": "pitch"},
 }
 
-DEFAULT_DIR = Path(__file__).resolve().parent.parent / "params" / "rc"
+DEFAULT_DIR = data_path("params/rc")
 
 
 class RcMapError(ValueError):
@@ -397,7 +399,7 @@ def load_rc_map(path: str | Path | None = None) -> RcMap:
     """Load an RC map TOML (default params/rc/mode2.toml). A bare name ("mode1") means params/rc/<name>.toml."""
     if path is None:
         path = DEFAULT_DIR / "mode2.toml"
-    path = Path(path)
+    path = find(path)
     if not path.suffix and not path.exists():
         path = DEFAULT_DIR / f"{path.name}.toml"
     try:

@@ -32,9 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_sitl.resources import data_path, find
+
 DEG = math.pi / 180.0
 N_CONTROLS = 16
-DEFAULT_PX4_PATH = Path(__file__).resolve().parent.parent / "params" / "px4_heli.toml"
+DEFAULT_PX4_PATH = data_path("params/px4_heli.toml")
 PX4_FORMAT = "heli-px4-mixer/1"
 SWASH_KINDS = ("H3_120", "H3_140", "H1")     # ArduPilot swashplate types ArduPilotSwash implements
 
@@ -330,7 +332,7 @@ def px4_mixer_from_mapping(data: dict, source: str = "<mapping>") -> Px4HeliMixe
 
 def load_px4_mixer(path: str | Path | None = None, **px4_overrides) -> Px4HeliMixer:
     """Load params/px4_heli.toml (or `path`); keyword overrides replace [px4] values (CA_AIRFRAME=11, ...)."""
-    path = Path(path) if path is not None else DEFAULT_PX4_PATH
+    path = find(path) if path is not None else DEFAULT_PX4_PATH
     try:
         data = tomllib.loads(path.read_text())
     except OSError as exc:

@@ -1,5 +1,12 @@
 """Test session set-up shared by all test files."""
+import os
+
 import pytest
+
+# The one place MAVLINK20 is set: pymavlink's mavutil (used by some tests, and by MAVProxy, which the tests
+# start as a child process) picks its wire protocol from it when imported. The package itself imports the
+# MAVLink 2 dialect modules directly and needs no environment variable.
+os.environ.setdefault("MAVLINK20", "1")
 
 
 @pytest.fixture(scope="session", autouse=True)

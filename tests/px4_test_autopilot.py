@@ -24,14 +24,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import socket
 import struct
 import sys
 import time
 from dataclasses import dataclass, field
 
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 LOCKSTEP_FLAG = 1

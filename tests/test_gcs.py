@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from heli_sitl.sim import hover_trim  # noqa: E402

@@ -1,14 +1,12 @@
 """PX4 HIL bridge over a real TCP socket: message units, lockstep clock rule, a full flight, reconnect."""
 from __future__ import annotations
 
-import os
 import socket
 import time
 
 import numpy as np
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from heli_sitl.state import O, S  # noqa: E402

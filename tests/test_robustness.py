@@ -2,7 +2,6 @@
 UDP) during a lockstep flight. The flight completes; the counters show the rejects."""
 from __future__ import annotations
 
-import os
 import socket
 import struct
 import threading
@@ -11,7 +10,6 @@ import time
 import numpy as np
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from autopilot_bridge.ardupilot_json import ArduPilotJsonBridge  # noqa: E402

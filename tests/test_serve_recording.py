@@ -3,7 +3,6 @@
 rerun.chunk.RrdReader holds every frame; SIGINT / SIGTERM close both files."""
 from __future__ import annotations
 
-import os
 import re
 import signal
 import socket
@@ -18,7 +17,6 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from autopilot_bridge import serve  # noqa: E402

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("mission", help="missions/*.toml scenario or a QGroundControl .plan")
+    parser.add_argument("mission", help="missions/*.toml scenario or a QGroundControl .plan (missions/NAME "
+                        "finds a shipped one)")
     parser.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the run")
     parser.add_argument("--csv", metavar="OUT.csv", help="write the run as a flight log v1 (command rate)")
     parser.add_argument("--variant", help="which variant --rrd/--csv record (default: the first)")
@@ -52,7 +52,8 @@ class ProgressBar:
 def main(args) -> int:
     from heli_sitl.missions import (MissionError, load_mission, plan_mission, run_mission, run_plan,
                                     variant_names, write_run_csv)
-    path = Path(args.mission)
+    from heli_sitl.resources import find
+    path = find(args.mission)      # missions/NAME.toml: a shipped mission unless the working directory has one
     try:
         is_plan = path.suffix.lower() == ".plan"
         m = plan_mission(path, args.flybar) if is_plan else load_mission(path)

@@ -9,7 +9,7 @@ General form (MODEL_NOTES.md), xi' = xi + pi/2, w = omega_B:
 """
 import math
 
-from numba import njit
+from heli_sitl.jit import njit
 
 
 @njit(cache=True, inline="always")

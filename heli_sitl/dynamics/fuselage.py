@@ -1,7 +1,7 @@
 """Fuselage drag D_F of eq. 3 (the paper gives no coefficients): quadratic flat-plate drag per body axis."""
 import math
 
-from numba import njit
+from heli_sitl.jit import njit
 
 
 @njit(cache=True, inline="always")

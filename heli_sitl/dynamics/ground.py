@@ -2,7 +2,7 @@
 on the ground plane z = 0 (NED), so a flight can start on the ground, take off and land."""
 import math
 
-from numba import njit
+from heli_sitl.jit import njit
 
 
 @njit(cache=True)

@@ -2,7 +2,7 @@
 thrust (eq. 20), pitch and roll moments (eqs. 21-22 in the closed form of section 3.6)."""
 import math
 
-from numba import njit
+from heli_sitl.jit import njit
 
 INFLOW_ZERO = 0      # lambda = 0: the paper's simulation (eq. 8 "not modelled in more detail")
 INFLOW_DESCENT = 1   # lambda = -nu: eq. 8 with v_i = 0

@@ -1,7 +1,7 @@
 """Rigid body, section 3.2: ZYX Euler kinematics (eq. 1 / Y of eq. 5) and Euler's equations (eq. 2, eq. 5)."""
 import math
 
-from numba import njit
+from heli_sitl.jit import njit
 
 
 @njit(cache=True, inline="always")

@@ -1,5 +1,5 @@
 """Rotor speed (not in the paper, which holds Omega constant): a governed motor, for spool-up and droop."""
-from numba import njit
+from heli_sitl.jit import njit
 
 
 @njit(cache=True, inline="always")

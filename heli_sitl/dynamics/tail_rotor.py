@@ -1,5 +1,5 @@
 """Tail rotor, motor torque and yaw gyro, section 3.5.3: eqs. 23-25."""
-from numba import njit
+from heli_sitl.jit import njit
 
 
 @njit(cache=True, inline="always")

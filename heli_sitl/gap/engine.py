@@ -16,7 +16,7 @@ import numpy as np
 from scipy import signal
 from scipy.linalg import expm
 
-from numba import njit
+from heli_sitl.jit import njit
 
 from heli_sitl.dynamics.flybar import averaged_rates
 from heli_sitl.gap.candidates import Case

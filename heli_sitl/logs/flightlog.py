@@ -92,18 +92,15 @@ class FlightLog:
 
     def meta_path(self, key: str) -> Path | None:
         """A path named in the sidecar (``params``, ``rc_map``): absolute as is; else relative to the log's folder
-        if it exists there, else relative to the working directory. None when the key is absent or null."""
+        if it exists there, else relative to the working directory, else a shipped params/ file. None when the key is absent or null."""
         value = self.meta.get(key)
         if not value:
             return None
         p = Path(value)
         if p.is_absolute():
             return p
-        if self.path is not None:
-            near = Path(self.path).parent / p
-            if near.exists():
-                return near
-        return p
+        from heli_sitl.resources import find
+        return find(p, *([Path(self.path).parent] if self.path is not None else []))
 
 
 def sidecar_path(path: str | Path) -> Path:

@@ -17,7 +17,6 @@ SERVO_OUTPUT_RAW (servo_us, 16; port p shifts the channels by 8 p... ports above
 """
 from __future__ import annotations
 
-import os
 import struct
 import threading
 from dataclasses import dataclass, field
@@ -25,10 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from heli_sitl.logs.streams import InputStream, LogFormatError
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # a superset of common
 
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks a wire protocol (PROTOCOLS.md)
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402  (a superset of common)
+from heli_sitl.logs.streams import InputStream, LogFormatError
 
 UINT16_MAX = 65535
 MODE_FLAG_ARMED = 128                 # MAV_MODE_FLAG_SAFETY_ARMED in HIL_ACTUATOR_CONTROLS.mode
