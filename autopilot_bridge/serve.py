@@ -33,6 +33,7 @@ DEFAULT_RC_MAP = data_path("params/rc/mode2.toml")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from heli_sitl.safeio import positive_seconds
     p.add_argument("--autopilot", choices=("px4", "ardupilot", "none"), default="none")
     p.add_argument("--gcs", default="udpout:127.0.0.1:14550",
                    help="ground-station link URI (udpin/udpout/tcpin/tcp:HOST:PORT) or 'none'")
@@ -64,7 +65,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", default=None,
                    help="MAVLink 2 signing key file (64 hex digits or a passphrase); required to bind beyond "
                         "loopback")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many s of sim time")
+    p.add_argument("--duration", type=positive_seconds, default=None,
+                   help="stop after this many s of sim time (default: run until Ctrl-C)")
     p.add_argument("--status-hz", type=float, default=2.0, help="status line refresh rate (0: off)")
     p.add_argument("--tlog", default=None, metavar="FILE",
                    help="record every MAVLink frame sent and received (PX4 HIL, GCS) to this .tlog; timestamps "
@@ -316,16 +318,24 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
         raise
 
 
+def _open_link(flag: str, uri: str, **kw):
+    """MavLink(uri): a socket error (an unknown host, a port in use) becomes a ServeError naming the flag and URI."""
+    from autopilot_bridge.link import MavLink
+    try:
+        return MavLink(uri, **kw)
+    except OSError as exc:
+        raise ServeError(f"{flag} {uri}: {exc.strerror or exc}") from None
+
+
 def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clock, clock, params,
                  participants, links, extra, tlog_path, rrd_path) -> Served:
     from autopilot_bridge.gcs import GcsBridge
-    from autopilot_bridge.link import MavLink
     from heli_sitl.loop import SitlLoop
     from heli_sitl.rc import RcInput
     gcs = None
     if args.gcs and args.gcs != "none":
-        gl = MavLink(args.gcs, system_id=args.gcs_sysid, component_id=1, signing_key=key, wall_clock=wall_clock,
-                     name="gcs")
+        gl = _open_link("--gcs", args.gcs, system_id=args.gcs_sysid, component_id=1, signing_key=key,
+                        wall_clock=wall_clock, name="gcs")
         links.append(gl)
         rc_input = RcInput(rc_map, timeout_s=args.rc_timeout, failsafe=args.rc_failsafe) \
             if args.autopilot == "none" else None
@@ -335,7 +345,8 @@ def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clo
     if args.autopilot == "px4":
         from autopilot_bridge.px4_hil import Px4HilBridge
         from autopilot_bridge.swashplate import load_px4_mixer
-        pl = MavLink(args.px4, system_id=1, component_id=51, signing_key=key, wall_clock=wall_clock, name="px4")
+        pl = _open_link("--px4", args.px4, system_id=1, component_id=51, signing_key=key, wall_clock=wall_clock,
+                        name="px4")
         links.append(pl)
         mixer = load_px4_mixer(args.px4_mixer)
         px4 = Px4HilBridge(pl, mixer, home=home, rc_source=(gcs.rc_pwm if gcs is not None else None),

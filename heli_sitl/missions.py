@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -129,14 +128,8 @@ def _check_keys(m: Mission, where: str, table, allowed: set) -> None:
 def load_mission(path) -> Mission:
     """Parse and validate a mission file (no simulation yet)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise MissionError(f"{path}: cannot read mission ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MissionError(f"{path}: not valid TOML: {exc}") from None
+    from heli_sitl.safeio import read_toml
+    text, data = read_toml(path, "mission", MissionError)
     m = Mission(path, text, data, path.stem, 0.0, 0, 50.0)
     _check_keys(m, "", data, TOP)
     if "mission" not in data:
@@ -413,8 +406,54 @@ class MissionResult:
         return all(c.passed for c in self.checks)
 
 
+# bytes held per model step of a run: state, outputs, command, three disturbance vectors, time, masks
+_BYTES_PER_STEP = 8 * (N_STATE + len(OUT_FIELDS) + 4 + 9 + 2)
+
+
+def _check_size(m: Mission, variants: list[str]) -> None:
+    """Refuse (MissionError at mission.duration_s) a run whose arrays would not fit in the available memory."""
+    from heli_sitl.safeio import check_memory
+    total, steps = 0.0, []
+    for v in variants:
+        options, _ = _options_params(m, v)
+        n = m.duration_s / options.step_s
+        total += (n + 1) * _BYTES_PER_STEP
+        steps.append(f"{n:.3g} steps of {options.step_s:g} s")
+    check_memory(total, f"{m.path}: key 'mission.duration_s': {m.duration_s:g} s ({', '.join(sorted(set(steps)))} "
+                 f"x {len(variants)} run(s))", "shorten mission.duration_s or raise options.dt", MissionError)
+
+
+def _command_limits(m: Mission, cmd: np.ndarray, t: float) -> None:
+    """A command outside the physical range (heli_sitl.logs.flightlog.DELTA_LIMITS) is a MissionError naming
+    the inputs on that channel (or base.delta): the model is never given it."""
+    from heli_sitl.logs.flightlog import DELTA_COLS, DELTA_LIMITS
+    for ch, col in enumerate(DELTA_COLS):
+        lo, hi, unit = DELTA_LIMITS[col]
+        if not lo <= cmd[ch] <= hi:
+            keys = [f"inputs[{i}]" for i, inp in enumerate(m.data.get("inputs", [])) if inp["channel"] == CHANNELS[ch]]
+            raise m.err(keys[0] if keys else "base.delta",
+                        f"the command {CHANNELS[ch]} = {cmd[ch]:.6g} at t = {t:.3f} s is not physical (allowed "
+                        f"{lo:.4g}..{hi:.4g} {unit})")
+
+
+def _diverged(m: Mission, x: np.ndarray, k0: int, dt: float) -> MissionError:
+    """The error for a trajectory block whose state turned non-finite (first bad row of x, x[0] at step k0)."""
+    r = int(np.nonzero(~np.all(np.isfinite(x), axis=1))[0][0])
+    t = (k0 + r) * dt
+    name = STATE_FIELDS[int(np.nonzero(~np.isfinite(x[r]))[0][0])]
+    active = [i for i, d in enumerate(m.data.get("disturbances", []))
+              if float(d.get("t_s", 0.0)) <= t + 1e-9 < float(d.get("t_s", 0.0)) + float(d.get("duration_s", math.inf))]
+    if active:
+        i = active[0]
+        return m.err(f"disturbances[{i}].value", f"the simulation diverged at t = {t:.4g} s (state {name} is not "
+                                                 f"finite) under this {m.data['disturbances'][i]['type']} of "
+                                                 f"{m.data['disturbances'][i]['value']}")
+    return m.err("mission", f"the simulation diverged at t = {t:.4g} s (state {name} is not finite)")
+
+
 def run_variant(m: Mission, variant: str = "main", progress: Callable | None = None) -> Run:
     from heli_sitl.sim import Simulator
+    _check_size(m, [variant])
     options, params = _options_params(m, variant)
     sim = Simulator(params, options)
     dt = sim.dt
@@ -425,6 +464,18 @@ def run_variant(m: Mission, variant: str = "main", progress: Callable | None = N
     base = _base(m, params, options, trim)
     add, hold = _script(m, params, options, base, steps_per_cmd * dt, n_cmd)
     fb, mb, wn = _disturbances(m, dt, n)
+    for arr, kind in ((fb, "force"), (mb, "moment"), (wn, "wind")):
+        if not np.all(np.isfinite(arr)):
+            i = next(i for i, d in enumerate(m.data["disturbances"]) if d["type"] == kind)
+            raise m.err(f"disturbances[{i}].value", f"the {kind} disturbances add up to a non-finite value")
+    if "pilot" not in m.data:
+        full = np.where(np.isnan(hold), base + add, hold)
+        from heli_sitl.logs.flightlog import DELTA_COLS, DELTA_LIMITS
+        lo = np.array([DELTA_LIMITS[c][0] for c in DELTA_COLS])
+        hi = np.array([DELTA_LIMITS[c][1] for c in DELTA_COLS])
+        out = np.nonzero(np.any((full < lo) | (full > hi), axis=1))[0]
+        if out.size:
+            _command_limits(m, full[out[0]], out[0] * steps_per_cmd * dt)
     pilot, targets = (None, [])
     if "pilot" in m.data:
         pilot, targets = _pilot(m, params, options, trim, x0)
@@ -456,9 +507,13 @@ def run_variant(m: Mission, variant: str = "main", progress: Callable | None = N
         else:
             cmd = base + add[j]
         cmd = np.where(np.isnan(hold[j]), cmd, hold[j])
+        if pilot is not None:
+            _command_limits(m, cmd, t)
         seq = np.tile(cmd, (m_steps, 1))
         sl = slice(k, k + m_steps)
         traj = sim.run(seq, force_b=fb[sl], moment_b=mb[sl], wind_ned=wn[sl])
+        if not np.all(np.isfinite(traj.x[-1])):
+            raise _diverged(m, traj.x, k, dt)
         if k == 0:
             Y[0] = traj.y[0]
         X[k + 1:k + m_steps + 1] = traj.x[1:]
@@ -593,6 +648,7 @@ def run_mission(path_or_mission, progress: Callable | None = None) -> MissionRes
     """Load (if a path), run every variant, evaluate the checks."""
     m = path_or_mission if isinstance(path_or_mission, Mission) else load_mission(path_or_mission)
     names = variant_names(m)
+    _check_size(m, names)
     runs = {}
     for i, v in enumerate(names):
         cb = None
@@ -608,10 +664,9 @@ def load_plan(path) -> dict:
     """Read a QGroundControl .plan (JSON, fileType "Plan"); errors name the file and the item."""
     import json
     path = Path(path)
+    from heli_sitl.safeio import read_text
     try:
-        data = json.loads(path.read_text())
-    except OSError as exc:
-        raise MissionError(f"{path}: cannot read plan ({exc.strerror})") from None
+        data = json.loads(read_text(path, "plan", MissionError))
     except json.JSONDecodeError as exc:
         raise MissionError(f"{path}:{exc.lineno}: invalid JSON: {exc.msg}") from None
     if not isinstance(data, dict) or data.get("fileType") != "Plan":
@@ -620,9 +675,26 @@ def load_plan(path) -> dict:
     if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
         raise MissionError(f"{path}: key 'mission.items' missing")
     home = mission.get("plannedHomePosition")
-    if not (isinstance(home, list) and len(home) == 3):
-        raise MissionError(f"{path}: key 'mission.plannedHomePosition' must be [lat, lon, alt]")
+    if not (isinstance(home, list) and len(home) == 3 and all(_is_num(v) for v in home)):
+        raise MissionError(f"{path}: key 'mission.plannedHomePosition' must be [lat, lon, alt] (finite numbers), "
+                           f"got {home!r}")
+    for i, it in enumerate(mission["items"]):
+        prm = it.get("params") if isinstance(it, dict) else None
+        if not (isinstance(prm, list) and len(prm) == 7):
+            raise MissionError(f"{path}: key 'mission.items[{i}].params' must hold 7 values, got {prm!r}")
+        for j, v in enumerate(prm):
+            if v is not None and not _is_num(v):     # QGC writes null for an unused (NaN) parameter
+                raise MissionError(f"{path}: key 'mission.items[{i}].params[{j}]' must be a finite number or null, "
+                                   f"got {v!r}")
+        if it.get("command") in (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_TAKEOFF) and prm[6] is None:
+            raise MissionError(f"{path}: key 'mission.items[{i}].params[6]' (altitude) is null")
+        if it.get("command") == MAV_CMD_NAV_WAYPOINT and (prm[4] is None or prm[5] is None):
+            raise MissionError(f"{path}: key 'mission.items[{i}].params[4:6]' (latitude, longitude) is null")
     return data
+
+
+def _is_num(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
 # MAV_CMD ids used in plans
@@ -685,7 +757,8 @@ def plan_mission(path, flybar: str = "averaged", home=None) -> Mission:
             "pilot": {"waypoints": [{"pos_ned": list(w["pos_ned"]), "hold_s": w["hold_s"]} for w in wps]},
             "checks": [{"name": "back on the ground", "signal": "vz", "op": "max_abs", "window": [dur - 1.0, dur],
                         "below": 0.02}]}
-    return Mission(path, path.read_text(), data, data["mission"]["name"], dur, 0, 50.0)
+    from heli_sitl.safeio import read_text
+    return Mission(path, read_text(path, "plan", MissionError), data, data["mission"]["name"], dur, 0, 50.0)
 
 
 def run_plan(path, flybar: str = "averaged", progress: Callable | None = None) -> MissionResult:

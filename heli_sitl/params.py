@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -215,14 +214,8 @@ def params_from_mapping(data: dict, source: str = "<mapping>") -> HeliParams:
 def load_params(path: str | Path | None = None, **overrides) -> HeliParams:
     """Load a params TOML (default params/ikarus_eco.toml), optionally overriding values."""
     path = find(path) if path is not None else DEFAULT_PATH
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ParamsError(f"{path}: cannot read params file ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamsError(f"{path}: not valid TOML ({exc})") from None
+    from heli_sitl.safeio import read_toml
+    _, data = read_toml(path, "params file", ParamsError)
     p = params_from_mapping(data, str(path))
     return p.replace(**overrides) if overrides else p
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 from typing import Sequence
 
@@ -402,14 +401,8 @@ def load_rc_map(path: str | Path | None = None) -> RcMap:
     path = find(path)
     if not path.suffix and not path.exists():
         path = DEFAULT_DIR / f"{path.name}.toml"
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise RcMapError(f"{path}: cannot read RC map ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise RcMapError(f"{path}: not valid TOML ({exc})") from None
+    from heli_sitl.safeio import read_toml
+    _, data = read_toml(path, "RC map", RcMapError)
     return rc_map_from_mapping(data, str(path))
 
 

@@ -296,9 +296,35 @@ def zoh_index(t_rows: np.ndarray, t_steps: np.ndarray, dt: float) -> np.ndarray:
     return np.clip(idx, 0, len(t_rows) - 1)
 
 
+# bytes a replay holds per model step: time, delta, throttle, row index, state and outputs
+_BYTES_PER_STEP = 8 * (1 + 4 + 1 + 1 + N_STATE + len(O))
+GAP_NOTE_S = 0.5    # a row interval longer than the live RC failsafe timeout (heli_sitl.rc.RcInput) is noted
+
+
+def longest_gap(sched: InputSchedule) -> tuple[float, int]:
+    """(length s, row after which it starts) of the longest interval between input rows; (0, 0) for one row."""
+    if len(sched.t_s) < 2:
+        return 0.0, 0
+    d = np.diff(sched.t_s)
+    k = int(np.argmax(d))
+    return float(d[k]), k
+
+
+def _where_row(sched: InputSchedule, k: int) -> str:
+    line = sched.log.line_of(k) if sched.log is not None else None
+    return f"line {line}" if line is not None else f"row {k + 1}"
+
+
 def resample(sched: InputSchedule, dt: float, duration_s: float | None = None):
-    """(t_steps (n,), delta (n, 4), throttle (n,), row index (n,)): one entry per step, zero-order hold."""
+    """(t_steps (n,), delta (n, 4), throttle (n,), row index (n,)): one entry per step, zero-order hold.
+    A replay that would not fit in the available memory is a ReplayError (naming the longest time gap)."""
+    from heli_sitl.safeio import check_memory
     dur = sched.duration_s if duration_s is None else float(duration_s)
+    gap, k = longest_gap(sched)
+    check_memory(dur / dt * _BYTES_PER_STEP,
+                 f"{sched.path}: the replay of {dur:.6g} s at {dt:g} s per step ({dur / dt:.3g} steps)",
+                 f"the longest time gap is {gap:.6g} s, after t = {sched.t_s[k]:.6g} s ({_where_row(sched, k)}): "
+                 "split the log there, or pass --duration", ReplayError)
     n = int(math.floor(dur / dt + 1e-6))
     if n <= 0:
         raise ReplayError(f"{sched.path}: log spans {dur:.6g} s, shorter than one step ({dt} s)")
@@ -363,6 +389,12 @@ def replay(sched: InputSchedule, params, options, x0=None, *, pacing: str = "afa
     if x0.shape != (N_STATE,):
         raise ReplayError(f"replay: x0 must have shape ({N_STATE},), got {x0.shape}")
     sim.reset(x0, t=0.0)
+    gap, kg = longest_gap(sched)
+    if gap > GAP_NOTE_S:
+        n_gaps = int(np.sum(np.diff(sched.t_s) > GAP_NOTE_S))
+        sched.notes.append(f"{sched.path}: {n_gaps} time gap(s) longer than {GAP_NOTE_S:g} s with no input "
+                           f"(the command is held across them); the longest {gap:.6g} s after t = "
+                           f"{sched.t_s[kg]:.6g} s ({_where_row(sched, kg)})")
     if pacing == "realtime" and clock is None:
         from heli_sitl.loop import MonotonicClock
         clock = MonotonicClock()
@@ -383,6 +415,12 @@ def replay(sched: InputSchedule, params, options, x0=None, *, pacing: str = "afa
         while k < n:
             m = min(per_block, n - k)
             traj = sim.run(dseq[k:k + m], throttle=thr[k:k + m])
+            if not np.all(np.isfinite(traj.x[-1])):
+                r = int(np.nonzero(~np.all(np.isfinite(traj.x), axis=1))[0][0])
+                row = int(zoh_index(sched.t_s, t_steps[min(k + r, n - 1):min(k + r, n - 1) + 1], dt)[0])
+                raise ReplayError(f"{sched.path}: the simulation diverged at t = {(k + r) * dt:.4g} s (the state is "
+                                  f"not finite) under the command of {_where_row(sched, row)}: delta = "
+                                  f"{np.array2string(dseq[min(k + r, n - 1)], precision=4)}")
             if k == 0:
                 Y[0] = traj.y[0]
             X[k + 1:k + m + 1] = traj.x[1:]

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -333,12 +332,8 @@ def px4_mixer_from_mapping(data: dict, source: str = "<mapping>") -> Px4HeliMixe
 def load_px4_mixer(path: str | Path | None = None, **px4_overrides) -> Px4HeliMixer:
     """Load params/px4_heli.toml (or `path`); keyword overrides replace [px4] values (CA_AIRFRAME=11, ...)."""
     path = find(path) if path is not None else DEFAULT_PX4_PATH
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise MixerConfigError(f"{path}: cannot read mixer file ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise MixerConfigError(f"{path}: not valid TOML ({exc})") from None
+    from heli_sitl.safeio import read_toml
+    _, data = read_toml(path, "mixer file", MixerConfigError)
     for k, v in px4_overrides.items():
         if k not in _PX4_KEYS:
             raise MixerConfigError(f"override: unknown PX4 parameter '{k}'")

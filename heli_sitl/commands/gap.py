@@ -14,7 +14,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("log", help="flight log v1 CSV (sidecar <log>.json gives stand and params)")
     parser.add_argument("--params", help="params TOML (default: the sidecar's, else params/ikarus_eco.toml)")
     parser.add_argument("--report", metavar="DIR", help="write the report (md, html, png, json, rrd) here")
-    parser.add_argument("--segment", type=float, metavar="S", help="segment length s (default: chosen)")
+    from heli_sitl.safeio import positive_seconds
+    parser.add_argument("--segment", type=positive_seconds, metavar="S", help="segment length s (default: chosen)")
     parser.add_argument("--stand", choices=("free", "roll", "pitch", "yaw", "heave"),
                         help="override the sidecar's stand")
 
@@ -22,21 +23,17 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     from heli_sitl.gap.data import GapData, GapInputError
     from heli_sitl.gap.diagnose import Diagnoser
-    from heli_sitl.logs.flightlog import FlightLogError, read_flight_log
-    from heli_sitl.params import ParamsError, load_params
+    from heli_sitl.logs.flightlog import FlightLogError, load_log_params, read_flight_log
+    from heli_sitl.params import ParamsError
 
     t0 = time.perf_counter()
     try:
         log = read_flight_log(args.log)
         if args.stand:
             log.meta["stand"] = args.stand
-        ppath = args.params or log.meta_path("params")
-        if not args.params and ppath is not None and not ppath.exists():
-            from heli_sitl.params import DEFAULT_PATH
-            if ppath.name == DEFAULT_PATH.name:
-                # the sidecar names the packaged airframe relative to the repository: use the packaged file
-                ppath = DEFAULT_PATH
-        params = load_params(ppath)
+        params, note = load_log_params(log, args.params)
+        if note:
+            print(f"note: {note}", file=sys.stderr)
         data = GapData.from_log(log)
     except (FlightLogError, GapInputError, ParamsError) as exc:
         print(f"heli-sitl gap: {exc}", file=sys.stderr)

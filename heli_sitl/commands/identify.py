@@ -21,12 +21,13 @@ PARAM_KEYS = {"roll": ("i_xx_kg_m2",), "pitch": ("i_yy_kg_m2",),
 
 
 def add_arguments(parser):
+    from ..safeio import positive_seconds
     parser.add_argument("log", nargs="?", help="flight-log v1 CSV of a stand session")
     parser.add_argument("--simulate", metavar="AXES", help="comma list of stands to fly in the sim: roll,pitch,yaw,heave")
     parser.add_argument("--axis", choices=("roll", "pitch", "yaw", "heave"), help="stand of LOG (default: its sidecar)")
     parser.add_argument("--params", help="params TOML (nominal model: alpha, P1..P3, M_delta_psi; default ikarus_eco)")
     parser.add_argument("--seeds", type=int, default=1, help="simulated sessions per axis (seeds 0..N-1)")
-    parser.add_argument("--duration", type=float, default=40.0, help="simulated session length, s (paper: ~40)")
+    parser.add_argument("--duration", type=positive_seconds, default=40.0, help="simulated session length, s (paper: ~40)")
     parser.add_argument("--full", action="store_true",
                         help="also the bias decomposition, the loop study, the coupled check (Fig. 13) and "
                              "Table II (10 x 60 s)")
@@ -41,11 +42,14 @@ def _error(msg: str) -> int:
     return 2
 
 
-def _load_log(path, axis_arg):
-    from ..logs.flightlog import read_flight_log
+def _load_log(path, axis_arg, params_arg):
+    from ..logs.flightlog import load_log_params, read_flight_log
     from ..sysid.arx import SysidDataError
     from ..sysid.experiments import AXES
     log = read_flight_log(path)
+    params, note = load_log_params(log, params_arg)
+    if note:
+        print(f"note: {note}", file=sys.stderr)
     axis = axis_arg or log.meta.get("stand")
     if axis not in AXES:
         raise SysidDataError(f"{path}: which stand? the sidecar says stand={log.meta.get('stand')!r}; pass --axis")
@@ -66,11 +70,17 @@ def _load_log(path, axis_arg):
                              "identification needs a fixed rate")
     u = log.inputs[in_col]
     y = log.outputs[out_col]
+    bad = np.nonzero(~np.isfinite(y))[0]
+    if bad.size:
+        k = int(bad[0])
+        raise SysidDataError(f"{path}:{log.line_of(k)}: column '{out_col}': empty (or NaN) value at t_s = "
+                             f"{t[k]:.6g}; identification needs every sample of the {axis} stand's output "
+                             f"({bad.size} row(s) missing)")
     if axis == "heave":
         y = -y          # height up
     d_o = log.inputs.get("delta_o_rad")
     d_o = float(np.mean(d_o)) if d_o is not None and axis == "yaw" else None
-    return axis, u, y, 1.0 / ts, d_o
+    return axis, u, y, 1.0 / ts, d_o, params
 
 
 def main(args) -> int:
@@ -80,19 +90,22 @@ def main(args) -> int:
     from ..sysid.pipeline import identify, truth
     from ..sysid.report import Report, to_jsonable
 
-    try:
-        p = load_params(args.params)
-    except ParamsError as exc:
-        return _error(str(exc))
     if bool(args.log) == bool(args.simulate):
         return _error("give either LOG.csv or --simulate AXES")
-    rep = Report(args.report) if args.report else None
+    try:
+        if args.log:
+            axis, u, y, fs, d_o, p = _load_log(args.log, args.axis, args.params)
+        else:
+            p = load_params(args.params)
+    except (SysidDataError, FlightLogError, ParamsError) as exc:
+        return _error(str(exc))
+    rep = None
     identified: dict[str, dict] = {}     # axis -> structure -> list of physical dicts
     out_json: dict = {}
     try:
         if args.log:
-            axis, u, y, fs, d_o = _load_log(args.log, args.axis)
             res = identify(axis, u, y, p, fs_hz=fs, delta_o_rad=d_o)
+            rep = Report(args.report) if args.report else None     # the folder only once there is a result
             for st, r in res.items():
                 identified.setdefault(axis, {}).setdefault(st, []).append(r.physical)
             out_json[axis] = {st: r.summary() for st, r in res.items()}
@@ -109,6 +122,7 @@ def main(args) -> int:
                 return _error("--seeds must be >= 1")
             from ..sysid.study import bias_decomposition, coupled_check, loop_study, recovery, summarise, table2
             rows, first = recovery(p, axes, range(args.seeds), args.duration)
+            rep = Report(args.report) if args.report else None
             for r in rows:
                 identified.setdefault(r["axis"], {}).setdefault(r["structure"], []).append(r["values"])
             summ = summarise(rows)

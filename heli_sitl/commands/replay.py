@@ -7,6 +7,7 @@ import sys
 
 
 def add_arguments(parser) -> None:
+    from heli_sitl.safeio import positive_seconds
     parser.add_argument("log", help="flight log (.csv), MAVLink .tlog, DataFlash .bin or PX4 .ulg")
     parser.add_argument("--source", default="auto", choices=("auto", "delta", "rc", "actuators"),
                         help="which inputs drive the model (auto: delta columns, else actuator outputs, else RC)")
@@ -30,7 +31,7 @@ def add_arguments(parser) -> None:
                         help="initial state (auto: the log's first measured row if any, else hover trim)")
     parser.add_argument("--realtime", action="store_true", help="pace the replay in real time")
     parser.add_argument("--speed", type=float, default=1.0, help="real-time factor with --realtime")
-    parser.add_argument("--duration", type=float, help="replay only the first DURATION seconds")
+    parser.add_argument("--duration", type=positive_seconds, help="replay only the first DURATION seconds")
     parser.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording")
     parser.add_argument("--csv", metavar="OUT.csv", help="write the simulated run as a flight log v1")
     parser.add_argument("--no-progress", action="store_true")
@@ -39,14 +40,19 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     from heli_sitl.commands.run import ProgressBar
     from heli_sitl.model import SimOptions
+    from heli_sitl.logs.flightlog import load_log_params
     from heli_sitl.params import ParamsError, load_params
     from heli_sitl.replay import ReplayError, initial_state, load_schedule, replay
     from heli_sitl.state import S
     try:
         sched = load_schedule(args.log, args.source, args.rc_map, args.actuator_map, args.swash, args.servo_pwm)
         meta = sched.log.meta if sched.log is not None else {}
-        ppath = args.params or (sched.log.meta_path("params") if sched.log is not None else None)
-        params = load_params(ppath)
+        if sched.log is not None:
+            params, note = load_log_params(sched.log, args.params)
+            if note:
+                print(f"note: {note}", file=sys.stderr)
+        else:
+            params = load_params(args.params)
         stand = args.stand or meta.get("stand", "free")
         rotor = args.rotor if args.rotor != "auto" else ("governor" if ("mixer" in sched.source or "swashplate" in sched.source) else "constant")
         options = SimOptions(flybar=args.flybar, inflow=args.inflow, stand=stand, rotor=rotor)

@@ -234,6 +234,29 @@ class HeadlessViewer:
         return out
 
 
+def check_rrd(path) -> int:
+    """Read the whole file with rerun's own reader (rerun.chunk.RrdReader) before any viewer starts: an empty,
+    truncated or foreign file is a ViewerError saying what is wrong (the viewer would only time out on it).
+    A file without the footer (a run killed before it closed the file) is readable and passes. Returns the
+    number of chunks."""
+    import warnings
+    from rerun.chunk import RrdReader
+    path = Path(path)
+    size = path.stat().st_size
+    if size == 0:
+        raise ViewerError(f"{path}: empty file (0 bytes), not a recording")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")     # "no footer/manifest": the legacy whole-file scan is what we want
+            n = sum(1 for _ in RrdReader(str(path)).stream())
+    except (RuntimeError, ValueError, OSError) as exc:
+        what = str(exc).replace(f"Failed to read RRD file at {path}: ", "")
+        raise ViewerError(f"{path}: not a readable .rrd recording ({size} bytes; rerun's reader: {what})") from None
+    if n == 0:
+        raise ViewerError(f"{path}: the recording holds no data ({size} bytes)")
+    return n
+
+
 def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "view"
 
@@ -243,8 +266,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--screenshot", metavar="PNG", help="render headless with the real viewer to this PNG")
     parser.add_argument("--views", metavar="DIR", help="with --screenshot: also one PNG per view into DIR")
     parser.add_argument("--window-size", default="1600x900", metavar="WxH", help="viewer size (default 1600x900)")
-    parser.add_argument("--time", type=float, default=None, metavar="S", help="time cursor, s (default: the end)")
-    parser.add_argument("--timeout", type=float, default=60.0, metavar="S", help="start/load timeout (default 60)")
+    from heli_sitl.safeio import finite_seconds, positive_seconds
+    parser.add_argument("--time", type=finite_seconds, default=None, metavar="S",
+                        help="time cursor, s (default: the end)")
+    parser.add_argument("--timeout", type=positive_seconds, default=60.0, metavar="S",
+                        help="start/load timeout (default 60)")
 
 
 def _window_size(text: str) -> tuple[int, int]:
@@ -285,6 +311,11 @@ def main(args) -> int:
     path = Path(args.file)
     if not path.is_file():
         print(f"heli-sitl view: {path}: no such file", file=sys.stderr)
+        return 2
+    try:
+        check_rrd(path)
+    except ViewerError as exc:
+        print(f"heli-sitl view: {exc}", file=sys.stderr)
         return 2
     try:
         if args.screenshot:

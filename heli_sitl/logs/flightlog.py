@@ -10,7 +10,11 @@ Format (shared/design/ARCHITECTURE.md, "File formats"; docs/replay_missions.md):
   ``p_rad_s q_rad_s r_rad_s``, ``vx_m_s vy_m_s vz_m_s``;
 * any other column is kept in ``FlightLog.extra`` and otherwise ignored;
 * lines starting with ``#`` and blank lines are skipped; an empty output/extra cell reads as NaN (a sensor that
-  did not sample that row); an input cell must be a finite number.
+  did not sample that row); an input cell must be a finite number, an output cell may not be infinite;
+* inputs must be physical (``DELTA_LIMITS``): collective and tail pitch within +-30 deg (beyond it a blade is
+  far past stall, where the model's lift, linear in pitch, means nothing; the packaged mixers span -2..10 deg),
+  swashplate travel within +-0.05 m (the largest throw an RC map may set), throttle within 0..1. A value outside
+  is an error naming the line, the column and the value: it is never clamped silently.
 
 Timing: a row's outputs are measured at ``t_s``; its inputs are the command in force from ``t_s`` until the
 next row (zero-order hold).
@@ -45,6 +49,14 @@ OUTPUT_COLS = ("x_m", "y_m", "z_m", "phi_rad", "theta_rad", "psi_rad", "p_rad_s"
 OUTPUT_TO_STATE = {"x_m": "x", "y_m": "y", "z_m": "z", "phi_rad": "phi", "theta_rad": "theta", "psi_rad": "psi",
                    "p_rad_s": "p", "q_rad_s": "q", "r_rad_s": "r", "vx_m_s": "vx", "vy_m_s": "vy", "vz_m_s": "vz"}
 STANDS = ("free", "roll", "pitch", "yaw", "heave")
+# column -> (low, high, what): the physical range of each command (module docstring says why)
+DELTA_LIMITS = {
+    "delta_o_rad": (-math.radians(30.0), math.radians(30.0), "rad (+-30 deg of collective blade pitch)"),
+    "delta_phi_m": (-0.05, 0.05, "m (+-0.05 m of swashplate travel)"),
+    "delta_theta_m": (-0.05, 0.05, "m (+-0.05 m of swashplate travel)"),
+    "delta_psi_rad": (-math.radians(30.0), math.radians(30.0), "rad (+-30 deg of tail blade pitch)"),
+    "throttle": (0.0, 1.0, "(0..1 of the nominal rotor speed)"),
+}
 DEFAULT_PARAMS = "params/ikarus_eco.toml"
 
 
@@ -62,6 +74,11 @@ class FlightLog:
     meta: dict = field(default_factory=dict)
     extra: dict[str, np.ndarray] = field(default_factory=dict)
     path: Path | None = None
+    lines: np.ndarray | None = None     # (N,) 1-based line of each row in the file, when read from one
+
+    def line_of(self, row: int) -> int | None:
+        """The file line (1-based) of data row `row` (0-based), or None for a log built in memory."""
+        return int(self.lines[row]) if self.lines is not None else None
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -101,6 +118,30 @@ class FlightLog:
             return p
         from heli_sitl.resources import find
         return find(p, *([Path(self.path).parent] if self.path is not None else []))
+
+
+def load_log_params(log: FlightLog | None, override=None):
+    """The airframe params a command uses for `log` (replay, identify, gap alike): `override` (--params), else the
+    file the sidecar's "params" names (its packaged default when named by its repository path and absent there),
+    else the default file. Returns (HeliParams, note): note says when nothing named the params (None otherwise).
+    A file that cannot be used is a ParamsError naming it and who named it."""
+    from heli_sitl.params import DEFAULT_PATH, ParamsError, load_params
+    if override:
+        return load_params(override), None
+    ppath = log.meta_path("params") if log is not None else None
+    if ppath is None:
+        note = None
+        if log is not None and log.path is not None:
+            side = log.meta.get("_sidecar") or f"{sidecar_path(log.path)} (absent)"
+            note = f"{log.path}: no params named (--params or key 'params' in {side}); using the default {DEFAULT_PATH}"
+        return load_params(None), note
+    if not ppath.exists() and ppath.name == DEFAULT_PATH.name:
+        ppath = DEFAULT_PATH      # the sidecar names the packaged airframe relative to the repository
+    try:
+        return load_params(ppath), None
+    except ParamsError as exc:
+        raise ParamsError(f"{log.meta.get('_sidecar', 'the sidecar')}: key 'params' = {log.meta['params']!r}: "
+                          f"{exc}") from None
 
 
 def sidecar_path(path: str | Path) -> Path:
@@ -211,6 +252,20 @@ def read_flight_log(path: str | Path) -> FlightLog:
                 if is_input[j] and not math.isfinite(v):
                     raise FlightLogError(f"{src}:{line}: column {header[j]!r}: value {text.strip()!r} is not finite")
                 data[k, j] = v
+    for j, name in enumerate(header):
+        if name in OUTPUT_COLS or name in INPUT_COLS:
+            bad_rows = np.nonzero(np.isinf(data[:, j]))[0]
+            if bad_rows.size:
+                line, fields = rows[int(bad_rows[0])]
+                raise FlightLogError(f"{src}:{line}: column {name!r}: value {fields[j].strip()!r} is not finite "
+                                     "(leave a cell empty for a sample that was not taken)")
+        if name in DELTA_LIMITS:
+            lo, hi, unit = DELTA_LIMITS[name]
+            bad_rows = np.nonzero((data[:, j] < lo) | (data[:, j] > hi))[0]
+            if bad_rows.size:
+                line, fields = rows[int(bad_rows[0])]
+                raise FlightLogError(f"{src}:{line}: column {name!r}: value {fields[j].strip()!r} is not physical "
+                                     f"(allowed {lo:.4g}..{hi:.4g} {unit}; {bad_rows.size} row(s) outside)")
     it = header.index(TIME_COL)
     t = data[:, it].copy()
     bad = np.nonzero(np.diff(t) <= 0.0)[0]
@@ -229,7 +284,8 @@ def read_flight_log(path: str | Path) -> FlightLog:
             outputs[name] = col
         else:
             extra[name] = col
-    return FlightLog(t_s=t, inputs=inputs, outputs=outputs, meta=_read_sidecar(path), extra=extra, path=path)
+    return FlightLog(t_s=t, inputs=inputs, outputs=outputs, meta=_read_sidecar(path), extra=extra, path=path,
+                     lines=np.array([ln for ln, _ in rows], dtype=np.int64))
 
 
 def _column(name: str, values, n: int) -> np.ndarray:
@@ -239,11 +295,13 @@ def _column(name: str, values, n: int) -> np.ndarray:
     return a
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
+def _atomic_write_text(path: Path, text) -> None:
+    """Write `text` (a str, or an iterable of str pieces written one by one) to a temporary file, then rename."""
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
+            for piece in ([text] if isinstance(text, str) else text):
+                fh.write(piece)
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -251,6 +309,19 @@ def _atomic_write_text(path: Path, text: str) -> None:
         except OSError:
             pass
         raise
+
+
+def _csv_pieces(names: list[str], cols: list[np.ndarray], rows_per_piece: int = 4096):
+    """The CSV text in pieces of a few thousand rows, so a long log is never held as text all at once."""
+    yield ",".join(names) + "\n"
+    row_fmt = ",".join(["%.17g"] * len(names))
+    n = len(cols[0])
+    for k in range(0, n, rows_per_piece):
+        block = np.column_stack([c[k:k + rows_per_piece] for c in cols])
+        lines = [row_fmt % tuple(row) for row in block.tolist()]
+        if np.isnan(block).any():   # a missing sample is an empty cell
+            lines = [",".join("" if c == "nan" else c for c in ln.split(",")) if "nan" in ln else ln for ln in lines]
+        yield "\n".join(lines) + "\n"
 
 
 def write_flight_log(path: str | Path, t_s, inputs: dict, outputs: dict | None = None, meta: dict | None = None,
@@ -303,13 +374,16 @@ def write_flight_log(path: str | Path, t_s, inputs: dict, outputs: dict | None =
     for c, a in zip(names, cols):
         if c in INPUT_COLS and not np.all(np.isfinite(a)):
             raise FlightLogError(f"{path}: input column {c!r} holds a non-finite value")
-    table = np.column_stack(cols)
-    lines = [",".join(names)]
-    row_fmt = ",".join(["%.17g"] * len(names))
-    lines += [row_fmt % tuple(row) for row in table.tolist()]
-    if np.isnan(table).any():   # a missing sample is an empty cell
-        lines = [lines[0]] + [",".join("" if c == "nan" else c for c in ln.split(",")) if "nan" in ln else ln
-                              for ln in lines[1:]]
+    for c, a in zip(names, cols):
+        if c in OUTPUT_COLS and np.isinf(a).any():
+            raise FlightLogError(f"{path}: output column {c!r} holds an infinite value (row "
+                                 f"{int(np.nonzero(np.isinf(a))[0][0])})")
+        if c in DELTA_LIMITS:
+            lo, hi, unit = DELTA_LIMITS[c]
+            out = np.nonzero((a < lo) | (a > hi))[0]
+            if out.size:
+                raise FlightLogError(f"{path}: input column {c!r}: value {float(a[out[0]])!r} at row {int(out[0])} "
+                                     f"is not physical (allowed {lo:.4g}..{hi:.4g} {unit})")
     side = {"format": FORMAT, "stand": "free", "params": DEFAULT_PARAMS, "rc_map": None}
     if meta:
         side.update({k: v for k, v in meta.items() if not k.startswith("_")})
@@ -321,6 +395,6 @@ def write_flight_log(path: str | Path, t_s, inputs: dict, outputs: dict | None =
     except TypeError as exc:
         raise FlightLogError(f"{path}: meta is not JSON-serialisable: {exc}") from None
     path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write_text(path, "\n".join(lines) + "\n")
+    _atomic_write_text(path, _csv_pieces(names, cols))
     _atomic_write_text(sidecar_path(path), side_text)
     return path
