@@ -342,11 +342,12 @@ class MavLink:
             s.setblocking(False)
             self._udp = s
         elif ep.scheme == "udpout":
+            addr = (socket.gethostbyname(ep.host), ep.port)     # before the socket: an unknown host leaks none
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(("127.0.0.1" if is_loopback(ep.host) else "0.0.0.0", 0))
             s.setblocking(False)
             self._udp = s
-            self._peer.addr = (socket.gethostbyname(ep.host), ep.port)
+            self._peer.addr = addr
         elif ep.scheme == "tcpin":
             s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

@@ -94,10 +94,13 @@ class Mission:
     seed: int
     command_rate_hz: float
 
-    def err(self, key: str, msg: str) -> MissionError:
+    def where(self, key: str) -> str:
+        """'file:line: key 'k'' (the line where the key is found)."""
         line = _line_of(self.text, key)
-        where = f"{self.path}:{line}" if line else f"{self.path}"
-        return MissionError(f"{where}: key '{key}': {msg}")
+        return f"{self.path}:{line}: key '{key}'" if line else f"{self.path}: key '{key}'"
+
+    def err(self, key: str, msg: str) -> MissionError:
+        return MissionError(f"{self.where(key)}: {msg}")
 
 
 def _num(m: Mission, key: str, v, positive=False, nonneg=False) -> float:
@@ -419,7 +422,7 @@ def _check_size(m: Mission, variants: list[str]) -> None:
         n = m.duration_s / options.step_s
         total += (n + 1) * _BYTES_PER_STEP
         steps.append(f"{n:.3g} steps of {options.step_s:g} s")
-    check_memory(total, f"{m.path}: key 'mission.duration_s': {m.duration_s:g} s ({', '.join(sorted(set(steps)))} "
+    check_memory(total, f"{m.where('mission.duration_s')}: {m.duration_s:g} s ({', '.join(sorted(set(steps)))} "
                  f"x {len(variants)} run(s))", "shorten mission.duration_s or raise options.dt", MissionError)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import tomllib
 from pathlib import Path
 
@@ -37,7 +38,8 @@ def read_toml(path, what: str, error: type[Exception] = ValueError) -> tuple[str
     try:
         return text, tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        line = getattr(exc, "lineno", None)
+        found = re.search(r"at line (\d+)", str(exc))
+        line = getattr(exc, "lineno", None) or (int(found.group(1)) if found else None)
         where = f"{path}:{line}" if line else f"{path}"
         raise error(f"{where}: not valid TOML ({exc})") from None
 

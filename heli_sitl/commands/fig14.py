@@ -3,6 +3,7 @@ model of Fig. 15's point; prints the numbers and saves a CSV and a PNG."""
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +18,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args) -> int:
     from ..model import SimOptions
     from ..paper import fig14
-    from ..params import load_params
+    from ..params import ParamsError, load_params
 
-    p = load_params(args.params)
+    try:
+        p = load_params(args.params)
+    except ParamsError as exc:
+        print(f"heli-sitl fig14: {exc}", file=sys.stderr)
+        return 2
     r = fig14(p, SimOptions(flybar=args.flybar))
     print(r.table())
     out = Path(args.out)

@@ -311,7 +311,7 @@ def _atomic_write_text(path: Path, text) -> None:
         raise
 
 
-def _csv_pieces(names: list[str], cols: list[np.ndarray], rows_per_piece: int = 4096):
+def _csv_pieces(names: list[str], cols: list[np.ndarray], rows_per_piece: int = 1024):
     """The CSV text in pieces of a few thousand rows, so a long log is never held as text all at once."""
     yield ",".join(names) + "\n"
     row_fmt = ",".join(["%.17g"] * len(names))
