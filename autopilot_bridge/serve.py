@@ -33,7 +33,7 @@ DEFAULT_RC_MAP = data_path("params/rc/mode2.toml")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from heli_sitl.safeio import positive_seconds
+    from heli_sitl.safeio import non_negative_rate, positive_seconds
     p.add_argument("--autopilot", choices=("px4", "ardupilot", "none"), default="none")
     p.add_argument("--gcs", default="udpout:127.0.0.1:14550",
                    help="ground-station link URI (udpin/udpout/tcpin/tcp:HOST:PORT) or 'none'")
@@ -49,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", default=None, help="airframe params TOML (default params/ikarus_eco.toml)")
     p.add_argument("--rc-map", default=str(DEFAULT_RC_MAP))
     p.add_argument("--rc-failsafe", choices=("hold", "neutral", "collective_down"), default="collective_down")
-    p.add_argument("--rc-timeout", type=float, default=0.5, help="RC loss failsafe after this many s")
+    p.add_argument("--rc-timeout", type=positive_seconds, default=0.5, help="RC loss failsafe after this many s")
     p.add_argument("--pacing", choices=("realtime", "lockstep", "afap"), default=None,
                    help="default: lockstep with an autopilot, realtime without")
     p.add_argument("--speed", type=float, default=None, help="real-time factor for pacing (default 1 / as fast "
@@ -67,7 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "loopback")
     p.add_argument("--duration", type=positive_seconds, default=None,
                    help="stop after this many s of sim time (default: run until Ctrl-C)")
-    p.add_argument("--status-hz", type=float, default=2.0, help="status line refresh rate (0: off)")
+    p.add_argument("--status-hz", type=non_negative_rate, default=2.0, help="status line refresh rate (0: off)")
     p.add_argument("--tlog", default=None, metavar="FILE",
                    help="record every MAVLink frame sent and received (PX4 HIL, GCS) to this .tlog; timestamps "
                         "= start wall time + sim time, us")

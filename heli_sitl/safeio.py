@@ -87,6 +87,17 @@ def finite_seconds(text: str) -> float:
     return v
 
 
+def non_negative_rate(text: str) -> float:
+    """argparse type: a finite rate >= 0 in Hz (0: off)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a rate in Hz, got {text!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite rate >= 0 Hz, got {text!r}")
+    return v
+
+
 def positive_seconds(text: str) -> float:
     """argparse type: a finite number > 0 (a duration or a length)."""
     v = finite_seconds(text)

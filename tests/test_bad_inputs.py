@@ -260,9 +260,11 @@ def test_view_cut_recordings(rrds, capsys):
 
 
 # ------------------------------------------------------------------------------------------------ serve
-@pytest.mark.parametrize("value", ["nan", "inf", "-5", "0"])
-def test_serve_duration(value, capsys):
-    check(["serve", "--gcs", "none", "--duration", value], capsys, "--duration", f"'{value}'")
+@pytest.mark.parametrize("flag,value", [("--duration", "nan"), ("--duration", "inf"), ("--duration", "-5"),
+                                        ("--duration", "0"), ("--rc-timeout", "nan"), ("--status-hz", "nan"),
+                                        ("--status-hz", "-1")])
+def test_serve_arguments(flag, value, capsys):
+    check(["serve", "--gcs", "none", "--duration", "0.01", flag, value], capsys, flag, f"'{value}'")
 
 
 @pytest.mark.parametrize("flag", ["--params", "--rc-map", "--px4-mixer"])
@@ -281,6 +283,8 @@ def test_fig14_garbage_params(tmp_path, capsys):
     check(["fig14", "--params", BAD / "garbage.toml", "--out", tmp_path / "f"], capsys, "garbage.toml:2",
           "not a text file")
     assert not (tmp_path / "f").exists()
+    (tmp_path / "file").write_text("")
+    check(["fig14", "--out", tmp_path / "file" / "sub"], capsys, "--out", "file/sub", "cannot create")
 
 
 # ------------------------------------------------------------------------------------------------ real processes
@@ -320,3 +324,14 @@ def test_flight_log_writer_streams(tmp_path):
     back = read_flight_log(path)
     assert len(back) == n and np.isnan(back.outputs["x_m"][5])
     np.testing.assert_array_equal(back.outputs["y_m"], outs["y_m"])
+
+
+def test_replay_notes_a_time_gap(tmp_path, capsys):
+    """A gap longer than the RC failsafe timeout replays (the command is held) but is named, with its line."""
+    from heli_sitl.logs.flightlog import DELTA_COLS, write_flight_log
+    t = np.concatenate([0.02 * np.arange(50), 3.0 + 0.02 * np.arange(50)])     # 2.02 s without input after row 49
+    trim = (0.0216, 0.0, 0.0, 0.0812)
+    log = write_flight_log(tmp_path / "gap.csv", t, {c: np.full(t.size, v) for c, v in zip(DELTA_COLS, trim)})
+    text = check(["replay", log, "--no-progress"], capsys, "1 time gap(s) longer than 0.5 s", "2.02 s",
+                 "t = 0.98 s (line 51)", status=0)
+    assert "replayed" in text

@@ -146,7 +146,7 @@ BAD = [
     ("[mission]\nduration_s = 1\n[[disturbances]]\ntype = 'moment'\nvalue = [1, 2]\n",
      r"m\.toml:5: key 'disturbances\[0\]\.value': must be a list of 3 numbers"),
     ("[mission]\nduration_s = 1\n[pilot]\nrate = 5\n", r"m\.toml:4: key 'pilot\.rate': unknown key"),
-    ("[mission\nduration_s = 1\n", r"m\.toml: not valid TOML"),
+    ("[mission\nduration_s = 1\n", r"m\.toml:1: not valid TOML"),
 ]
 
 

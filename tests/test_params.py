@@ -44,7 +44,7 @@ def _write(tmp_path, text):
     (lambda t: t.replace("r_m = 0.508", "r_m = inf"), r"bad\.toml.*'main_rotor\.r_m' has non-finite value inf"),
     (lambda t: t.replace("m_kg = 1.36", 'm_kg = "heavy"'), r"bad\.toml.*'rigid_body\.m_kg' must be a number, got 'heavy'"),
     (lambda t: t + "\n[rotor]\nx = 1\n", r"bad\.toml.*unknown section '\[rotor\]'"),
-    (lambda t: t.replace("[rigid_body]", "[rigid_body"), r"bad\.toml: not valid TOML"),
+    (lambda t: t.replace("[rigid_body]", "[rigid_body"), r"bad\.toml:\d+: not valid TOML"),
 ])
 def test_bad_params_file_errors(tmp_path, edit, pattern):
     f = _write(tmp_path, edit(TEXT))

@@ -205,7 +205,7 @@ def test_unreadable_and_invalid_toml(tmp_path):
         load_rc_map(tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[layout\nmode = 2")
-    with pytest.raises(RcMapError, match=r"bad\.toml: not valid TOML"):
+    with pytest.raises(RcMapError, match=r"bad\.toml:\d+: not valid TOML"):
         load_rc_map(bad)
 
 

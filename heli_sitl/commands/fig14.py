@@ -25,10 +25,14 @@ def main(args) -> int:
     except ParamsError as exc:
         print(f"heli-sitl fig14: {exc}", file=sys.stderr)
         return 2
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"heli-sitl fig14: --out {out}: cannot create the folder ({exc.strerror or exc})", file=sys.stderr)
+        return 2
     r = fig14(p, SimOptions(flybar=args.flybar))
     print(r.table())
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     data = np.column_stack([r.t, np.degrees(r.euler_nonlinear), np.degrees(r.euler_linear),
                             np.vstack([r.delta, r.delta[-1:]])])
     header = ("t_s,phi_deg,theta_deg,psi_deg,phi_linear_deg,theta_linear_deg,psi_linear_deg,"
