@@ -122,8 +122,8 @@ class FlightLog:
 
 def load_log_params(log: FlightLog | None, override=None):
     """The airframe params a command uses for `log` (replay, identify, gap alike): `override` (--params), else the
-    file the sidecar's "params" names (its packaged default when named by its repository path and absent there),
-    else the default file. Returns (HeliParams, note): note says when nothing named the params (None otherwise).
+    file the sidecar's "params" names (found as load_params finds any path: next to the log, the working
+    directory, the shipped params/), else the default file. Returns (HeliParams, note): note says when nothing named the params (None otherwise).
     A file that cannot be used is a ParamsError naming it and who named it."""
     from heli_sitl.params import DEFAULT_PATH, ParamsError, load_params
     if override:
@@ -135,8 +135,6 @@ def load_log_params(log: FlightLog | None, override=None):
             side = log.meta.get("_sidecar") or f"{sidecar_path(log.path)} (absent)"
             note = f"{log.path}: no params named (--params or key 'params' in {side}); using the default {DEFAULT_PATH}"
         return load_params(None), note
-    if not ppath.exists() and ppath.name == DEFAULT_PATH.name:
-        ppath = DEFAULT_PATH      # the sidecar names the packaged airframe relative to the repository
     try:
         return load_params(ppath), None
     except ParamsError as exc:
