@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 from heli_sitl.jit import njit
+from numba import prange
 
 from .model import N_AUX, derivative_core
 from .state import N_OUT, N_STATE, S
@@ -150,6 +151,14 @@ def rk4_batch(X0, U, D, W, PV, opt, AUX, dt, X, Y, every):
         rk4_run(X0[m], U[m], D[m], W[m], PV[m], opt, AUX[m], dt, X[m], Y[m], every)
 
 
+@njit(cache=True, parallel=True)
+def rk4_batch_parallel(X0, U, D, W, PV, opt, AUX, dt, X, Y, every):
+    """rk4_batch with the vehicles spread over numba's threads. Each vehicle is one call of the same compiled
+    rk4_run on its own rows (no shared state, no reduction), so every vehicle is bit for bit the serial one."""
+    for m in prange(X0.shape[0]):
+        rk4_run(X0[m], U[m], D[m], W[m], PV[m], opt, AUX[m], dt, X[m], Y[m], every)
+
+
 def n_rows(n_steps: int, every: int) -> int:
     """Rows stored by rk4_run for n_steps at stride `every` (the start of each stored step plus the end)."""
     return (n_steps + every - 1) // every + 1 if n_steps > 0 else 1
@@ -162,4 +171,4 @@ def new_aux() -> np.ndarray:
     return aux
 
 
-__all__ = ["rk4_run", "rk4_hold", "rk4_batch", "n_rows", "new_aux", "N_STATE", "N_OUT"]
+__all__ = ["rk4_run", "rk4_hold", "rk4_batch", "rk4_batch_parallel", "n_rows", "new_aux", "N_STATE", "N_OUT"]

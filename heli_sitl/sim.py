@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .integrate import n_rows, new_aux, rk4_batch, rk4_hold, rk4_run
+from .integrate import n_rows, new_aux, rk4_batch, rk4_batch_parallel, rk4_hold, rk4_run
 from .model import N_DIST, N_U, SimOptions, derivative
 from .params import HeliParams, N_PV, to_vector
 from .state import N_OUT, N_STATE, O, S, Named, zero_state
@@ -69,9 +69,11 @@ def simulate(p, options: SimOptions, x0, delta_seq, force_b=None, moment_b=None,
 
 
 def simulate_batch(p, options: SimOptions, x0, delta, force_b=None, moment_b=None, wind_ned=None, throttle=None,
-                   every: int = 1):
+                   every: int = 1, threads: int | None = None):
     """M vehicles in one compiled call. p: HeliParams, (N_PV,) or (M, N_PV); x0 (M, N_STATE);
     delta (M, N, 4); force_b/moment_b/wind_ned broadcastable to (M, N, 3); throttle to (M, N).
+    threads: vehicles are spread over this many of numba's threads (None: all of them, numba.get_num_threads();
+    1: the serial loop). Every thread count gives bit for bit the same arrays.
     Returns X (M, rows, N_STATE), Y (M, rows, N_OUT); vehicle m equals simulate(...) of its own inputs."""
     delta = np.asarray(delta, dtype=float)
     if delta.ndim != 3 or delta.shape[2] != 4:
@@ -99,8 +101,31 @@ def simulate_batch(p, options: SimOptions, x0, delta, force_b=None, moment_b=Non
     X = np.empty((M, rows, N_STATE))
     Y = np.empty((M, rows, N_OUT)) if n > 0 else np.zeros((M, rows, N_OUT))
     AUX = np.array(np.broadcast_to(new_aux(), (M, new_aux().size)), order="C")   # writable per vehicle
-    rk4_batch(X0, U, D, W, PVm, options.to_vector(), AUX, options.step_s, X, Y, int(every))
+    args = (X0, U, D, W, PVm, options.to_vector(), AUX, options.step_s, X, Y, int(every))
+    k = batch_threads(threads, M)
+    if k == 1:
+        rk4_batch(*args)
+    else:
+        import numba
+        before = numba.get_num_threads()
+        numba.set_num_threads(k)
+        try:
+            rk4_batch_parallel(*args)
+        finally:
+            numba.set_num_threads(before)
     return X, Y
+
+
+def batch_threads(threads: int | None, m: int) -> int:
+    """Threads simulate_batch uses for m vehicles: `threads` (None: numba's count, NUMBA_NUM_THREADS or every
+    core), never more than m; 1 runs the serial loop."""
+    import numba
+    if threads is None:
+        threads = numba.config.NUMBA_NUM_THREADS
+    threads = int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    return max(1, min(threads, m, numba.config.NUMBA_NUM_THREADS))
 
 
 @dataclasses.dataclass(frozen=True)
