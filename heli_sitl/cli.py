@@ -19,6 +19,7 @@ COMMANDS = {
     "view": ("heli_sitl.commands.view", "open a .rrd recording in the Rerun viewer, or render it to a PNG"),
     "identify": ("heli_sitl.commands.identify", "identify model parameters from stand data (section 4)"),
     "gap": ("heli_sitl.commands.gap", "diagnose the sim-to-real gap of a flight log"),
+    "sweep": ("heli_sitl.commands.sweep", "fly a mission over parameter samples (Table II uncertainty, ranges)"),
 }
 
 

@@ -1,0 +1,71 @@
+"""Sweeps on a real Dask LocalCluster (issue 14, point 3): two worker processes on 127.0.0.1, no dashboard."""
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from heli_sitl.missions import REPO, load_mission
+from heli_sitl.params import load_params
+from heli_sitl.sweep import Plan, draw_samples, make_axes, run_in_process
+
+pytestmark = [pytest.mark.slow, pytest.mark.network]
+FIG14 = REPO / "missions" / "fig14_angle_reversal.toml"
+
+
+@pytest.fixture(scope="module")
+def client():
+    from heli_sitl.sweep_dask import open_client
+    c, cluster = open_client(n_workers=2)
+    assert len(c.scheduler_info()["workers"]) == 2
+    assert c.scheduler.address.startswith("tcp://127.0.0.1:")
+    assert "dashboard" not in c.scheduler_info()["services"]              # off in tests
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def plan_samples():
+    m = load_mission(FIG14)
+    axes = make_axes(load_params(), "table2")
+    return Plan.build(m, [a.name for a in axes]), draw_samples(axes, 24, "lhs", 5)
+
+
+def test_local_cluster_equals_in_process(client, plan_samples):
+    from heli_sitl.sweep_dask import run_on_dask
+    plan, s = plan_samples
+    ref = run_in_process(plan, s, chunk=8, method="lhs", seed=5)
+    res = run_on_dask(client, plan, s, chunk=3, method="lhs", seed=5)
+    assert res.table().equals(ref.table())
+    assert len({w for w in res.workers}) >= 1 and all(w.split(":")[-1] != str(os.getpid()) for w in res.workers)
+
+
+def test_killed_worker_loses_only_its_chunk(client, plan_samples):
+    from heli_sitl.sweep_dask import processing_counts, run_on_dask
+    plan, s = plan_samples
+    ref = run_in_process(plan, s, chunk=8, method="lhs", seed=5)
+    killed = {}
+
+    def kill_one(_):
+        # after the first chunk is back: SIGKILL a worker while it flies a chunk (its nanny restarts it)
+        if killed:
+            return
+        for addr, keys in client.processing().items():
+            if keys:
+                pid = client.run(os.getpid, workers=[addr])[addr]
+                os.kill(pid, signal.SIGKILL)
+                killed.update(pid=pid, keys=set(keys))
+                return
+
+    res = run_on_dask(client, plan, s, chunk=3, method="lhs", seed=5, progress=kill_one)   # 8 chunks
+    assert killed, "no worker was flying a chunk when the first result came back"
+    assert res.table().equals(ref.table())
+    counts = processing_counts(client)
+    tag = next(iter(killed["keys"])).rsplit("-", 1)[0]
+    mine = {k: v for k, v in counts.items() if k.startswith(tag)}
+    assert len(mine) == 8
+    again = {k for k, v in mine.items() if v > 1}
+    assert again == killed["keys"] and len(again) == 1        # only the chunk in flight was flown again
+    start = int(next(iter(again)).rsplit("-", 1)[1])
+    assert res.workers[start].split(":")[-1] != str(killed["pid"])  # it came back from a live worker
