@@ -24,15 +24,17 @@ LOCAL_HOST = "127.0.0.1"
 
 def local_cluster(n_workers: int | None = None, dashboard: str | None = None, host: str = LOCAL_HOST,
                   memory_limit="auto"):
-    """A LocalCluster of single-threaded worker processes (default one per core) listening on `host` only; the
-    dashboard is off unless an address is given. Each worker takes one task at a time (worker-saturation
-    1.0), so a lost worker loses one chunk, never a queue of them."""
+    """A LocalCluster of single-threaded worker processes (default one per core) listening on `host` only, on
+    free ports; the dashboard is off unless an address is given (the scheduler's plain HTTP routes, health and
+    metrics, then go to a free port on `host`, not to 8787). Each worker takes one task at a time
+    (worker-saturation 1.0), so a lost worker loses one chunk, never a queue of them."""
     import dask
     from distributed import LocalCluster
+    http = {} if dashboard else {"dashboard_address": f"{host}:0"}
     with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
         return LocalCluster(n_workers=n_workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                             host=host, dashboard_address=dashboard, silence_logs=logging.ERROR,
-                            memory_limit=memory_limit)
+                            memory_limit=memory_limit, scheduler_kwargs=http)
 
 
 def open_client(scheduler: str | None = None, n_workers: int | None = None, dashboard: str | None = None):

@@ -13,13 +13,32 @@ pytestmark = [pytest.mark.slow, pytest.mark.network]
 FIG14 = REPO / "missions" / "fig14_angle_reversal.toml"
 
 
+def _assert_local_and_no_dashboard(c):
+    """Every listener of the scheduler and the workers is on 127.0.0.1; the HTTP port answers /health but has
+    no dashboard page (and is not 8787)."""
+    import urllib.error
+    import urllib.request
+
+    import psutil
+    port = c.scheduler_info()["services"]["dashboard"]
+    assert port != 8787
+    assert urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=5).read() == b"ok"
+    with pytest.raises(urllib.error.HTTPError):
+        urllib.request.urlopen(f"http://127.0.0.1:{port}/status", timeout=5)
+    pids = set(c.run(os.getpid).values()) | {c.run_on_scheduler(os.getpid)}
+    for pid in pids:
+        for conn in psutil.Process(pid).net_connections(kind="tcp"):
+            if conn.status == psutil.CONN_LISTEN:
+                assert conn.laddr.ip == "127.0.0.1", (pid, conn)
+
+
 @pytest.fixture(scope="module")
 def client():
     from heli_sitl.sweep_dask import open_client
     c, cluster = open_client(n_workers=2)
     assert len(c.scheduler_info()["workers"]) == 2
     assert c.scheduler.address.startswith("tcp://127.0.0.1:")
-    assert "dashboard" not in c.scheduler_info()["services"]              # off in tests
+    _assert_local_and_no_dashboard(c)
     yield c
     c.close()
     cluster.close()
