@@ -38,6 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs", default="udpout:127.0.0.1:14550",
                    help="ground-station link URI (udpin/udpout/tcpin/tcp:HOST:PORT) or 'none'")
     p.add_argument("--gcs-sysid", type=int, default=1, help="system id of the sim's telemetry (default 1)")
+    p.add_argument("--instance", type=int, default=0, metavar="N",
+                   help="SITL instance N: ports 4560+N (PX4), 9002+10N (ArduPilot), 14550+N (GCS), sysid N+1")
     p.add_argument("--rc-sysid", type=int, action="append", default=None,
                    help="system id(s) accepted for RC_CHANNELS_OVERRIDE (default 255)")
     p.add_argument("--px4", default="tcpin:127.0.0.1:4560", help="PX4 HIL link URI (PX4 connects to it)")
@@ -287,6 +289,8 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
     from heli_sitl.sensors import SensorSuite
     from heli_sitl.sim import Simulator
 
+    from autopilot_bridge.instance import apply_instance
+    apply_instance(args)
     home = _home(args.home)
     key = load_signing_key(args.signing_key) if args.signing_key else None
     tlog_path, rrd_path = getattr(args, "tlog", None), getattr(args, "rrd", None)
@@ -345,7 +349,8 @@ def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clo
     if args.autopilot == "px4":
         from autopilot_bridge.px4_hil import Px4HilBridge
         from autopilot_bridge.swashplate import load_px4_mixer
-        pl = _open_link("--px4", args.px4, system_id=1, component_id=51, signing_key=key, wall_clock=wall_clock,
+        pl = _open_link("--px4", args.px4, system_id=getattr(args, "instance", 0) + 1,
+                        component_id=51, signing_key=key, wall_clock=wall_clock,
                         name="px4")
         links.append(pl)
         mixer = load_px4_mixer(args.px4_mixer)

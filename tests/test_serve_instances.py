@@ -1,0 +1,124 @@
+"""`serve --instance N` (issue 14, point 4): three SITL instances side by side, each flown by its own test
+autopilot over its own ports; no frame crosses into another instance."""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from autopilot_bridge import serve  # noqa: E402
+from autopilot_bridge.instance import apply_instance  # noqa: E402
+from px4_test_autopilot import Plan, Px4TestAutopilot  # noqa: E402
+from sitl_helpers import ClientThread  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def parsed(*argv):
+    p = argparse.ArgumentParser()
+    serve.add_arguments(p)
+    a = p.parse_args(list(argv))
+    apply_instance(a)
+    return a
+
+
+def test_instance_offsets_follow_px4_multi_vehicle_sitl():
+    a = parsed("--instance", "3")
+    assert (a.px4, a.ardupilot_port, a.gcs, a.gcs_sysid) == ("tcpin:127.0.0.1:4563", 9032, "udpout:127.0.0.1:14553", 4)
+    a0 = parsed()
+    assert (a0.px4, a0.ardupilot_port, a0.gcs, a0.gcs_sysid) == ("tcpin:127.0.0.1:4560", 9002, "udpout:127.0.0.1:14550", 1)
+    # given explicitly: used as given
+    b = parsed("--instance", "2", "--gcs", "udpout:127.0.0.1:15000", "--gcs-sysid", "9", "--ardupilot-port", "9100")
+    assert (b.px4, b.gcs, b.gcs_sysid, b.ardupilot_port) == ("tcpin:127.0.0.1:4562", "udpout:127.0.0.1:15000", 9, 9100)
+    with pytest.raises(serve.ServeError, match="--instance 255"):
+        parsed("--instance", "255")
+
+
+def _free_instances(k: int, start: int = 40) -> list[int]:
+    """k consecutive instance numbers whose PX4 (TCP) and GCS (UDP) ports are free on 127.0.0.1."""
+    for base in range(start, 250 - k):
+        ok = True
+        for n in range(base, base + k):
+            for kind, port in ((socket.SOCK_STREAM, 4560 + n), (socket.SOCK_DGRAM, 14550 + n)):
+                s = socket.socket(socket.AF_INET, kind)
+                try:
+                    s.bind(("127.0.0.1", port))
+                except OSError:
+                    ok = False
+                finally:
+                    s.close()
+        if ok:
+            return list(range(base, base + k))
+    pytest.skip("no free block of instance ports on 127.0.0.1")
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_three_instances_fly_side_by_side_without_crossing():
+    insts = _free_instances(3)
+    alts = {n: 1.0 + i for i, n in enumerate(insts)}           # each autopilot hovers at its own height
+    gcs = {}
+    for n in insts:                                            # the ground station of each instance
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 14550 + n))
+        s.settimeout(0.2)
+        gcs[n] = s
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    procs = {n: subprocess.Popen([sys.executable, "-m", "heli_sitl.cli", "serve", "--autopilot", "px4",
+                                  "--instance", str(n), "--status-hz", "0", "--duration", "120",
+                                  "--sensor-profile", "ideal"], env=env, cwd=ROOT,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+             for n in insts}
+    pilots = {n: Px4TestAutopilot(4560 + n, plan=Plan(hover_alt_m=alts[n], climb_s=4.0, hover_s=30.0),
+                                  max_sensors=3500, system_id=n + 1) for n in insts}   # 14 s: hovering
+    threads = {}
+    try:
+        for n, p in pilots.items():
+            p.connect(timeout_s=60.0)
+            threads[n] = ClientThread(lambda p=p: p.run(timeout_s=150.0))
+            threads[n].start()
+        seen = {n: {} for n in insts}                           # GCS port -> {sysid: frames}
+        alt_gcs = {n: [] for n in insts}
+        mavs = {n: mavlink2.MAVLink(None) for n in insts}
+        for m in mavs.values():
+            m.robust_parsing = True
+        while any(t.is_alive() for t in threads.values()):
+            for n, s in gcs.items():
+                try:
+                    data = s.recv(65536)
+                except socket.timeout:
+                    continue
+                for msg in mavs[n].parse_buffer(data) or []:
+                    src = msg.get_srcSystem()
+                    seen[n][src] = seen[n].get(src, 0) + 1
+                    if msg.get_type() == "GLOBAL_POSITION_INT":
+                        alt_gcs[n].append(msg.relative_alt / 1000.0)
+        logs = {n: t.join_checked(timeout=5.0) for n, t in threads.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        errs = {n: p.communicate(timeout=30)[1].decode() for n, p in procs.items()}
+        for s in gcs.values():
+            s.close()
+    for n in insts:
+        lg = logs[n]
+        assert lg.sensors == 3500 and lg.answers == 3500, errs[n]
+        assert lg.time_violations == 0 and lg.step_violations == 0
+        # the autopilot's own state (HIL_STATE_QUATERNION) is at its own hover height
+        assert abs(lg.samples[-1][1] - alts[n]) < 0.25, (n, lg.samples[-1])
+        # its ground station hears only system id N + 1, and the height it hears is that autopilot's
+        assert set(seen[n]) == {n + 1}, (n, seen[n])
+        assert seen[n][n + 1] > 100
+        assert abs(alt_gcs[n][-1] - alts[n]) < 0.25, (n, alt_gcs[n][-5:])
+        assert f"gcs=udpout:127.0.0.1:{14550 + n}" in errs[n]
