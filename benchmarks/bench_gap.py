@@ -10,7 +10,7 @@ files, diagnoses each with the effects withheld, and prints:
 A name counts as right when the true effect is in the first named group and, if that group holds more than one
 effect, the ambiguity is flagged (it always is: groups are built from flagged ties).
 
-    .venv/bin/python benchmarks/bench_gap.py [--seeds 5] [--jobs 2] [--quick] [--out DIR]
+    .venv/bin/python benchmarks/bench_gap.py [--seeds 5] [--jobs 2] [--scheduler tcp://HOST:8786] [--quick] [--out DIR]
 """
 from __future__ import annotations
 
@@ -19,7 +19,6 @@ import json
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +76,8 @@ def both_named(r) -> bool:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--jobs", type=int, default=2, help="LocalCluster worker processes")
+    ap.add_argument("--scheduler", help="a running Dask scheduler (tcp://HOST:8786) instead of a LocalCluster")
     ap.add_argument("--quick", action="store_true", help="one seed, short logs, no 10-minute timing")
     ap.add_argument("--out", help="folder for the logs and results.json (default: a temporary folder)")
     ap.add_argument("--only", help="comma-separated effect labels")
@@ -102,8 +102,8 @@ def main(argv=None) -> int:
             for pair, st in PAIRS:
                 jobs.append((pair, st, 500 + s, d_free if st == "free" else d_stand, str(folder)))
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.jobs) as ex:
-        results = list(ex.map(one, jobs))
+    from heli_sitl.sweep_dask import map_in_order     # one Dask task per log (docs/scale.md)
+    results = map_in_order(one, jobs, scheduler=args.scheduler, n_workers=args.jobs)
     wall = time.perf_counter() - t0
     single = [r for r in results if len(r["effects"]) == 1]
     none = [r for r in results if not r["effects"]]

@@ -27,14 +27,17 @@ def local_cluster(n_workers: int | None = None, dashboard: str | None = None, ho
     """A LocalCluster of single-threaded worker processes (default one per core) listening on `host` only, on
     free ports; the dashboard is off unless an address is given (the scheduler's plain HTTP routes, health and
     metrics, then go to a free port on `host`, not to 8787). Each worker takes one task at a time
-    (worker-saturation 1.0), so a lost worker loses one chunk, never a queue of them."""
+    (worker-saturation 1.0), so a lost worker loses one chunk, never a queue of them. Workers run numba on one
+    thread (NUMBA_NUM_THREADS=1): the processes are the parallelism, and code that spreads its own batches over
+    threads (the gap diagnosis) does not oversubscribe the cores."""
     import dask
     from distributed import LocalCluster
     http = {} if dashboard else {"dashboard_address": f"{host}:0"}
     with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
         return LocalCluster(n_workers=n_workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                             host=host, dashboard_address=dashboard, silence_logs=logging.ERROR,
-                            memory_limit=memory_limit, scheduler_kwargs=http)
+                            memory_limit=memory_limit, scheduler_kwargs=http,
+                            env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
 
 
 def open_client(scheduler: str | None = None, n_workers: int | None = None, dashboard: str | None = None):
@@ -71,6 +74,28 @@ def run_on_dask(client, plan: Plan, samples: np.ndarray, chunk: int, method: str
     return assemble(plan, samples, out, method, seed)
 
 
+def map_in_order(fn, items, scheduler: str | None = None, n_workers: int | None = None, retries: int = 2,
+                 progress=None) -> list:
+    """[fn(item) for item in items] as one Dask task per item (on a new LocalCluster, or the scheduler at
+    `scheduler`), in the order of items. For jobs that are not sweeps (benchmarks/bench_gap.py)."""
+    from distributed import as_completed
+    client, cluster = open_client(scheduler, n_workers)
+    try:
+        futs = client.map(fn, list(items), pure=False, retries=retries)
+        index = {f.key: i for i, f in enumerate(futs)}
+        out: list = [None] * len(futs)
+        for fut, res in as_completed(futs, with_results=True):
+            out[index[fut.key]] = res
+            fut.release()
+            if progress is not None:
+                progress(res)
+        return out
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 def processing_counts(client, prefix: str = "heli-sweep-") -> dict[str, int]:
     """How many times the scheduler sent each sweep task to a worker (from its transition log): 1 for a chunk
     flown once, 2 or more for one that was lost with its worker and flown again."""
@@ -84,4 +109,4 @@ def processing_counts(client, prefix: str = "heli-sweep-") -> dict[str, int]:
     return client.run_on_scheduler(count)
 
 
-__all__ = ["local_cluster", "open_client", "run_on_dask", "processing_counts"]
+__all__ = ["local_cluster", "open_client", "run_on_dask", "map_in_order", "processing_counts"]

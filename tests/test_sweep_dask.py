@@ -88,3 +88,17 @@ def test_killed_worker_loses_only_its_chunk(client, plan_samples):
     assert again == killed["keys"] and len(again) == 1        # only the chunk in flight was flown again
     start = int(next(iter(again)).rsplit("-", 1)[1])
     assert res.workers[start].split(":")[-1] != str(killed["pid"])  # it came back from a live worker
+
+
+def _numba_threads(i):
+    import time
+
+    import numba
+    time.sleep(0.05 * (5 - i))            # later items finish first
+    return i, numba.config.NUMBA_NUM_THREADS
+
+
+def test_map_in_order_on_a_new_local_cluster():
+    from heli_sitl.sweep_dask import map_in_order
+    # order kept; the workers' numba runs one thread (the processes are the parallelism)
+    assert map_in_order(_numba_threads, range(5), n_workers=2) == [(i, 1) for i in range(5)]
