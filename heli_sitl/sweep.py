@@ -240,24 +240,31 @@ class ChunkResult:
     passed: np.ndarray          # (k, n_checks) bool
     errors: list[str]           # "" or why the sample could not be flown
     worker: str = ""
+    t_fly_s: float = 0.0        # time in the flights (trim, inputs, compiled batch) on the worker
+    t_checks_s: float = 0.0     # time evaluating the checks
 
 
 def fly_chunk(plan: Plan, start: int, rows: np.ndarray, threads: int | None = 1) -> ChunkResult:
     """Fly samples start .. start + len(rows) - 1 and evaluate every check (the unit of work of a sweep)."""
     import os
     import socket
+    import time
     nc = len(plan.check_names)
     vals = np.full((len(rows), nc), np.nan)
     passed = np.zeros((len(rows), nc), dtype=bool)
     errs = []
-    for i, runs in enumerate(fly_runs(plan, np.asarray(rows, dtype=float), threads)):
+    t0 = time.perf_counter()
+    flown = fly_runs(plan, np.asarray(rows, dtype=float), threads)
+    t1 = time.perf_counter()
+    for i, runs in enumerate(flown):
         if isinstance(runs, str):
             errs.append(runs)
             continue
         errs.append("")
         for j, c in enumerate(evaluate_checks(plan.mission, runs)):
             vals[i, j], passed[i, j] = c.value, c.passed
-    return ChunkResult(start, vals, passed, errs, f"{socket.gethostname()}:{os.getpid()}")
+    return ChunkResult(start, vals, passed, errs, f"{socket.gethostname()}:{os.getpid()}", t1 - t0,
+                       time.perf_counter() - t1)
 
 
 # ------------------------------------------------------------------------------------------------ results
