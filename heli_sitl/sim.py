@@ -109,9 +109,13 @@ def simulate_batch(p, options: SimOptions, x0, delta, force_b=None, moment_b=Non
         import numba
         before = numba.get_num_threads()
         numba.set_num_threads(k)
+        # vehicles handed out one at a time: a thread that loses its core to another process does not hold
+        # back a fixed share of the batch (one vehicle is thousands of steps, the hand-out cost is nothing)
+        chunk_before = numba.set_parallel_chunksize(1)
         try:
             rk4_batch_parallel(*args)
         finally:
+            numba.set_parallel_chunksize(chunk_before)
             numba.set_num_threads(before)
     return X, Y
 
