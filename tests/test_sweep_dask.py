@@ -98,7 +98,8 @@ def _numba_threads(i):
     return i, numba.config.NUMBA_NUM_THREADS
 
 
-def test_map_in_order_on_a_new_local_cluster():
+def test_map_in_order_through_a_scheduler_address(client):
     from heli_sitl.sweep_dask import map_in_order
-    # order kept; the workers' numba runs one thread (the processes are the parallelism)
-    assert map_in_order(_numba_threads, range(5), n_workers=2) == [(i, 1) for i in range(5)]
+    # as `--scheduler tcp://HOST:8786` connects: order kept; the workers' numba runs one thread
+    addr = client.scheduler.address
+    assert map_in_order(_numba_threads, range(5), scheduler=addr) == [(i, 1) for i in range(5)]
