@@ -62,7 +62,8 @@ def main(argv=None) -> int:
                                                                                threads=k)), a.repeats)
     same = all(np.array_equal(outs[k][0], outs[1][0]) and np.array_equal(outs[k][1], outs[1][1]) for k in outs)
     print(f"numba {numba.__version__}, threading layer {numba.threading_layer()}, NUMBA_NUM_THREADS {n_all}, "
-          f"os.cpu_count {os.cpu_count()}, cache {os.environ.get('NUMBA_CACHE_DIR', '(numba default)')}")
+          f"os.cpu_count {os.cpu_count()}, cache "
+          f"{os.environ.get('NUMBA_CACHE_DIR') or '__pycache__ beside the sources (stamped by heli_sitl/jit.py)'}")
     print(f"{a.flybar} flybar, {M} vehicles x {n} steps, store every 10th, median of {a.repeats}")
     print(f"{'case':34s} {'vehicle-steps/s':>16s} {'x serial batch':>15s} {'x single':>9s}")
     print(f"{'single vehicle (simulate)':34s} {single:16,.0f} {'':>15s} {1.0:9.2f}")

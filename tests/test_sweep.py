@@ -1,5 +1,6 @@
 """heli-sitl sweep (issue 14, point 2): the design, batched flights against `run`, tables, bad input."""
 import math
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -7,12 +8,12 @@ import pytest
 from scipy.special import ndtr
 
 from heli_sitl.cli import main as cli_main
-from heli_sitl.missions import REPO, load_mission, run_mission
+from heli_sitl.missions import load_mission, run_mission
 from heli_sitl.params import load_params
 from heli_sitl.sweep import (Axis, Plan, SweepError, _with_overrides, draw_samples, fly_chunk, make_axes,
                              parse_vary, run_in_process, unit_design)
 
-FIG14 = REPO / "missions" / "fig14_angle_reversal.toml"
+FIG14 = Path(__file__).resolve().parent.parent / "missions" / "fig14_angle_reversal.toml"
 P = load_params()
 
 

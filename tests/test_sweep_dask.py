@@ -2,15 +2,17 @@
 import os
 import signal
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from heli_sitl.missions import REPO, load_mission
+from heli_sitl.missions import load_mission
 from heli_sitl.params import load_params
 from heli_sitl.sweep import Plan, draw_samples, make_axes, run_in_process
 
 pytestmark = [pytest.mark.slow, pytest.mark.network]
-FIG14 = REPO / "missions" / "fig14_angle_reversal.toml"
+FIG14 = Path(__file__).resolve().parent.parent / "missions" / "fig14_angle_reversal.toml"
 
 
 def _assert_local_and_no_dashboard(c):
