@@ -1,6 +1,6 @@
 """PX4's simulator MAVLink API (HIL over TCP): the simulator listens on 127.0.0.1:4560, PX4 connects.
 
-sim -> PX4, per frame of the loop (PROTOCOLS.md):
+sim -> PX4, per frame of the loop (docs/bridge.md):
 - HIL_SENSOR (107) every frame, id 0, time_usec = sim time (strictly increasing: it drives PX4's clock);
   accel = specific force FRD m/s^2, gyro rad/s FRD, mag gauss FRD, abs/diff pressure hPa, pressure_alt m,
   temperature degC; fields_updated 0x1BFF (accel 0x7, gyro 0x38, mag 0x1C0, baro 0x1A00) or 0x1FFF with

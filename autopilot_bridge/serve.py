@@ -26,7 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_sitl.model import CHOICES, SimOptions
 from heli_sitl.resources import data_path
+from heli_sitl.swashplate import SWASH_KINDS
 
 DEFAULT_MIXER = data_path("params/px4_heli.toml")
 DEFAULT_RC_MAP = data_path("params/rc/mode2.toml")
@@ -46,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--px4-mixer", default=str(DEFAULT_MIXER), help="PX4 helicopter mixer params (TOML)")
     p.add_argument("--ardupilot-host", default="127.0.0.1")
     p.add_argument("--ardupilot-port", type=int, default=9002)
-    p.add_argument("--swash", choices=("H3_120", "H3_140", "H1"), default="H3_120",
+    p.add_argument("--swash", choices=SWASH_KINDS, default=SWASH_KINDS[0],
                    help="ArduPilot swashplate type (H_SW_TYPE)")
     p.add_argument("--params", default=None, help="airframe params TOML (default params/ikarus_eco.toml)")
     p.add_argument("--rc-map", default=str(DEFAULT_RC_MAP))
@@ -59,8 +61,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensor-hz", type=float, default=250.0, help="HIL_SENSOR / frame rate")
     p.add_argument("--gps-hz", type=float, default=10.0)
     p.add_argument("--telemetry-hz", type=float, default=20.0)
-    p.add_argument("--flybar", choices=("rotating", "averaged", "none"), default="rotating")
-    p.add_argument("--inflow", choices=("none", "uniform", "dynamic"), default="none")
+    p.add_argument("--flybar", choices=CHOICES["flybar"], default=SimOptions.flybar)
+    p.add_argument("--inflow", choices=CHOICES["inflow"], default=SimOptions.inflow)
     p.add_argument("--sensor-profile", default="jmavsim")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--home", default="47.397742,8.545594,488.0", help="lat_deg,lon_deg,alt_m of the NED origin")

@@ -30,6 +30,9 @@ BETA_MAX = {"demod": 0, "per_rev": 1}
 INFLOW = {"none": INFLOW_ZERO, "descent": INFLOW_DESCENT, "uniform": INFLOW_UNIFORM, "dynamic": INFLOW_DYNAMIC}
 STAND = {"free": 0, "roll": 1, "pitch": 2, "yaw": 3, "heave": 4}
 ROTOR = {"constant": 0, "governor": 1}
+# the choices of each option, in the order the docs and the command line list them
+CHOICES = {"flybar": tuple(FLYBAR), "beta_max_method": tuple(BETA_MAX), "inflow": tuple(INFLOW),
+           "stand": tuple(STAND), "rotor": tuple(ROTOR)}
 N_OPT = 6
 N_U = 5     # delta_o, delta_phi, delta_theta, delta_psi, throttle
 N_DIST = 6  # body force (3) N, body moment (3) N m
@@ -305,8 +308,9 @@ def empty_out() -> np.ndarray:
 
 
 def derivative(p, options: SimOptions, x, delta, force_b=None, moment_b=None, wind_ned=None, throttle=1.0,
-               aux=None):
-    """Pure Python-callable xdot (and outputs) for tests and linearisation. p: HeliParams or params vector."""
+               aux=None) -> tuple[np.ndarray, np.ndarray]:
+    """(xdot, y): the state derivative and the outputs, Python-callable, for tests and linearisation.
+    p: HeliParams or params vector."""
     from .params import to_vector
     pv = p if isinstance(p, np.ndarray) else to_vector(p)
     u = np.zeros(N_U)

@@ -34,7 +34,7 @@ class Fig14Result:
     def table(self) -> str:
         return "\n".join([
             "Fig. 14 (nonlinear) / Fig. 15 point (linearised about hover), same inputs:",
-            f"  theta at t = 1.5 s          : {self.theta_at_1p5_deg:7.2f} deg (MODEL_NOTES: about 46)",
+            f"  theta at t = 1.5 s          : {self.theta_at_1p5_deg:7.2f} deg (from Table III: about 46)",
             f"  final phi, theta, psi       : {self.final_phi_deg:7.2f} {self.final_theta_deg:7.2f} "
             f"{self.final_psi_deg:7.2f} deg (paper: phi near 45, theta near 0, psi about 90)",
             f"  linear model final phi,theta: {self.linear_final_phi_deg:7.2f} {self.linear_final_theta_deg:7.2f} deg "

@@ -78,7 +78,7 @@ def _check_value(source: str, key: str, value, shown: str | None = None) -> floa
 
 
 class _Derived:
-    """Derived quantities: computed, never stored (STYLE.md habit 4)."""
+    """Derived quantities: computed from the stored values, never stored themselves (no two copies to disagree)."""
 
     # --- unit conversions done once -------------------------------------------------------------------
     @property

@@ -1,6 +1,6 @@
 """Replay: an RC or actuator log through the same model and step function as the live loop.
 
-Offline data flow (ARCHITECTURE.md): flight log -> input schedule (delta per log row) -> zero-order hold onto
+Offline data flow (docs/architecture.md): flight log -> input schedule (delta per log row) -> zero-order hold onto
 the loop's steps -> ``Simulator.run`` (the compiled RK4 the live loop steps) -> trajectory -> .rrd and
 flight-log CSV.
 

@@ -6,7 +6,7 @@ All frames follow docs/api.md: NED inertial, FRD body. Units at the boundary are
 only from the t_s arguments. Same seed, same calls -> the same samples, bit for bit.
 
 Noise profiles (NoiseProfile; pass a name or an instance):
-  "jmavsim"   jMAVSim's defaults (shared/design/PROTOCOLS.md): accel 0.05 m/s^2, gyro 0.01 rad/s,
+  "jmavsim"   jMAVSim's defaults: accel 0.05 m/s^2, gyro 0.01 rad/s,
               mag 0.005 G, baro altitude 0.1 m white Gaussian; GPS position a first-order Gauss-Markov
               random walk; no bias.
   "polhemus"  as "jmavsim", plus the Polhemus tracker's static accuracy (Kim & Tilbury section 4):

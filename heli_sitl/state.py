@@ -66,7 +66,10 @@ def zero_state(omega_rad_s: float) -> np.ndarray:
 class Named:
     """Read-only named view over a state or output array (1-D: one sample, 2-D: rows are samples).
 
-    >>> Named(x, S).phi   # same as x[..., S['phi']]
+    >>> x = zero_state(124.6)
+    >>> x[S["phi"]] = 0.1
+    >>> float(Named(x, S).phi)        # the same as x[..., S["phi"]]
+    0.1
     """
 
     __slots__ = ("_a", "_idx")

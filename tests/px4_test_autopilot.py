@@ -1,4 +1,4 @@
-"""A test autopilot written from PX4's simulator protocol (shared/design/PROTOCOLS.md), independent of the bridge.
+"""A test autopilot written from PX4's simulator protocol (docs/bridge.md), independent of the bridge.
 
 It connects to the simulator's TCP port like PX4 (client of tcpin:127.0.0.1:4560), sends HEARTBEAT
 (MAV_AUTOPILOT_PX4) and SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION, and answers every HIL_SENSOR with

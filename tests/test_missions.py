@@ -193,7 +193,8 @@ def test_cli_replay(tmp_path, capsys):
     trim = hover_trim(load_params(), SimOptions(flybar="averaged"))
     t = np.arange(0, 1.0, 0.02)
     write_flight_log(tmp_path / "l.csv", t, {c: np.full(t.size, trim.delta[i]) for i, c in enumerate(DELTA_COLS)})
-    assert cli_main(["replay", str(tmp_path / "l.csv"), "--csv", str(tmp_path / "o.csv"), "--no-progress"]) == 0
+    assert cli_main(["replay", str(tmp_path / "l.csv"), "--flybar", "averaged", "--csv", str(tmp_path / "o.csv"),
+                     "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "50 input rows from delta columns" in out and "245 steps of 4 ms" in out
     back = load_schedule(tmp_path / "o.csv").log

@@ -26,7 +26,7 @@ def eq32(p):
 
 
 def test_table_iii_groups():
-    # MODEL_NOTES figures from Table III
+    # figures from Table III (docs/model.md)
     assert P.omega_rad_s == pytest.approx(124.62, abs=0.01)
     assert P.p1_per_s2 == pytest.approx(1008.7, abs=0.1)
     assert P.p2_per_m == pytest.approx(79.07, abs=0.01)
@@ -117,7 +117,7 @@ def test_hover_trim_zero_accelerations(flybar, inflow):
         assert abs(xdot[S[name]]) < 1e-9, name
     assert out[O["thrust"]] == pytest.approx(tr.thrust)
     if inflow == "none":
-        assert tr.delta_o_deg == pytest.approx(1.24, abs=0.01)     # MODEL_NOTES: 1.24 deg with lambda = 0
+        assert tr.delta_o_deg == pytest.approx(1.24, abs=0.01)     # docs/model.md: 1.24 deg with lambda = 0
         assert tr.delta_psi_deg == pytest.approx(4.65, abs=0.01)   # tail pitch 4.65 deg
         assert tr.tail_thrust == pytest.approx(0.347, abs=0.001)   # 0.347 N
     else:
@@ -136,7 +136,7 @@ def test_linearised_stand_reproduces_eq32(stand, inp, inertia):
     assert qs.A[1, 1] == pytest.approx(-den / inertia_v, rel=1e-6)
     assert qs.B[1, inp] == pytest.approx(num / inertia_v, rel=1e-6)
     assert qs.A[0, 1] == pytest.approx(1.0, rel=1e-9)
-    # the flybar lag kept: steady rate gain unchanged (within 2%), complex pole pair of MODEL_NOTES
+    # the flybar lag kept: steady rate gain unchanged (within 2%), complex pole pair of docs/model.md
     lag = quasi_steady(lm, ["theta_o", "theta_o_dot"])
     s = [lag.index(n) for n in lag.states if n != ang]
     gain = -np.linalg.solve(lag.A[np.ix_(s, s)], lag.B[s, inp])[0]

@@ -40,7 +40,7 @@ def test_eq32_figures_match_model_notes():
     assert e["pitch_k"] == pytest.approx(770, abs=1) and e["pitch_a"] == pytest.approx(4.24, abs=0.01)
     # Fig. 6: without the flybar the roll damping pole is 2.12 1/s (one third)
     assert eq32_roll_pitch(P, "none")["roll_a"] == pytest.approx(2.12, abs=0.01)
-    # eq. 20: hover thrust = weight at delta_o = 1.24 deg (MODEL_NOTES), so the slope is m g / 0.0216 rad
+    # eq. 20: hover thrust = weight at delta_o = 1.24 deg (docs/model.md), so the slope is m g / 0.0216 rad
     assert thrust_slope(P) * np.radians(1.24) == pytest.approx(P.m_kg * P.g_m_s2, rel=0.01)
 
 

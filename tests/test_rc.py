@@ -41,7 +41,7 @@ def test_default_map_neutral_and_hover_collective():
     m = load_rc_map()
     r = m.pwm_to_delta([1500, 1500, 1500, 1500])
     assert r.ok and r.clamped == 0 and r.rejected == 0
-    # mid stick: 1.25 deg, the paper's lambda = 0 hover collective is 1.24 deg (MODEL_NOTES.md)
+    # mid stick: 1.25 deg, the paper's lambda = 0 hover collective is 1.24 deg (docs/model.md)
     assert r.delta[0] == pytest.approx(1.25 * DEG, abs=1e-12)
     assert abs(r.delta[0] / DEG - 1.24) < 0.05
     assert r.delta[1] == 0.0 and r.delta[2] == 0.0

@@ -70,7 +70,7 @@ def test_flybar_structure_matches_the_roll_stand(p, flybar):
 
 def test_paper_identified_tfs_give_other_inertias_than_printed(p):
     """Section 4.1's own identified TFs, inverted through eq. 32 with Table III's alpha, do not give the
-    printed I_xx = 0.137, I_yy = 0.221 (MODEL_NOTES: report the difference): roll 0.110 (from K) and 0.097
+    printed I_xx = 0.137, I_yy = 0.221 (docs/model.md reports the difference): roll 0.110 (from K) and 0.097
     (from a), pitch 0.279 and 0.247. Yaw, 30.1/(s(s + 12.3)) per N m, gives the printed 0.0332 and 0.408."""
     from heli_sitl.sysid.physical import inertia_from_paper_tf
     r = inertia_from_paper_tf(cyclic_axis(p, "roll"), 1540.0, 9.65)

@@ -93,7 +93,7 @@ def test_paper_structure_bias_is_measured(p, results):
 
 def test_bias_decomposition_structure_alone(p, tmp_path):
     # noise-free output error with eq. 32's structure: what is left is the 2nd-order-fit-to-3rd-order bias:
-    # pole and gain both too high (MODEL_NOTES), the inertia too low by about a third
+    # pole and gain both too high (docs/model.md), the inertia too low by about a third
     d = bias_decomposition(p, "roll", seed=2, duration_s=30.0)
     oe = d["oe2_true"]
     assert oe["pole_per_s"] > 1.2 * d["truth"]["pole_per_s"]

@@ -8,15 +8,16 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_sitl.model import CHOICES, SimOptions
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="out/fig14", help="output folder (CSV and PNG), default out/fig14")
     p.add_argument("--params", default=None, help="params TOML (default params/ikarus_eco.toml)")
-    p.add_argument("--flybar", default="rotating", choices=["rotating", "averaged"])
+    p.add_argument("--flybar", default=SimOptions.flybar, choices=CHOICES["flybar"])
 
 
 def main(args) -> int:
-    from ..model import SimOptions
     from ..paper import fig14
     from ..params import ParamsError, load_params
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 import sys
 import time
 
+from heli_sitl.model import CHOICES
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("log", help="flight log v1 CSV (sidecar <log>.json gives stand and params)")
@@ -16,7 +18,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--report", metavar="DIR", help="write the report (md, html, png, json, rrd) here")
     from heli_sitl.safeio import positive_seconds
     parser.add_argument("--segment", type=positive_seconds, metavar="S", help="segment length s (default: chosen)")
-    parser.add_argument("--stand", choices=("free", "roll", "pitch", "yaw", "heave"),
+    parser.add_argument("--stand", choices=CHOICES["stand"],
                         help="override the sidecar's stand")
 
 

@@ -14,6 +14,8 @@ import sys
 
 import numpy as np
 
+from heli_sitl.stands import STANDS
+
 STRUCT_CHOICES = ("flybar", "paper")
 PARAM_KEYS = {"roll": ("i_xx_kg_m2",), "pitch": ("i_yy_kg_m2",),
               "yaw": ("i_zz_kg_m2", "k_g_n_m_s_per_rad", "k_m_n_m_per_deg"),
@@ -24,7 +26,7 @@ def add_arguments(parser):
     from ..safeio import positive_seconds
     parser.add_argument("log", nargs="?", help="flight-log v1 CSV of a stand session")
     parser.add_argument("--simulate", metavar="AXES", help="comma list of stands to fly in the sim: roll,pitch,yaw,heave")
-    parser.add_argument("--axis", choices=("roll", "pitch", "yaw", "heave"), help="stand of LOG (default: its sidecar)")
+    parser.add_argument("--axis", choices=tuple(STANDS), help="stand of LOG (default: its sidecar)")
     parser.add_argument("--params", help="params TOML (nominal model: alpha, P1..P3, M_delta_psi; default ikarus_eco)")
     parser.add_argument("--seeds", type=int, default=1, help="simulated sessions per axis (seeds 0..N-1)")
     parser.add_argument("--duration", type=positive_seconds, default=40.0, help="simulated session length, s (paper: ~40)")

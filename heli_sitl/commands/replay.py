@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 import sys
 
+from heli_sitl.model import CHOICES, SimOptions
+from heli_sitl.swashplate import SWASH_KINDS
+
 
 def add_arguments(parser) -> None:
     from heli_sitl.safeio import positive_seconds
@@ -15,18 +18,18 @@ def add_arguments(parser) -> None:
     parser.add_argument("--actuator-map", metavar="FILE",
                         help="PX4 mixer file for HIL_ACTUATOR_CONTROLS / actuator_outputs, in the format of "
                              "params/px4_heli.toml (default: that file)")
-    parser.add_argument("--swash", default="H3_120", choices=("H3_120", "H3_140", "H1"),
+    parser.add_argument("--swash", default=SWASH_KINDS[0], choices=SWASH_KINDS,
                         help="ArduPilot swashplate type (H_SW_TYPE) for SERVO_OUTPUT_RAW / RCOU servo PWM")
     parser.add_argument("--servo-pwm", default="ardupilot", choices=("ardupilot", "px4"),
                         help="whose outputs SERVO_OUTPUT_RAW / RCOU are: ArduPilot servos (--swash) or PX4 PWM "
                              "outputs (--actuator-map)")
     parser.add_argument("--params", help="params TOML (default: the CSV sidecar's, else params/ikarus_eco.toml)")
-    parser.add_argument("--flybar", default="averaged", choices=("rotating", "averaged", "none"))
-    parser.add_argument("--inflow", default="none", choices=("none", "uniform", "dynamic"))
-    parser.add_argument("--rotor", default="auto", choices=("auto", "constant", "governor"),
+    parser.add_argument("--flybar", default=SimOptions.flybar, choices=CHOICES["flybar"])
+    parser.add_argument("--inflow", default=SimOptions.inflow, choices=CHOICES["inflow"])
+    parser.add_argument("--rotor", default="auto", choices=("auto", *CHOICES["rotor"]),
                         help="rotor speed model; auto: governor for autopilot actuator logs (their throttle "
                              "drives the rotor, as in `serve`), constant otherwise")
-    parser.add_argument("--stand", help="free|roll|pitch|yaw|heave (default: the CSV sidecar's, else free)")
+    parser.add_argument("--stand", choices=CHOICES["stand"], help="default: the CSV sidecar's, else free")
     parser.add_argument("--initial", default="auto", choices=("auto", "trim", "ground", "log"),
                         help="initial state (auto: the log's first measured row if any, else hover trim)")
     parser.add_argument("--realtime", action="store_true", help="pace the replay in real time")
@@ -39,7 +42,6 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     from heli_sitl.commands.run import ProgressBar
-    from heli_sitl.model import SimOptions
     from heli_sitl.logs.flightlog import load_log_params
     from heli_sitl.params import ParamsError, load_params
     from heli_sitl.replay import ReplayError, initial_state, load_schedule, replay

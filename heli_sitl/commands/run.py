@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 import time
 
+from heli_sitl.model import CHOICES, SimOptions
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("mission", help="missions/*.toml scenario or a QGroundControl .plan (missions/NAME "
@@ -12,8 +14,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the run")
     parser.add_argument("--csv", metavar="OUT.csv", help="write the run as a flight log v1 (command rate)")
     parser.add_argument("--variant", help="which variant --rrd/--csv record (default: the first)")
-    parser.add_argument("--flybar", default="averaged", choices=("averaged", "rotating", "none"),
-                        help="flybar model for a .plan (default averaged)")
+    parser.add_argument("--flybar", default=SimOptions.flybar, choices=CHOICES["flybar"],
+                        help=f"flybar model for a .plan (default {SimOptions.flybar}; a .toml names its own)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

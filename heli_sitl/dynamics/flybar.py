@@ -1,7 +1,7 @@
 """Flybar, section 3.4: the general flapping equation (second row of eq. 17 with eqs. 10, 12, 14, 15), its
 demodulation into beta_max / xi_max (eq. 26), and the averaged tip-path-plane form derived from it.
 
-General form (MODEL_NOTES.md), xi' = xi + pi/2, w = omega_B:
+General form (docs/model.md, "The flybar in the rotating frame"), xi' = xi + pi/2, w = omega_B:
   p' = w1 cos xi' + w2 sin xi',  q' = -w1 sin xi' + w2 cos xi'                           (eq. 12)
   wF1 = p' cos b - (w3 + Omega) sin b,  wF2 = q' + b_dot,  wF3 = p' sin b + (w3 + Omega) cos b  (eq. 12)
   b_ddot = P1 theta_fly + wF1 wF3 + w1_dot sin xi' - w2_dot cos xi' + Omega p'          (eq. 17, row 2)

@@ -1,7 +1,7 @@
 """The measured side of the gap diagnosis: a flight log checked and put on the simulator's time grid.
 
 `GapData.from_log(log)` turns a flight log v1 (heli_sitl.logs.flightlog) into
-- the command on a uniform grid of RK4 steps (zero-order hold of the rows, ARCHITECTURE.md timing convention),
+- the command on a uniform grid of RK4 steps (zero-order hold of the rows: a row's inputs are in force until the next row),
 - the measured channels (state field names: "phi", "p", "z", ...) at the rows' own times,
 - per channel a noise estimate (robust, from second differences) used as the weight of the residual.
 

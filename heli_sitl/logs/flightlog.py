@@ -1,6 +1,6 @@
 """Flight log v1: the CSV that replay, identification and gap diagnosis read and the simulator writes.
 
-Format (shared/design/ARCHITECTURE.md, "File formats"; docs/replay_missions.md):
+Format (docs/replay_missions.md, "Flight log v1"):
 
 * one header row of column names, then one row per sample, comma separated;
 * ``t_s``: time in seconds, strictly increasing (need not be uniform);

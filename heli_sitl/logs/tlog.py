@@ -154,7 +154,7 @@ def read_tlog(path) -> TlogData:
             pos += 1
             continue
         if msg.get_type().startswith("UNKNOWN"):
-            # unknown ids skip the CRC check (PROTOCOLS.md): trust one only in sync and when a record follows
+            # pymavlink cannot check the CRC of an unknown id (no CRC_EXTRA for it): trust one only in sync and when a record follows
             nxt = pos + 8 + flen
             if skipped_from is None and (nxt == n or (nxt + 8 < n and _frame_length(buf, nxt + 8) is not None)):
                 out.unknown += 1
