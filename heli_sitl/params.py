@@ -19,62 +19,49 @@ from heli_sitl.resources import data_path, find
 DEG = math.pi / 180.0
 RPM = 2.0 * math.pi / 60.0
 
-# section -> keys. Every key must appear in the file; nothing else may.
-SCHEMA: dict[str, tuple[str, ...]] = {
-    "rigid_body": ("m_kg", "g_m_s2", "i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2", "i_xz_kg_m2"),
-    "main_rotor": ("n_blades", "a_per_rad", "b_tip_loss", "c_m", "r_m", "rho_kg_m3", "omega_rpm",
-                   "alpha3", "alpha4", "l_r_m", "h_r_m"),
-    "flybar": ("c2_m", "i_f_kg_m2", "r1_m", "r2_m", "alpha1", "alpha2"),
-    "linkage": ("l1_m", "l2_m", "l3_m", "l4_m", "l5_m", "l6_m", "l7_m", "l8_m", "l9_m", "swash_phase_deg"),
-    "collective": ("k5_per_s", "k6_per_s2", "k4_per_s2"),
-    "heave_id": ("k1_per_s", "k2_per_s2", "k3k4_as_printed"),
-    "tail": ("l_t_m", "k_g_n_m_s_per_rad", "k_m_n_m_per_deg", "m_delta_psi_n_m_per_deg"),
-    "fuselage": ("cd_a_x_m2", "cd_a_y_m2", "cd_a_z_m2"),
-    "ground": ("skid_x_m", "skid_y_m", "skid_z_m", "k_n_per_m", "c_n_s_per_m", "mu", "v_slip_m_s"),
-    "rotor_speed": ("tau_spool_s", "droop_rad_s_per_n_m"),
-    "effects": ("ground_effect", "tau_inflow_s", "pitch_relief_rad_per_n"),
-}
-KEY_SECTION = {k: s for s, keys in SCHEMA.items() for k in keys}
-FIELDS = tuple(KEY_SECTION)
+# ---------------------------------------------------------------------------------------------------------
+# The one parameter table: the fields of HeliParams below. Each row gives the key (and its unit), the TOML
+# section, the check and, where the compiled model reads it as it is, its name in the flat vector. SCHEMA,
+# the checks, to_toml, the vector layout (PV) and to_vector all come from it; docs/model.md has a worked
+# example of adding a parameter.
+# ---------------------------------------------------------------------------------------------------------
+_MISSING = dataclasses.MISSING
 
-# values that must be > 0
-POSITIVE = {
-    "m_kg", "g_m_s2", "i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2", "n_blades", "a_per_rad", "b_tip_loss", "c_m",
-    "r_m", "rho_kg_m3", "omega_rpm", "c2_m", "i_f_kg_m2", "r1_m", "r2_m", "l1_m", "l2_m", "l3_m", "l4_m",
-    "l5_m", "l6_m", "l7_m", "l8_m", "l9_m", "k5_per_s", "k6_per_s2", "k4_per_s2", "l_t_m", "skid_z_m",
-    "k_n_per_m", "tau_spool_s", "v_slip_m_s", "tau_inflow_s",
-}
-# values that must be >= 0
-NON_NEGATIVE = {
-    "alpha1", "alpha2", "alpha3", "alpha4", "k_g_n_m_s_per_rad", "k_m_n_m_per_deg", "m_delta_psi_n_m_per_deg",
-    "cd_a_x_m2", "cd_a_y_m2", "cd_a_z_m2", "skid_x_m", "skid_y_m", "c_n_s_per_m", "mu", "droop_rad_s_per_n_m",
-    "ground_effect", "k1_per_s", "k2_per_s2", "k3k4_as_printed", "pitch_relief_rad_per_n",
-}
+
+@dataclasses.dataclass(frozen=True)
+class Rule:
+    """The check on one value (beyond "a finite number")."""
+    positive: bool = False       # > 0
+    nonneg: bool = False         # >= 0
+    at_most: float | None = None
+    whole: bool = False
+
+    def check(self, source: str, key: str, name: str, value, v: float) -> None:
+        if self.positive and v <= 0.0:
+            raise ParamsError(f"{source}: key '{name}' must be > 0, got {value!r}")
+        if self.nonneg and v < 0.0:
+            raise ParamsError(f"{source}: key '{name}' must be >= 0, got {value!r}")
+        if self.whole and v != int(v):
+            raise ParamsError(f"{source}: key '{key}' must be a whole number, got {value!r}")
+        if self.at_most is not None and v > self.at_most:
+            raise ParamsError(f"{source}: key '{key}' must be <= {self.at_most:g}, got {value!r}")
+
+
+POS, NONNEG, ANY = Rule(positive=True), Rule(nonneg=True), Rule()
+
+
+def param(section: str, rule: Rule = POS, vec: str | None = None, default: float = _MISSING):
+    """A row of the table: a HeliParams field in TOML section ``section``, checked by ``rule``, read by the
+    compiled model as ``pv[PV[vec]]`` when ``vec`` is given. With a ``default`` the key may be left out of a
+    file (a new effect that is off unless a file sets it); without one it is required."""
+    return dataclasses.field(default=default, metadata={"section": section, "rule": rule, "vec": vec})
+
 
 DEFAULT_PATH = data_path("params/ikarus_eco.toml")
 
 
 class ParamsError(ValueError):
     """A parameter file or override that cannot be used; the message names file, key and value."""
-
-
-def _check_value(source: str, key: str, value, shown: str | None = None) -> float:
-    """Check one value; `key` picks the rule, `shown` (default key) is the name printed."""
-    name = shown or key
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParamsError(f"{source}: key '{name}' must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ParamsError(f"{source}: key '{name}' has non-finite value {value!r}")
-    if key in POSITIVE and v <= 0.0:
-        raise ParamsError(f"{source}: key '{name}' must be > 0, got {value!r}")
-    if key in NON_NEGATIVE and v < 0.0:
-        raise ParamsError(f"{source}: key '{name}' must be >= 0, got {value!r}")
-    if key == "n_blades" and v != int(v):
-        raise ParamsError(f"{source}: key 'n_blades' must be a whole number, got {value!r}")
-    if key == "b_tip_loss" and v > 1.0:
-        raise ParamsError(f"{source}: key 'b_tip_loss' must be <= 1, got {value!r}")
-    return v
 
 
 class _Derived:
@@ -133,6 +120,15 @@ class _Derived:
         return math.pi * self.r_m ** 2
 
     @property
+    def l8_l9(self) -> float:
+        """L8 / L9 of the closed-form moments (section 3.6)."""
+        return self.l8_m / self.l9_m
+
+    @property
+    def swash_phase_rad(self) -> float:
+        return self.swash_phase_deg * DEG
+
+    @property
     def flybar_tau_s(self) -> float:
         """Tip-path-plane time constant of the averaged flybar, 2 Omega / (alpha2 P1)."""
         return 2.0 * self.omega_rad_s / (self.alpha2 * self.p1_per_s2)
@@ -162,15 +158,111 @@ class _Derived:
         return "\n".join(lines) + "\n"
 
 
-HeliParams = dataclasses.make_dataclass(
-    "HeliParams",
-    [(k, float) for k in FIELDS] + [("uncertainty", dict, dataclasses.field(default_factory=dict, compare=False)),
-                                    ("source", str, dataclasses.field(default="<code>", compare=False))],
-    bases=(_Derived,),
-    frozen=True,
-    namespace={"__doc__": "Airframe parameters (flat; sections only group the TOML file). Fields: see SCHEMA."},
-)
-HeliParams.__module__ = __name__
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class HeliParams(_Derived):
+    """Airframe parameters, flat (sections only group the TOML file). THE PARAMETER TABLE: one row per key."""
+    # rigid_body
+    m_kg: float = param("rigid_body", POS, "m")
+    g_m_s2: float = param("rigid_body", POS, "g")
+    i_xx_kg_m2: float = param("rigid_body", POS, "ixx")
+    i_yy_kg_m2: float = param("rigid_body", POS, "iyy")
+    i_zz_kg_m2: float = param("rigid_body", POS, "izz")
+    i_xz_kg_m2: float = param("rigid_body", ANY, "ixz")
+    # main_rotor
+    n_blades: float = param("main_rotor", Rule(positive=True, whole=True), "n")
+    a_per_rad: float = param("main_rotor", POS, "a")
+    b_tip_loss: float = param("main_rotor", Rule(positive=True, at_most=1.0), "B")
+    c_m: float = param("main_rotor", POS, "c")
+    r_m: float = param("main_rotor", POS, "R")
+    rho_kg_m3: float = param("main_rotor", POS, "rho")
+    omega_rpm: float = param("main_rotor", POS)                  # vector: omega_nom (rad/s)
+    alpha3: float = param("main_rotor", NONNEG, "alpha3")
+    alpha4: float = param("main_rotor", NONNEG, "alpha4")
+    l_r_m: float = param("main_rotor", ANY, "l_r")
+    h_r_m: float = param("main_rotor", ANY, "h_r")
+    # flybar
+    c2_m: float = param("flybar", POS)                           # these four through p1_coef
+    i_f_kg_m2: float = param("flybar", POS)
+    r1_m: float = param("flybar", POS)
+    r2_m: float = param("flybar", POS)
+    alpha1: float = param("flybar", NONNEG, "alpha1")
+    alpha2: float = param("flybar", NONNEG, "alpha2")
+    # linkage
+    l1_m: float = param("linkage", POS, "l1")
+    l2_m: float = param("linkage", POS, "l2")
+    l3_m: float = param("linkage", POS, "l3")
+    l4_m: float = param("linkage", POS, "l4")
+    l5_m: float = param("linkage", POS)                          # l5..l9 through p2 and l8_l9
+    l6_m: float = param("linkage", POS)
+    l7_m: float = param("linkage", POS)
+    l8_m: float = param("linkage", POS)
+    l9_m: float = param("linkage", POS)
+    swash_phase_deg: float = param("linkage", ANY)               # vector: swash_phase (rad)
+    # collective
+    k5_per_s: float = param("collective", POS, "k5")
+    k6_per_s2: float = param("collective", POS, "k6")
+    k4_per_s2: float = param("collective", POS, "k4")
+    # heave_id (section 4.3's identified heave model; not read by the compiled model)
+    k1_per_s: float = param("heave_id", NONNEG)
+    k2_per_s2: float = param("heave_id", NONNEG)
+    k3k4_as_printed: float = param("heave_id", NONNEG)
+    # tail
+    l_t_m: float = param("tail", POS, "l_t")
+    k_g_n_m_s_per_rad: float = param("tail", NONNEG, "k_g")
+    k_m_n_m_per_deg: float = param("tail", NONNEG)               # vector: k_m (per rad)
+    m_delta_psi_n_m_per_deg: float = param("tail", NONNEG)       # vector: m_dpsi (per rad)
+    # fuselage
+    cd_a_x_m2: float = param("fuselage", NONNEG, "cdax")
+    cd_a_y_m2: float = param("fuselage", NONNEG, "cday")
+    cd_a_z_m2: float = param("fuselage", NONNEG, "cdaz")
+    # ground
+    skid_x_m: float = param("ground", NONNEG, "skid_x")
+    skid_y_m: float = param("ground", NONNEG, "skid_y")
+    skid_z_m: float = param("ground", POS, "skid_z")
+    k_n_per_m: float = param("ground", POS, "k_n")
+    c_n_s_per_m: float = param("ground", NONNEG, "c_n")
+    mu: float = param("ground", NONNEG, "mu")
+    v_slip_m_s: float = param("ground", POS, "v_slip")
+    # rotor_speed
+    tau_spool_s: float = param("rotor_speed", POS, "tau_spool")
+    droop_rad_s_per_n_m: float = param("rotor_speed", NONNEG, "droop")
+    # effects
+    ground_effect: float = param("effects", NONNEG, "ground_effect")
+    tau_inflow_s: float = param("effects", POS, "tau_inflow")
+    pitch_relief_rad_per_n: float = param("effects", NONNEG, "relief")
+    # not parameters: where the values came from
+    uncertainty: dict = dataclasses.field(default_factory=dict, compare=False)
+    source: str = dataclasses.field(default="<code>", compare=False)
+
+
+# everything below comes from the table
+_ROWS = tuple(f for f in dataclasses.fields(HeliParams) if "section" in f.metadata)
+FIELDS = tuple(f.name for f in _ROWS)
+KEY_SECTION = {f.name: f.metadata["section"] for f in _ROWS}
+SCHEMA: dict[str, tuple[str, ...]] = {}
+for _f in _ROWS:
+    SCHEMA.setdefault(_f.metadata["section"], ())
+    SCHEMA[_f.metadata["section"]] += (_f.name,)
+RULES = {f.name: f.metadata["rule"] for f in _ROWS}
+DEFAULTS = {f.name: f.default for f in _ROWS if f.default is not _MISSING}
+POSITIVE = {k for k, r in RULES.items() if r.positive}
+NON_NEGATIVE = {k for k, r in RULES.items() if r.nonneg}
+
+
+def _check_value(source: str, key: str, value, shown: str | None = None) -> float:
+    """Check one value; `key` picks the rule, `shown` (default key) is the name printed."""
+    name = shown or key
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParamsError(f"{source}: key '{name}' must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParamsError(f"{source}: key '{name}' has non-finite value {value!r}")
+    RULES[key].check(source, key, name, value, v)
+    return v
+
+
+for _k, _v in DEFAULTS.items():      # a default obeys its own rule (a mistake in the table fails at import)
+    _check_value("the parameter table", _k, _v)
 
 
 def params_from_mapping(data: dict, source: str = "<mapping>") -> HeliParams:
@@ -194,7 +286,7 @@ def params_from_mapping(data: dict, source: str = "<mapping>") -> HeliParams:
                 hint = f" (it belongs in [{KEY_SECTION[key]}])" if key in KEY_SECTION else ""
                 raise ParamsError(f"{source}: unknown key '{sec}.{key}' = {value!r}{hint}")
             values[key] = _check_value(source, key, value, f"{sec}.{key}")
-    missing = [f"{KEY_SECTION[k]}.{k}" for k in FIELDS if k not in values]
+    missing = [f"{KEY_SECTION[k]}.{k}" for k in FIELDS if k not in values and k not in DEFAULTS]
     if missing:
         raise ParamsError(f"{source}: missing key(s) {', '.join(missing)}")
     unc_raw = data.get("uncertainty", {})
@@ -223,40 +315,19 @@ def load_params(path: str | Path | None = None, **overrides) -> HeliParams:
 # ---------------------------------------------------------------------------------------------------------
 # The flat vector read by the compiled model (heli_sitl/model.py). Layout defined here only.
 # ---------------------------------------------------------------------------------------------------------
-PV_FIELDS = (
-    "m", "g", "ixx", "iyy", "izz", "ixz",
-    "n", "a", "B", "c", "R", "rho", "omega_nom", "alpha1", "alpha2", "alpha3", "alpha4", "l_r", "h_r",
-    "p1_coef", "p2", "p3_coef", "thrust_coef", "disc_area",
-    "l1", "l2", "l3", "l4", "l8_l9", "swash_phase",
-    "k4", "k5", "k6",
-    "l_t", "k_g", "k_m", "m_dpsi",
-    "cdax", "cday", "cdaz",
-    "skid_x", "skid_y", "skid_z", "k_n", "c_n", "mu", "v_slip",
-    "tau_spool", "droop",
-    "ground_effect", "tau_inflow", "relief",
+# vector entries computed from the table's values (derived properties of HeliParams: the same expressions
+# as the docs' formulas), after the table's own "vec" entries
+VECTOR_DERIVED = (
+    ("omega_nom", "omega_rad_s"), ("p1_coef", "p1_coef"), ("p2", "p2_per_m"), ("p3_coef", "p3_coef"),
+    ("thrust_coef", "thrust_coef"), ("disc_area", "disc_area_m2"), ("l8_l9", "l8_l9"),
+    ("swash_phase", "swash_phase_rad"), ("k_m", "k_m_n_m_per_rad"), ("m_dpsi", "m_delta_psi_n_m_per_rad"),
 )
+_VECTOR_SOURCE = tuple((f.metadata["vec"], f.name) for f in _ROWS if f.metadata["vec"]) + VECTOR_DERIVED
+PV_FIELDS = tuple(name for name, _ in _VECTOR_SOURCE)
 PV = {name: i for i, name in enumerate(PV_FIELDS)}
 N_PV = len(PV_FIELDS)
 
 
 def to_vector(p: HeliParams) -> np.ndarray:
     """Pack HeliParams into the float64 vector of the compiled model (SI, per radian)."""
-    v = np.empty(N_PV)
-    vals = {
-        "m": p.m_kg, "g": p.g_m_s2, "ixx": p.i_xx_kg_m2, "iyy": p.i_yy_kg_m2, "izz": p.i_zz_kg_m2,
-        "ixz": p.i_xz_kg_m2, "n": p.n_blades, "a": p.a_per_rad, "B": p.b_tip_loss, "c": p.c_m, "R": p.r_m,
-        "rho": p.rho_kg_m3, "omega_nom": p.omega_rad_s, "alpha1": p.alpha1, "alpha2": p.alpha2,
-        "alpha3": p.alpha3, "alpha4": p.alpha4, "l_r": p.l_r_m, "h_r": p.h_r_m, "p1_coef": p.p1_coef,
-        "p2": p.p2_per_m, "p3_coef": p.p3_coef, "thrust_coef": p.thrust_coef, "disc_area": p.disc_area_m2,
-        "l1": p.l1_m, "l2": p.l2_m, "l3": p.l3_m, "l4": p.l4_m, "l8_l9": p.l8_m / p.l9_m,
-        "swash_phase": p.swash_phase_deg * DEG, "k4": p.k4_per_s2, "k5": p.k5_per_s, "k6": p.k6_per_s2,
-        "l_t": p.l_t_m, "k_g": p.k_g_n_m_s_per_rad, "k_m": p.k_m_n_m_per_rad, "m_dpsi": p.m_delta_psi_n_m_per_rad,
-        "cdax": p.cd_a_x_m2, "cday": p.cd_a_y_m2, "cdaz": p.cd_a_z_m2, "skid_x": p.skid_x_m,
-        "skid_y": p.skid_y_m, "skid_z": p.skid_z_m, "k_n": p.k_n_per_m, "c_n": p.c_n_s_per_m, "mu": p.mu,
-        "v_slip": p.v_slip_m_s, "tau_spool": p.tau_spool_s, "droop": p.droop_rad_s_per_n_m,
-        "ground_effect": p.ground_effect, "tau_inflow": p.tau_inflow_s,
-        "relief": p.pitch_relief_rad_per_n,
-    }
-    for name, i in PV.items():
-        v[i] = vals[name]
-    return v
+    return np.array([getattr(p, attr) for _, attr in _VECTOR_SOURCE], dtype=float)
