@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot_bridge.link import MavLink, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
+from heli_sitl.basics import DEFAULT_HOME
 from heli_sitl.frames import ned_to_geodetic
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import S
@@ -59,7 +60,7 @@ class GcsBridge:
 
     name = "gcs"
 
-    def __init__(self, link: MavLink, *, rc_map=None, rc_input=None, home=(47.397742, 8.545594, 488.0),
+    def __init__(self, link: MavLink, *, rc_map=None, rc_input=None, home=DEFAULT_HOME,
                  rc_sysids=(255,), rc_timeout_s: float = 3.0, autopilot: int = mavlink2.MAV_AUTOPILOT_GENERIC):
         self.link = link
         self.rc_map = rc_map

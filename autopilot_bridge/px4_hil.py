@@ -30,6 +30,7 @@ from typing import Callable
 import numpy as np
 
 from autopilot_bridge.link import MavLink, Packer, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
+from heli_sitl.basics import DEFAULT_HOME
 from heli_sitl.frames import WGS84_A, WGS84_E2, ned_to_geodetic, quat_from_euler
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import O, S
@@ -158,7 +159,7 @@ class Px4HilBridge:
 
     name = "px4"
 
-    def __init__(self, link: MavLink, mixer, *, home=(47.397742, 8.545594, 488.0),
+    def __init__(self, link: MavLink, mixer, *, home=DEFAULT_HOME,
                  rc_source: Callable[[float], np.ndarray | None] | None = None, rc_hz: float = 50.0,
                  unix_epoch_s: float = 1.7e9, with_diff_pressure: bool = False):
         self.link = link

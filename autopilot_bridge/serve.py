@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_sitl.basics import DEFAULT_HOME
 from heli_sitl.model import CHOICES, SimOptions
 from heli_sitl.resources import data_path
 from heli_sitl.swashplate import SWASH_KINDS
@@ -65,7 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--inflow", choices=CHOICES["inflow"], default=SimOptions.inflow)
     p.add_argument("--sensor-profile", default="jmavsim")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--home", default="47.397742,8.545594,488.0", help="lat_deg,lon_deg,alt_m of the NED origin")
+    p.add_argument("--home", default=",".join(map(str, DEFAULT_HOME)), help="lat_deg,lon_deg,alt_m of the NED origin")
     p.add_argument("--signing-key", default=None,
                    help="MAVLink 2 signing key file (64 hex digits or a passphrase); required to bind beyond "
                         "loopback")

@@ -9,9 +9,9 @@ import scipy.linalg
 
 from .model import SimOptions, derivative
 from .params import HeliParams, to_vector
-from .state import N_STATE, S, STATE_FIELDS
+from .state import COMMANDS, N_STATE, S, STATE_FIELDS
 
-INPUTS = ("delta_o", "delta_phi", "delta_theta", "delta_psi")
+INPUTS = COMMANDS
 
 
 def active_states(options: SimOptions) -> list[str]:

@@ -27,6 +27,8 @@ from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
+from heli_sitl.basics import is_finite_number
+
 PACINGS = ("realtime", "lockstep", "afap")
 
 
@@ -89,7 +91,7 @@ class LoopRates:
     def check(self) -> None:
         for name in ("sensor_hz", "gps_hz", "telemetry_hz"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (is_finite_number(v) and v > 0):
                 raise LoopError(f"LoopRates.{name} = {v!r}: must be a positive number (Hz)")
         if self.gps_hz > self.sensor_hz or self.telemetry_hz > self.sensor_hz:
             raise LoopError(f"LoopRates: gps_hz {self.gps_hz} and telemetry_hz {self.telemetry_hz} "

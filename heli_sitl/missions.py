@@ -42,14 +42,16 @@ from typing import Callable
 
 import numpy as np
 
-from heli_sitl.state import N_STATE, O, OUT_FIELDS, S, STATE_FIELDS
+from heli_sitl.basics import is_finite_number
+from heli_sitl.state import COMMANDS, N_STATE, O, OUT_FIELDS, S, STATE_FIELDS
 
-CHANNELS = ("delta_o", "delta_phi", "delta_theta", "delta_psi")
+CHANNELS = COMMANDS
 INPUT_TYPES = ("step", "pulse", "hold", "doublet", "3211", "chirp", "random")
 DIST_TYPES = ("moment", "force", "wind")
 CHECK_OPS = ("at", "final", "max", "min", "max_abs", "mean", "rms", "std", "settle_time", "time_of_max_abs",
              "ratio_max_abs", "ratio_final")
-ANGLE_FIELDS = {"phi", "theta", "psi", "beta", "xi", "fb_a", "fb_c", "theta_o", "beta_max", "xi_max",
+ANGLE_FIELDS = {"phi", "theta", "psi", "beta", "xi", "fb_a", "fb_c", "theta_o", "fb_a_used", "fb_c_used",
+                "theta_o_used", "beta_max", "xi_max",
                 "beta_max_rev", "xi_max_rev", "beta_max_demod", "xi_max_demod", "delta_o", "delta_psi"}
 RATE_FIELDS = {"p", "q", "r", "beta_dot", "theta_o_dot", "omega_rotor"}
 
@@ -104,7 +106,7 @@ class Mission:
 
 
 def _num(m: Mission, key: str, v, positive=False, nonneg=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    if not is_finite_number(v):
         raise m.err(key, f"must be a finite number, got {v!r}")
     if positive and v <= 0:
         raise m.err(key, f"must be > 0, got {v!r}")
@@ -790,7 +792,7 @@ def write_run_csv(path, m: Mission, run: Run) -> Path:
     sl = slice(0, len(run.t), every)
     inputs = {c: run.delta[sl, i] for i, c in enumerate(DELTA_COLS)}
     outputs = {c: run.x[sl, S[OUTPUT_TO_STATE[c]]] for c in OUTPUT_COLS}
-    extra = {n: run.y[sl, O[n]] for n in ("beta_max", "xi_max", "fb_a", "fb_c", "thrust", "theta_o")}
+    extra = {n: run.y[sl, O[n]] for n in ("beta_max", "xi_max", "fb_a_used", "fb_c_used", "thrust", "theta_o_used")}
     src = getattr(run.params, "source", None)
     meta = {"stand": run.options.stand, "mission": str(m.path), "variant": run.variant,
             "flybar": run.options.flybar, "disturbed": bool(m.data.get("disturbances"))}

@@ -20,6 +20,7 @@ from .dynamics.rigid_body import angular_accel, dcm, euler_rates
 from .dynamics.rotor_speed import governor_accel
 from .dynamics.tail_rotor import motor_torque, tail_thrust, yaw_moment
 from .params import PV
+from .stands import STANDS
 from .state import N_OUT, N_STATE, O, S
 
 # ----------------------------------------------------------------------------------------------------------
@@ -28,7 +29,7 @@ from .state import N_OUT, N_STATE, O, S
 FLYBAR = {"rotating": 0, "averaged": 1, "none": 2}
 BETA_MAX = {"demod": 0, "per_rev": 1}
 INFLOW = {"none": INFLOW_ZERO, "descent": INFLOW_DESCENT, "uniform": INFLOW_UNIFORM, "dynamic": INFLOW_DYNAMIC}
-STAND = {"free": 0, "roll": 1, "pitch": 2, "yaw": 3, "heave": 4}
+STAND = {"free": 0, **{name: k + 1 for k, name in enumerate(STANDS)}}   # free, roll, pitch, yaw, heave
 ROTOR = {"constant": 0, "governor": 1}
 # the choices of each option, in the order the docs and the command line list them
 CHOICES = {"flybar": tuple(FLYBAR), "beta_max_method": tuple(BETA_MAX), "inflow": tuple(INFLOW),
@@ -96,8 +97,8 @@ _tsp, _droop, _ge, _tin = PV["tau_spool"], PV["droop"], PV["ground_effect"], PV[
 (_oT, _oTT, _oMP, _oMT, _oMS, _oTM, _oTX, _oTY, _oTZ, _oFX, _oFY, _oFZ, _oSX, _oSY, _oSZ, _oBM, _oXM, _oFA, _oFC,
  _oBR, _oXR, _oBD, _oXD, _oLAM, _oGND, _oTH0) = (O[n] for n in (
     "thrust", "tail_thrust", "m_phi", "m_theta", "m_psi", "tau_m", "tau_x", "tau_y", "tau_z", "f_x", "f_y", "f_z",
-    "sf_x", "sf_y", "sf_z", "beta_max", "xi_max", "fb_a", "fb_c", "beta_max_rev", "xi_max_rev", "beta_max_demod",
-    "xi_max_demod", "lambda_total", "on_ground", "theta_o"))
+    "sf_x", "sf_y", "sf_z", "beta_max", "xi_max", "fb_a_used", "fb_c_used", "beta_max_rev", "xi_max_rev",
+    "beta_max_demod", "xi_max_demod", "lambda_total", "on_ground", "theta_o_used"))
 
 
 @njit(cache=True)

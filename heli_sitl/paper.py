@@ -127,7 +127,7 @@ def fig9(p: HeliParams | None = None, *, d_theta_m: float = 0.002, duration_s: f
     sim = Simulator(p, o)
     sim.reset(trim.state)
     traj = sim.run(delta)
-    return Fig9Result(traj.t[:-1], d, traj.y[:-1, O["fb_c"]], traj.x[:-1, S["theta"]])
+    return Fig9Result(traj.t[:-1], d, traj.y[:-1, O["fb_c_used"]], traj.x[:-1, S["theta"]])
 
 
 def traj_named(traj: Trajectory):

@@ -14,10 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_sitl.basics import DEG, RPM
 from heli_sitl.resources import data_path, find
 
-DEG = math.pi / 180.0
-RPM = 2.0 * math.pi / 60.0
 
 # ---------------------------------------------------------------------------------------------------------
 # The one parameter table: the fields of HeliParams below. Each row gives the key (and its unit), the TOML

@@ -33,9 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from heli_sitl.state import S
+from heli_sitl.state import COMMANDS, S
 
-DELTA_NAMES = ("delta_o", "delta_phi", "delta_theta", "delta_psi")
+DELTA_NAMES = COMMANDS
 
 
 @dataclass(frozen=True)

@@ -35,9 +35,11 @@ from typing import Sequence
 
 import numpy as np
 
+from heli_sitl.basics import DEG, is_finite_number
+from heli_sitl.basics import interpolate_n as curve_eval   # the RC map's collective and throttle curves
+from heli_sitl.basics import invert_curve as curve_invert
 from heli_sitl.resources import data_path, find
 
-DEG = math.pi / 180.0
 FUNCTIONS = ("roll", "pitch", "throttle", "yaw")   # order of RcResult.sticks
 LETTERS = {"A": "roll", "E": "pitch", "T": "throttle", "R": "yaw"}
 N_CHANNELS = 16
@@ -111,27 +113,6 @@ def expo_invert(out: float, e: float) -> float:
         f = expo_apply(s, e) - out
         s -= f / ((1.0 - e) + 3.0 * e * s * s)
     return s
-
-
-def curve_eval(x: float, ys: np.ndarray) -> float:
-    """Piecewise-linear curve with len(ys) points equally spaced over x in [0, 1]; constant outside."""
-    n = len(ys) - 1
-    xc = min(max(x, 0.0), 1.0)
-    i = min(int(xc * n), n - 1)
-    f = xc * n - i
-    return float(ys[i] + f * (ys[i + 1] - ys[i]))
-
-
-def curve_invert(y: float, ys: np.ndarray) -> float:
-    """Inverse of curve_eval for a strictly increasing curve; y outside the curve's range is clamped."""
-    n = len(ys) - 1
-    if y <= ys[0]:
-        return 0.0
-    if y >= ys[-1]:
-        return 1.0
-    i = int(np.searchsorted(ys, y, side="right")) - 1
-    i = min(max(i, 0), n - 1)
-    return (i + (y - ys[i]) / (ys[i + 1] - ys[i])) / n
 
 
 def _centred_norm(us: float, cal: AxisCal) -> float:
@@ -302,7 +283,7 @@ _SECTIONS = {
 
 
 def _num(src: str, key: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+    if not is_finite_number(v):
         raise RcMapError(f"{src}: key '{key}' must be a finite number, got {v!r}")
     return float(v)
 
@@ -425,7 +406,7 @@ class RcInput:
     def __init__(self, rc_map: RcMap, timeout_s: float = 0.5, failsafe: str = "hold"):
         if failsafe not in FAILSAFES:
             raise ValueError(f"RcInput: failsafe must be one of {', '.join(FAILSAFES)}, got {failsafe!r}")
-        if not (isinstance(timeout_s, (int, float)) and math.isfinite(timeout_s) and timeout_s > 0):
+        if not (is_finite_number(timeout_s) and timeout_s > 0):
             raise ValueError(f"RcInput: timeout_s must be a positive number, got {timeout_s!r}")
         self.rc_map = rc_map
         self.timeout_s = float(timeout_s)

@@ -370,18 +370,18 @@ class Recorder:
             # moments go with -A = -beta_max cos xi_max about x_B and -C about y_B)
             g = self.tilt_gain
             tilt = np.zeros((n, 3))
-            tilt[:, 0] = -g * y[:, O["fb_a"]]
-            tilt[:, 1] = -g * y[:, O["fb_c"]]
+            tilt[:, 0] = -g * y[:, O["fb_a_used"]]
+            tilt[:, 1] = -g * y[:, O["fb_c_used"]]
             q_r = _quat_wxyz(tilt)
             hub = np.tile([-self.params.l_r_m, 0.0, -self.params.h_r_m], (n, 1))
             jobs.append((HELI, idx, "T", x[:, POS], q_ib[:, [1, 2, 3, 0]]))
             jobs.append((ROTOR, idx, "T", hub, q_r[:, [1, 2, 3, 0]]))
             cols = {
-                "flybar/beta_max": y[:, O["beta_max"]], "flybar/a": y[:, O["fb_a"]], "flybar/c": y[:, O["fb_c"]],
+                "flybar/beta_max": y[:, O["beta_max"]], "flybar/a": y[:, O["fb_a_used"]], "flybar/c": y[:, O["fb_c_used"]],
                 "flybar/xi_max": y[:, O["xi_max"]], "flybar/beta": x[:, S["beta"]],
                 "state/position": x[:, POS], "state/velocity": x[:, VEL], "state/euler": x[:, EULER],
                 "state/quaternion": q_ib, "state/rates": x[:, RATES],
-                "rotor/theta_o": y[:, O["theta_o"]], "rotor/thrust": y[:, O["thrust"]],
+                "rotor/theta_o": y[:, O["theta_o_used"]], "rotor/thrust": y[:, O["thrust"]],
                 "rotor/tail_thrust": y[:, O["tail_thrust"]],
                 "rotor/moments": y[:, [O["m_phi"], O["m_theta"], O["m_psi"]]],
                 "rotor/omega": x[:, S["omega_rotor"]],

@@ -455,7 +455,7 @@ def replay(sched: InputSchedule, params, options, x0=None, *, pacing: str = "afa
 
 def write_result_csv(path, res: ReplayResult, params_path=None, stand: str = "free", every: int = 1) -> Path:
     """The simulated run as a flight log v1: inputs (delta, throttle) in force from each row, the 12 measured
-    outputs from the state, and beta_max, xi_max, thrust, theta_o as extra columns. ``every`` > 1 decimates
+    outputs from the state, and beta_max, xi_max, thrust, theta_o_used as extra columns. ``every`` > 1 decimates
     (then the inputs between rows are not in the file: a replay of it is no longer exact)."""
     sl = slice(None, None, max(1, int(every)))
     inputs = {c: res.delta[sl, i] for i, c in enumerate(DELTA_COLS)}
@@ -467,7 +467,7 @@ def write_result_csv(path, res: ReplayResult, params_path=None, stand: str = "fr
             if np.all(np.isfinite(col)):
                 inputs[RC_COLS[ch]] = col[sl]
     outputs = {c: res.x[sl, S[OUTPUT_TO_STATE[c]]] for c in OUTPUT_COLS}
-    extra = {n: res.y[sl, O[n]] for n in ("beta_max", "xi_max", "thrust", "theta_o")}
+    extra = {n: res.y[sl, O[n]] for n in ("beta_max", "xi_max", "thrust", "theta_o_used")}
     meta = {"stand": stand, "source": str(res.schedule.path), "replayed_from": res.schedule.source}
     if params_path and not str(params_path).startswith("<"):
         meta["params"] = str(params_path)

@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from heli_sitl.basics import DEFAULT_HOME, is_finite_number
 from heli_sitl.frames import ned_to_geodetic
 from heli_sitl.state import EULER, O, POS, S, VEL
 
@@ -40,7 +41,6 @@ ISA_EXP = G0_M_S2 / (ISA_R_J_KG_K * ISA_LAPSE_K_M)   # 5.25588
 ACCEL_RANGE_M_S2 = 16.0 * G0_M_S2
 GYRO_RANGE_RAD_S = math.radians(2000.0)
 
-DEFAULT_HOME = (47.397742, 8.545594, 488.0)          # PX4 / jMAVSim default home (Zurich)
 JMAVSIM_MAG_NED_GAUSS = (0.21523, 0.00771, 0.42741)   # jMAVSim's earth field, valid at DEFAULT_HOME
 # IGRF-13 (epoch 2020) dipole coefficients, nT: used for the field away from the default home
 _IGRF_G10, _IGRF_G11, _IGRF_H11 = -29404.8, -1450.9, 4652.5
@@ -192,11 +192,11 @@ class SensorSuite:
         if rng is None:
             raise ValueError("SensorSuite: pass a seeded numpy Generator (rng=np.random.default_rng(seed))")
         for name, v in (("latency_s", latency_s), ("gps_latency_s", 0.0 if gps_latency_s is None else gps_latency_s)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            if not (is_finite_number(v) and v >= 0):
                 raise ValueError(f"SensorSuite: {name} must be a finite number >= 0, got {v!r}")
         for name, v in (("imu_rate_hz", imu_rate_hz), ("gps_rate_hz", gps_rate_hz),
                         ("polhemus_rate_hz", polhemus_rate_hz)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (is_finite_number(v) and v > 0):
                 raise ValueError(f"SensorSuite: {name} must be a finite number > 0, got {v!r}")
         self.profile = profile
         self.rng = rng

@@ -1,6 +1,9 @@
 """The four single-degree-of-freedom rigs of section 4 (Figure 11), as constraints on the same model
 (SimOptions(stand=...), applied in heli_sitl/model.py): the rig holds every other degree of freedom, which is
-"making the other inertias nearly infinite" in the paper's words."""
+"making the other inertias nearly infinite" in the paper's words.
+
+The registry of stands: model.STAND (the compiled option codes), model.CHOICES["stand"], the command line's
+--stand / --axis choices and the gap diagnosis' stand channels all come from STANDS."""
 from __future__ import annotations
 
 import dataclasses

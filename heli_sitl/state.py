@@ -18,11 +18,24 @@ State vector x (float64, length N_STATE):
 | 19  | omega_rotor | rad/s  | main rotor speed Omega (constant unless rotor = "governor")               |
 | 20  | lambda_i    | -      | induced inflow ratio v_i/(R Omega) (state only when inflow = "dynamic")   |
 
-Output vector y (per step, length N_OUT): see OUT_FIELDS.
+Output vector y (per step, length N_OUT): see OUT_FIELDS. No output has a state's name: an output that is
+"the value the moments used this step" ends in ``_used``.
+
+The input vector (the four commands, units, and their flight-log columns) and the flight log's measured
+output columns are here too: every module takes them from this file.
 """
 from __future__ import annotations
 
 import numpy as np
+
+# the four commands of the model, in the order of every delta vector, with their units
+COMMANDS = ("delta_o", "delta_phi", "delta_theta", "delta_psi")
+COMMAND_UNITS = {"delta_o": "rad", "delta_phi": "m", "delta_theta": "m", "delta_psi": "rad"}
+N_COMMANDS = len(COMMANDS)
+# flight log v1 columns of the commands, and of the measured outputs (column -> state field)
+DELTA_COLS = tuple(f"{c}_{COMMAND_UNITS[c]}" for c in COMMANDS)
+OUTPUT_TO_STATE = {"x_m": "x", "y_m": "y", "z_m": "z", "phi_rad": "phi", "theta_rad": "theta", "psi_rad": "psi",
+                   "p_rad_s": "p", "q_rad_s": "q", "r_rad_s": "r", "vx_m_s": "vx", "vy_m_s": "vy", "vz_m_s": "vz"}
 
 STATE_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r",
                 "beta", "beta_dot", "xi", "fb_a", "fb_c", "theta_o", "theta_o_dot", "omega_rotor", "lambda_i")
@@ -45,15 +58,16 @@ OUT_FIELDS = (
     "f_x", "f_y", "f_z",            # N, total body force f_B (eq. 3, with gravity)
     "sf_x", "sf_y", "sf_z",         # m/s^2, specific force in FRD (what an accelerometer reads)
     "beta_max", "xi_max",           # rad, the values used by the moments this step
-    "fb_a", "fb_c",                 # rad, beta_max cos xi_max, beta_max sin xi_max used by the moments
+    "fb_a_used", "fb_c_used",       # rad, beta_max cos xi_max, beta_max sin xi_max used by the moments
     "beta_max_rev", "xi_max_rev",   # rad, per-revolution tracker (paper's method), held for a revolution
     "beta_max_demod", "xi_max_demod",  # rad, continuous demodulation of the rotating flybar
     "lambda_total",    # inflow ratio lambda of eq. 8
     "on_ground",       # number of skid contact points touching
-    "theta_o",         # rad, collective pitch
+    "theta_o_used",    # rad, collective pitch used by thrust and the inflow this step
 )
 O = {n: i for i, n in enumerate(OUT_FIELDS)}
 N_OUT = len(OUT_FIELDS)
+assert not set(STATE_FIELDS) & set(OUT_FIELDS), "an output may not have a state's name"
 
 
 def zero_state(omega_rad_s: float) -> np.ndarray:

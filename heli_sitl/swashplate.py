@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_sitl.basics import DEG, interpolate_n, invert_curve
 from heli_sitl.resources import data_path, find
 
-DEG = math.pi / 180.0
 N_CONTROLS = 16
 DEFAULT_PX4_PATH = data_path("params/px4_heli.toml")
 PX4_FORMAT = "heli-px4-mixer/1"
@@ -46,27 +46,6 @@ __all__ = ["DEG", "N_CONTROLS", "DEFAULT_PX4_PATH", "PX4_FORMAT", "SWASH_KINDS",
 
 class MixerConfigError(ValueError):
     """A mixer params file that cannot be used; the message names the file and the key."""
-
-
-def interpolate_n(x: float, ys) -> float:
-    """PX4 math::interpolateN: len(ys) points equally spaced over [0, 1], constant outside."""
-    n = len(ys) - 1
-    i = min(max(int(math.floor(x * n)) if math.isfinite(x) else 0, 0), n - 1)
-    x_lo, x_hi = i / n, (i + 1) / n
-    xc = min(max(x, x_lo), x_hi)
-    return float(ys[i] + (xc - x_lo) / (x_hi - x_lo) * (ys[i + 1] - ys[i]))
-
-
-def invert_curve(y: float, ys) -> float:
-    """x in [0, 1] with interpolate_n(x, ys) == y for a strictly increasing curve (clamped outside)."""
-    ys = np.asarray(ys, dtype=float)
-    n = len(ys) - 1
-    if y <= ys[0]:
-        return 0.0
-    if y >= ys[-1]:
-        return 1.0
-    i = min(max(int(np.searchsorted(ys, y, side="right")) - 1, 0), n - 1)
-    return (i + (y - ys[i]) / (ys[i + 1] - ys[i])) / n
 
 
 # ---------------------------------------------------------------------------------------------------------

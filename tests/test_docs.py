@@ -252,3 +252,11 @@ def test_no_citation_of_documents_outside_the_repository():
             if OUTSIDE.search(line):
                 hits.append(f"{f}:{k}: {line.strip()}")
     assert not hits, "\n".join(hits)
+
+
+def test_state_output_and_command_names_are_disjoint():
+    """A name means one thing: missions.signal, StepOutput and Named resolve it without an order rule."""
+    from heli_sitl.state import COMMANDS, OUT_FIELDS, STATE_FIELDS
+    assert not set(STATE_FIELDS) & set(OUT_FIELDS)
+    assert not set(COMMANDS) & (set(STATE_FIELDS) | set(OUT_FIELDS))
+    assert len(set(STATE_FIELDS)) == len(STATE_FIELDS) and len(set(OUT_FIELDS)) == len(OUT_FIELDS)

@@ -177,9 +177,9 @@ def test_rotor_disc_tilt_follows_flybar(tmp_path):
     """The rotor frame is tilted by -gain*A about x_B and -gain*C about y_B (section 3.6 sign of the moments)."""
     x = np.zeros(N_STATE)
     y = np.zeros(N_OUT)
-    y[O["fb_a"]], y[O["fb_c"]] = 0.01, 0.0
+    y[O["fb_a_used"]], y[O["fb_c_used"]] = 0.01, 0.0
     y2 = y.copy()
-    y2[O["fb_a"]], y2[O["fb_c"]] = 0.0, -0.02
+    y2[O["fb_a_used"]], y2[O["fb_c_used"]] = 0.0, -0.02
     path = tmp_path / "tilt.rrd"
     p = load_params()
     with Recorder(path, params=p, tilt_gain=5.0) as rec:

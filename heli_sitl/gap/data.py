@@ -15,17 +15,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# output column of flight log v1 -> state field
-OUTPUT_TO_STATE = {"x_m": "x", "y_m": "y", "z_m": "z", "phi_rad": "phi", "theta_rad": "theta", "psi_rad": "psi",
-                   "p_rad_s": "p", "q_rad_s": "q", "r_rad_s": "r", "vx_m_s": "vx", "vy_m_s": "vy", "vz_m_s": "vz"}
+from heli_sitl.stands import STANDS
+from heli_sitl.state import DELTA_COLS, OUTPUT_TO_STATE
+
 STATE_TO_OUTPUT = {v: k for k, v in OUTPUT_TO_STATE.items()}
-DELTA_COLS = ("delta_o_rad", "delta_phi_m", "delta_theta_m", "delta_psi_rad")
 ANGLES = ("phi", "theta", "psi")
 # noise floors per channel kind (a noise-free log still needs finite weights): rad, rad/s, m, m/s
 NOISE_FLOOR = {"phi": 2e-3, "theta": 2e-3, "psi": 2e-3, "p": 5e-3, "q": 5e-3, "r": 5e-3,
                "x": 5e-3, "y": 5e-3, "z": 5e-3, "vx": 1e-2, "vy": 1e-2, "vz": 1e-2}
 # the state fields each stand leaves free (heli_sitl.stands; section 4 rigs)
-STAND_CHANNELS = {"roll": ("phi", "p"), "pitch": ("theta", "q"), "yaw": ("psi", "r"), "heave": ("z", "vz")}
+STAND_CHANNELS = {name: s.free_states for name, s in STANDS.items()}
 MIN_DURATION_S = 4.0
 MIN_ROWS = 100
 GAP_FACTOR = 3.0      # an interval longer than this times the median interval is a gap

@@ -14,9 +14,10 @@ from scipy import signal
 from heli_sitl.gap.candidates import Case
 from heli_sitl.gap.data import ANGLES, nanmean
 from heli_sitl.gap.engine import Engine
+from heli_sitl.state import COMMANDS
 
 BANDS_HZ = ((0.0, 0.5), (0.5, 2.0), (2.0, 5.0), (5.0, np.inf))
-INPUTS = ("delta_o", "delta_phi", "delta_theta", "delta_psi")
+INPUTS = COMMANDS
 # the input -> output pairs whose frequency response is compared (when the output is measured)
 FR_PAIRS = (("delta_phi", "p"), ("delta_theta", "q"), ("delta_psi", "r"), ("delta_o", "vz"),
             ("delta_phi", "phi"), ("delta_theta", "theta"), ("delta_psi", "psi"), ("delta_o", "z"))

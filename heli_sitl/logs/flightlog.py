@@ -37,17 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_sitl.state import DELTA_COLS, OUTPUT_TO_STATE
+
 FORMAT = "heli-flight-log/1"
 TIME_COL = "t_s"
-DELTA_COLS = ("delta_o_rad", "delta_phi_m", "delta_theta_m", "delta_psi_rad")
 RC_COLS = tuple(f"rc{i}_us" for i in range(1, 17))
 THROTTLE_COL = "throttle"
 INPUT_COLS = DELTA_COLS + RC_COLS + (THROTTLE_COL,)
-OUTPUT_COLS = ("x_m", "y_m", "z_m", "phi_rad", "theta_rad", "psi_rad", "p_rad_s", "q_rad_s", "r_rad_s",
-               "vx_m_s", "vy_m_s", "vz_m_s")
-# output column -> state field name (heli_sitl.state.STATE_FIELDS)
-OUTPUT_TO_STATE = {"x_m": "x", "y_m": "y", "z_m": "z", "phi_rad": "phi", "theta_rad": "theta", "psi_rad": "psi",
-                   "p_rad_s": "p", "q_rad_s": "q", "r_rad_s": "r", "vx_m_s": "vx", "vy_m_s": "vy", "vz_m_s": "vz"}
+OUTPUT_COLS = tuple(OUTPUT_TO_STATE)
 STANDS = ("free", "roll", "pitch", "yaw", "heave")
 # column -> (low, high, what): the physical range of each command (module docstring says why)
 DELTA_LIMITS = {

@@ -27,7 +27,7 @@ from ..model import SimOptions
 from ..params import HeliParams
 from ..sensors import SensorSuite
 from ..sim import Simulator, hover_trim
-from ..state import S
+from ..state import DELTA_COLS, S
 from .physical import cyclic_axis, heave_k3, yaw_tf
 
 FS_HZ = 50.0
@@ -41,7 +41,6 @@ AXES = {
     "yaw": ("yaw", 3, "psi", "delta_psi_rad", "psi_rad"),
     "heave": ("heave", 0, "z", "delta_o_rad", "z_m"),
 }
-DELTA_COLS = ("delta_o_rad", "delta_phi_m", "delta_theta_m", "delta_psi_rad")
 
 
 @dataclass(frozen=True)
