@@ -42,6 +42,7 @@ import numpy as np
 from heli_sitl.logs.flightlog import (DELTA_COLS, OUTPUT_COLS, OUTPUT_TO_STATE, RC_COLS, THROTTLE_COL,
                                       FlightLogError, read_flight_log, write_flight_log)
 from heli_sitl.logs.streams import InputStream, LogFormatError
+from heli_sitl.runner import zoh_index
 from heli_sitl.state import N_STATE, O, S
 from heli_sitl.swashplate import SWASH_KINDS, ArduPilotSwash, MixerConfigError, Px4HeliMixer, load_px4_mixer
 
@@ -288,12 +289,6 @@ def load_schedule(path, source: str = "auto", rc_map=None, actuator_map=None, sw
     except (FlightLogError, LogFormatError) as exc:
         raise ReplayError(str(exc)) from None
     return schedule_from_streams(streams, path, source, rc_map, actuator_map, swash, servo_pwm)
-
-
-def zoh_index(t_rows: np.ndarray, t_steps: np.ndarray, dt: float) -> np.ndarray:
-    """Row in force at each step start: the last row with t_row <= t_step (+ 1e-6 dt)."""
-    idx = np.searchsorted(t_rows, t_steps + 1e-6 * dt, side="right") - 1
-    return np.clip(idx, 0, len(t_rows) - 1)
 
 
 # bytes a replay holds per model step: time, delta, throttle, row index, state and outputs

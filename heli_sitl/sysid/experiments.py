@@ -27,6 +27,7 @@ from ..model import SimOptions
 from ..params import HeliParams
 from ..sensors import SensorSuite
 from ..sim import Simulator, hover_trim
+from ..runner import Diverged, fly
 from ..state import DELTA_COLS, S
 from .physical import cyclic_axis, heave_k3, yaw_tf
 
@@ -196,28 +197,40 @@ def stand_session(p: HeliParams, axis: str, duration_s: float, rng: np.random.Ge
     pilot = StandPilot(p, axis, rng, style or STYLES[axis])
     pilot.trim = trim.delta[iu] + trim_error * pilot.scale * rng.choice([-1.0, 1.0])
     n = int(round(duration_s * FS_HZ))
-    delta = np.tile(trim.delta, (n, 1))
-    y_true = np.empty(n)
-    pose = np.empty((n, 6))
-    sensor = _polhemus(rng)
-    x = sim.state
-    col = {"roll": 3, "pitch": 4, "yaw": 5, "heave": 2}[axis]
-    sign = -1.0 if axis == "heave" else 1.0
-    for k in range(n):
-        y, yd = _signed_output(axis, x)
-        y_true[k] = y
-        pos, eul = sensor.polhemus(k / FS_HZ, x)
-        pose[k, :3], pose[k, 3:] = pos, eul
-        if pilot.style.sees_measured:     # measured value, rate by backward difference of the measurements
-            y = sign * pose[k, col]
-            yd = (y - sign * pose[k - 1, col]) * FS_HZ if k else 0.0
-        delta[k, iu] = pilot(y, yd)
-        x = sim.step(delta[k], n=steps).state
-        if not np.all(np.isfinite(x)):
-            raise RuntimeError(f"{axis} stand session diverged at t = {k / FS_HZ:.2f} s")
+    src = _StandSource(axis, trim.delta, iu, pilot, _polhemus(rng), n)
+    try:
+        delta = fly(sim, src, n, steps)
+    except Diverged as exc:
+        raise RuntimeError(f"{axis} stand session diverged at t = {exc.k / FS_HZ:.2f} s") from None
+    y_true, pose, col = src.y_true, src.pose, src.col
     y_meas = -pose[:, 2] if axis == "heave" else pose[:, col].copy()
     extra = {c: pose[:, i] for i, c in enumerate(("x_m", "y_m", "z_m", "phi_rad", "theta_rad", "psi_rad"))}
     return StandSession(axis, np.arange(n) / FS_HZ, delta, y_meas, y_true, p, opts, extra=extra)
+
+
+class _StandSource:
+    """The person at the transmitter as a command source: sees the Polhemus pose (or the true attitude) at each
+    50 Hz frame and moves the stick of the stand's channel; the other channels stay at trim."""
+
+    def __init__(self, axis: str, trim_delta: np.ndarray, iu: int, pilot: "StandPilot", sensor: SensorSuite,
+                 n: int):
+        self.axis, self.trim_delta, self.iu, self.pilot, self.sensor = axis, trim_delta, iu, pilot, sensor
+        self.y_true = np.empty(n)
+        self.pose = np.empty((n, 6))
+        self.col = {"roll": 3, "pitch": 4, "yaw": 5, "heave": 2}[axis]
+        self.sign = -1.0 if axis == "heave" else 1.0
+
+    def command(self, k: int, t_s: float, x: np.ndarray) -> np.ndarray:
+        y, yd = _signed_output(self.axis, x)
+        self.y_true[k] = y
+        pos, eul = self.sensor.polhemus(k / FS_HZ, x)
+        self.pose[k, :3], self.pose[k, 3:] = pos, eul
+        if self.pilot.style.sees_measured:     # measured value, rate by backward difference of the measurements
+            y = self.sign * self.pose[k, self.col]
+            yd = (y - self.sign * self.pose[k - 1, self.col]) * FS_HZ if k else 0.0
+        delta = self.trim_delta.copy()
+        delta[self.iu] = self.pilot(y, yd)
+        return delta
 
 
 def _polhemus(rng: np.random.Generator) -> SensorSuite:
