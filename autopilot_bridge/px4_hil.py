@@ -15,11 +15,21 @@ PX4 -> sim: HIL_ACTUATOR_CONTROLS (93): controls[16] as mapped by PWM_MAIN_FUNCn
 mode bit 128 = armed, flags bit 0 (value 1) = lockstep. The mixer file (params/px4_heli.toml) inverts
 PX4's helicopter mixing into (delta, throttle).
 
-Lockstep exactly as PX4: until the first HIL_ACTUATOR_CONTROLS (with the lockstep flag) the loop sends
-sensors on its own in real time; after it this bridge holds the loop's clock: the loop steps physics only
-when the answer to the last HIL_SENSOR is in. A disconnect (PX4 restart) drops the clock and the loop
-carries on sending sensors until the next PX4 connects; the new one is served from the current sim time
-(time keeps increasing), the simulation is not restarted.
+Lockstep as PX4's own simulators run it (PX4's simulator_mavlink, learnt from its source): PX4 sets its clock
+from each HIL_SENSOR and answers with one HIL_ACTUATOR_CONTROLS whenever its outputs are new, stamped with that
+clock, i.e. it answers the newest sensor it has read. While it boots it reads sensors and answers none (its
+outputs are not running yet); when several sensors arrive together it answers once, for the newest. So the sim
+does not count sensors against answers (that deadlocks at PX4's boot: 45 sent, 1 answer, both wait): until
+the first HIL_ACTUATOR_CONTROLS with the lockstep flag the loop sends sensors on its own in real time; after
+it, the loop steps once for each answer: it steps when an answer has come in since its newest HIL_SENSOR was
+sent (answers read together count once), and otherwise waits. An answer older than the newest sensor (the
+boot backlog) is counted ``actuator_stale``; its controls are used, as PX4's simulators do.
+
+A disconnect (PX4 restart) drops the clock and the loop carries on sending sensors until the next PX4
+connects; the new one is served from the current sim time (time keeps increasing), the simulation is not
+restarted. While no PX4 is connected, the last controls are held for ``loss_hold_s`` of sim time (``serve
+--px4-loss-hold``, default 1 s, as an RC receiver holds its last pulses), then the default command takes
+over (disarmed: motor off, swashplate neutral), the failsafe.
 """
 from __future__ import annotations
 
@@ -120,12 +130,15 @@ def _quat_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float
 class Px4Counters:
     actuator_msgs: int = 0
     actuator_rejected: int = 0   # wrong length or a non-finite control
-    actuator_unsolicited: int = 0  # an answer with no HIL_SENSOR outstanding (kept as the latest, not counted)
+    actuator_unsolicited: int = 0  # a further answer to the same newest sensor (read together: one step)
+    actuator_stale: int = 0      # an answer stamped before the newest sensor sent (boot backlog), still used
     sensors_sent: int = 0
     gps_sent: int = 0
     state_sent: int = 0
     rc_sent: int = 0
     reconnects: int = 0
+    loss_holds: int = 0          # PX4 lost with controls in force: the last command held (loss_hold_s)
+    loss_failsafes: int = 0      # ... and then given up for the default command (motor off)
     ignored_msgs: int = 0        # valid MAVLink we do not handle
 
     def as_dict(self) -> dict:
@@ -138,7 +151,9 @@ class HilState:
     generation: int = -1
     lockstep: bool = False        # PX4 announced lockstep and answered once
     n_sent: int = 0               # HIL_SENSOR sent on this connection
-    n_answered: int = 0           # HIL_ACTUATOR_CONTROLS that answered one of them
+    n_answers: int = 0            # HIL_ACTUATOR_CONTROLS accepted on this connection
+    answer_in: bool = False       # an answer came in since the newest HIL_SENSOR was sent: the loop may step
+    steps_on_answer: int = 0      # sensors sent after an answer (in lockstep: every one)
     controls: np.ndarray | None = None
     mode: int = 0
     last_sensor_usec: int = -1
@@ -154,15 +169,24 @@ class Px4HilBridge:
     ``mixer``: has ``actuators_to_delta(controls (16,)) -> (delta (4,), throttle)`` (autopilot_bridge.swashplate
     .Px4HeliMixer). ``rc_source(t_s) -> pwm (16,) | None`` gives the channels sent as RC_CHANNELS.
     ``home``: (lat_deg, lon_deg, alt_m) of the NED origin. ``unix_epoch_s``: wall time that sim time 0 maps to
-    in HIL_GPS (injected, so runs are reproducible).
+    in HIL_GPS (injected, so runs are reproducible). ``loss_hold_s``: how long (sim time) the last command is
+    held after PX4 is lost (0: the default command at once). ``lockstep_pacing``: whether the loop runs in
+    lockstep (the status line says "lockstep" only then; under real-time pacing PX4's answers do not hold it).
     """
 
     name = "px4"
 
     def __init__(self, link: MavLink, mixer, *, home=DEFAULT_HOME,
                  rc_source: Callable[[float], np.ndarray | None] | None = None, rc_hz: float = 50.0,
-                 unix_epoch_s: float = 1.7e9, with_diff_pressure: bool = False):
+                 unix_epoch_s: float = 1.7e9, with_diff_pressure: bool = False, loss_hold_s: float = 1.0,
+                 lockstep_pacing: bool = True):
+        if not (math.isfinite(loss_hold_s) and 0.0 <= loss_hold_s <= 60.0):
+            raise ValueError(f"loss_hold_s {loss_hold_s!r}: expected 0..60 s")
         self.link = link
+        self.loss_hold_s = float(loss_hold_s)
+        self.lockstep_pacing = bool(lockstep_pacing)
+        self._last_cmd: Command | None = None    # the last command PX4 gave (held after a loss)
+        self._lost_t: float | None = None
         self.mixer = mixer
         self.home = tuple(float(v) for v in home)
         self._geodetic = HomeGeodetic(*self.home)
@@ -222,10 +246,12 @@ class Px4HilBridge:
             return
         self.counters.actuator_msgs += 1
         h = self.hil
-        if h.n_answered >= h.n_sent:
+        h.n_answers += 1
+        if h.answer_in:
             self.counters.actuator_unsolicited += 1
-        else:
-            h.n_answered += 1
+        h.answer_in = True
+        if int(m.time_usec) < h.last_sensor_usec:
+            self.counters.actuator_stale += 1
         h.controls = c
         h.mode = int(m.mode)
         if int(m.flags) & LOCKSTEP_FLAG:
@@ -253,23 +279,38 @@ class Px4HilBridge:
         return self.link.connected and self.hil.lockstep
 
     def answered(self) -> bool:
-        return self.hil.n_answered >= self.hil.n_sent
+        return self.hil.answer_in
 
     def wait(self, timeout_s: float) -> None:
         self.link.wait_readable(timeout_s)
 
     def command(self, t_s: float) -> Command | None:
         h = self.hil
-        if not self.link.connected or h.controls is None:
+        if self.link.connected and h.controls is not None:
+            armed = bool(h.mode & MODE_FLAG_ARMED)
+            delta, throttle = self.mixer.actuators_to_delta(h.controls)
+            throttle = float(throttle) if armed else 0.0
+            cmd = Command(np.asarray(delta, dtype=float), min(max(throttle, 0.0), 1.0), "px4", armed)
+            self._last_cmd, self._lost_t = cmd, None
+            return cmd
+        last = self._last_cmd       # PX4 lost (or restarted, not answering yet): hold, then the failsafe
+        if last is None:
             return None
-        armed = bool(h.mode & MODE_FLAG_ARMED)
-        delta, throttle = self.mixer.actuators_to_delta(h.controls)
-        throttle = float(throttle) if armed else 0.0
-        return Command(np.asarray(delta, dtype=float), min(max(throttle, 0.0), 1.0), "px4", armed)
+        if self._lost_t is None:
+            self._lost_t = t_s
+            self.counters.loss_holds += 1
+        if t_s - self._lost_t < self.loss_hold_s:
+            return Command(last.delta, last.throttle, "px4-hold", last.armed)
+        self._last_cmd = None
+        self.counters.loss_failsafes += 1
+        return None
 
     def status(self) -> dict:
         lc = self.link.counters
-        state = "lockstep" if self.holds_clock() else ("connected" if self.link.connected else "waiting")
+        if self.link.connected:
+            state = "lockstep" if self.holds_clock() and self.lockstep_pacing else "connected"
+        else:
+            state = "hold" if self._last_cmd is not None and self._lost_t is not None else "waiting"
         return {"link": state, "rx": lc.rx_msgs, "tx": lc.tx_msgs, "rejects": lc.rx_rejects
                 + self.counters.actuator_rejected, "reconnects": self.counters.reconnects}
 
@@ -376,5 +417,8 @@ class Px4HilBridge:
             self.counters.sensors_sent += 1
             h.last_sensor_usec = frame.time_usec
             h.n_sent += 1
+            if h.answer_in:
+                h.steps_on_answer += 1
+            h.answer_in = False
         else:
             h.lockstep = False

@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="system id(s) accepted for RC_CHANNELS_OVERRIDE (default 255)")
     p.add_argument("--px4", default="tcpin:127.0.0.1:4560", help="PX4 HIL link URI (PX4 connects to it)")
     p.add_argument("--px4-mixer", default=str(DEFAULT_MIXER), help="PX4 helicopter mixer params (TOML)")
+    p.add_argument("--px4-loss-hold", type=float, default=1.0, metavar="S",
+                   help="PX4 lost mid-run: hold its last command this many s of sim time, then the default "
+                        "command (motor off; 0 = at once). docs/px4.md")
     p.add_argument("--ardupilot-host", default="127.0.0.1")
     p.add_argument("--ardupilot-port", type=int, default=9002)
     p.add_argument("--swash", choices=SWASH_KINDS, default=SWASH_KINDS[0],
@@ -141,7 +144,7 @@ class TlogTap:
 # the counters a recording follows, per participant (the MAVLink link's LinkCounters first, then the bridge's own)
 LINK_COUNTERS = ("rx_msgs", "tx_msgs", "rx_rejects", "tx_dropped", "connects")
 BRIDGE_COUNTERS = {
-    "px4": ("actuator_rejected", "actuator_unsolicited", "reconnects"),
+    "px4": ("actuator_rejected", "actuator_unsolicited", "actuator_stale", "reconnects", "loss_holds"),
     "gcs": ("rc_override_msgs", "rc_wrong_sender", "rc_expired"),
     "ardupilot": ("rx_packets", "rejects", "rx_resends", "rx_restarts", "lost"),
 }
@@ -352,13 +355,17 @@ def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clo
     if args.autopilot == "px4":
         from autopilot_bridge.px4_hil import Px4HilBridge
         from autopilot_bridge.swashplate import load_px4_mixer
+        hold = args.px4_loss_hold
+        if not (math.isfinite(hold) and 0.0 <= hold <= 60.0):
+            raise ServeError(f"--px4-loss-hold {hold}: expected 0 to 60 s")
         pl = _open_link("--px4", args.px4, system_id=getattr(args, "instance", 0) + 1,
                         component_id=51, signing_key=key, wall_clock=wall_clock,
                         name="px4")
         links.append(pl)
         mixer = load_px4_mixer(args.px4_mixer)
         px4 = Px4HilBridge(pl, mixer, home=home, rc_source=(gcs.rc_pwm if gcs is not None else None),
-                           unix_epoch_s=epoch_s)
+                           unix_epoch_s=epoch_s, loss_hold_s=args.px4_loss_hold,
+                           lockstep_pacing=(args.pacing or "lockstep") == "lockstep")
         participants.append(px4)
         extra["px4"] = px4
     elif args.autopilot == "ardupilot":

@@ -1,10 +1,19 @@
 """A test autopilot written from PX4's simulator protocol (docs/bridge.md), independent of the bridge.
 
 It connects to the simulator's TCP port like PX4 (client of tcpin:127.0.0.1:4560), sends HEARTBEAT
-(MAV_AUTOPILOT_PX4) and SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION, and answers every HIL_SENSOR with
-exactly one HIL_ACTUATOR_CONTROLS (flags = lockstep, time_usec = the sensor's), built by PX4's helicopter
-mixing (ActuatorEffectivenessHelicopter::updateSetpoint, written again here from the formula, not imported)
-from a simple cascaded controller:
+(MAV_AUTOPILOT_PX4) and SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION, and answers HIL_SENSOR the way PX4's
+simulator_mavlink does (its receive thread sets PX4's clock from each HIL_SENSOR; its send thread sends one
+HIL_ACTUATOR_CONTROLS whenever the outputs are new, stamped with that clock):
+
+- boot: the first ``boot_reads`` HIL_SENSOR are read and not answered (PX4's outputs are not running yet;
+  the issue saw 45 sensors before the first answer);
+- after it, one answer per read of the socket that brought HIL_SENSOR, for the newest of them (time_usec =
+  the newest sensor's, flags = lockstep); older ones read together are skipped (``answer_newest``; False
+  answers every sensor, an idealised autopilot);
+- a restart is a new connection that boots again (a new instance).
+
+The controls are built by PX4's helicopter mixing (ActuatorEffectivenessHelicopter::updateSetpoint, written
+again here from the formula, not imported) from a simple cascaded controller:
 
     altitude PID -> thrust setpoint (0..1, around the hover thrust MPC_THR_HOVER)
     NE position PD -> tilt setpoint (<= 3 deg) -> attitude PID -> roll, pitch torque setpoints
@@ -15,8 +24,9 @@ Flight plan (sim time from HIL_SENSOR): disarmed, arm and spool up on the ground
 hover ``hover_s``, descend, touch down, cut the motor and disarm. State comes from HIL_STATE_QUATERNION
 (the ground truth PX4 logs), so the test exercises the protocol and the model, not an estimator.
 
-It also checks PX4's clock rule on what it receives: HIL_SENSOR.time_usec strictly increasing, and (once the
-sim is in lockstep) advancing by exactly one frame per answer.
+It also checks the sim's side of the clock rule on what it receives: HIL_SENSOR.time_usec strictly increasing
+and advancing by exactly one frame each; ``Log.per_answer`` keeps how many sensors came per answer (in
+lockstep the sim sends one per answer once the boot backlog is drained).
 
 Run standalone: ``python tests/px4_test_autopilot.py --port 4560``.
 """
@@ -228,6 +238,9 @@ class Log:
     last_time_usec: int | None = None
     frame_us: int | None = None
     landed_t_s: float | None = None
+    unanswered: int = 0             # sensors read and not answered (boot, or skipped for a newer one)
+    boot_unanswered: int = 0        # of these, during the boot
+    per_answer: list = field(default_factory=list)   # sensors read since the previous answer, per answer
     samples: list = field(default_factory=list)   # (t_s, alt_m, phi, theta, psi) every 25 sensors
 
 
@@ -237,7 +250,8 @@ class Px4TestAutopilot:
     def __init__(self, port: int, host: str = "127.0.0.1", *, geometry: HeliGeometry = HeliGeometry(),
                  plan: Plan = Plan(), gains: Gains = Gains(), answer_delay_s: float = 0.0,
                  state_interval_us: int = 4000, home_alt_m: float = 488.0, max_sensors: int | None = None,
-                 system_id: int = 1, junk=None, junk_per_answer: int = 0):
+                 system_id: int = 1, junk=None, junk_per_answer: int = 0, boot_reads: int = 45,
+                 answer_newest: bool = True, boot_stall_s: float = 0.0):
         self.addr = (host, port)
         self.g = geometry
         self.plan = plan
@@ -246,6 +260,10 @@ class Px4TestAutopilot:
         self.state_interval_us = state_interval_us
         self.home_alt_m = home_alt_m
         self.max_sensors = max_sensors
+        self.boot_reads = int(boot_reads)
+        self.answer_newest = bool(answer_newest)
+        self.boot_stall_s = float(boot_stall_s)    # after the boot reads PX4 stalls this long (modules starting)
+        self._since_answer = 0
         self.junk = iter(junk) if junk is not None else None     # byte chunks to send before answers
         self.junk_per_answer = junk_per_answer
         self.junk_sent = 0
@@ -399,7 +417,8 @@ class Px4TestAutopilot:
         return px4_heli_mix(self.g, roll, pitch, yaw, thrust, spool), ARMED
 
     # ------------------------------------------------------------------------------------ run
-    def _on_sensor(self, m) -> None:
+    def _on_sensor(self, m) -> bool:
+        """Read one HIL_SENSOR (PX4's receive side: the clock). True if it may be answered (boot is over)."""
         lg = self.log
         t_us = int(m.time_usec)
         if lg.last_time_usec is not None:
@@ -407,12 +426,25 @@ class Px4TestAutopilot:
                 lg.time_violations += 1
             elif lg.frame_us is None:
                 lg.frame_us = t_us - lg.last_time_usec
-            elif t_us - lg.last_time_usec != lg.frame_us and lg.answers > 2:
+            elif t_us - lg.last_time_usec != lg.frame_us:
                 lg.step_violations += 1
         else:
             lg.first_time_usec = t_us
         lg.last_time_usec = t_us
         lg.sensors += 1
+        self._since_answer += 1
+        if lg.sensors <= self.boot_reads:
+            lg.unanswered += 1
+            lg.boot_unanswered += 1
+            if lg.sensors == self.boot_reads and self.boot_stall_s > 0:
+                time.sleep(self.boot_stall_s)      # the sim keeps sending: they queue in the socket
+            return False
+        return True
+
+    def _answer(self, m) -> None:
+        """PX4's send side: one HIL_ACTUATOR_CONTROLS stamped with the clock (the sensor m's time)."""
+        lg = self.log
+        t_us = int(m.time_usec)
         t_s = t_us * 1e-6
         controls, mode = self._controls(t_s)
         if self.answer_delay_s > 0:
@@ -427,7 +459,9 @@ class Px4TestAutopilot:
                 self.junk_sent += len(chunk)
         self._send_actuators(t_us, controls, mode)
         lg.answers += 1
-        if lg.sensors % 25 == 0 and self.state is not None:
+        lg.per_answer.append(self._since_answer)
+        self._since_answer = 0
+        if lg.answers % 25 == 0 and self.state is not None:
             s = self.state
             phi, theta, psi = euler_from_quat(*s.attitude_quaternion)
             lg.samples.append((t_s, s.alt / 1000.0 - self.home_alt_m, phi, theta, psi))
@@ -447,15 +481,26 @@ class Px4TestAutopilot:
                     break
                 if not data:
                     break
+                newest = None
                 for m in self._parse(data):
                     t = m.get_type()
                     if t == "HIL_SENSOR":
-                        self._on_sensor(m)
+                        if self._on_sensor(m):
+                            if not self.answer_newest:
+                                self._answer(m)
+                            else:
+                                if newest is not None:
+                                    self.log.unanswered += 1      # skipped: a newer one came with it
+                                newest = m
+                        if self.max_sensors is not None and self.log.sensors >= self.max_sensors:
+                            break
                     elif t == "HIL_STATE_QUATERNION":
                         self.state = m
                         self.log.states += 1
                     else:
                         self.log.other_msgs += 1
+                if newest is not None:
+                    self._answer(newest)
                 if until_landed and self.done and self.log.landed_t_s is not None:
                     if self.log.last_time_usec * 1e-6 > self.log.landed_t_s + 1.0:
                         break
@@ -474,9 +519,10 @@ def main(argv=None) -> int:
     ap.add_argument("--max-sensors", type=int, default=None)
     ap.add_argument("--hover-s", type=float, default=32.0)
     ap.add_argument("--timeout", type=float, default=600.0)
+    ap.add_argument("--boot-reads", type=int, default=45, help="sensors read before the first answer (PX4 boot)")
     a = ap.parse_args(argv)
     pilot = Px4TestAutopilot(a.port, a.host, answer_delay_s=a.delay, max_sensors=a.max_sensors,
-                          plan=Plan(hover_s=a.hover_s))
+                          plan=Plan(hover_s=a.hover_s), boot_reads=a.boot_reads)
     pilot.connect(timeout_s=30.0)
     t0 = time.perf_counter()
     lg = pilot.run(timeout_s=a.timeout)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import socket
+import threading
 import time
 
 import numpy as np
@@ -123,10 +124,13 @@ def test_takeoff_hover_land_over_socket_and_clock_rule():
         px4 = s.extra["px4"]
         rec, rule_breaks = [], [0]
 
+        steps = [0]
+
         def on_frame(f):
             h = px4.hil
-            if px4.holds_clock() and h.n_answered != h.n_sent - 1:
-                rule_breaks[0] += 1    # stepped without the answer to the previous sensor message
+            if s.loop._lockstep_active() and h.steps_on_answer != steps[0] + 1:
+                rule_breaks[0] += 1    # a lockstep frame without an answer since the previous sensor message
+            steps[0] = h.steps_on_answer
             x = f.state
             rec.append((f.t_s, -x[S["z"]], x[S["phi"]], x[S["theta"]], x[S["omega_rotor"]],
                         f.command.throttle, f.step.out[O["on_ground"]]))
@@ -155,7 +159,10 @@ def test_takeoff_hover_land_over_socket_and_clock_rule():
     # clock rule
     assert lg.sensors >= 10_000 and stats.lockstep_frames >= 10_000
     assert lg.time_violations == 0 and lg.step_violations == 0
-    assert lg.answers == lg.sensors and px4.counters.actuator_unsolicited == 0
+    # PX4's boot (45 sensors unanswered), then one answer per sensor: the sim stepped on each answer
+    assert lg.boot_unanswered == 45 and lg.answers + lg.unanswered == lg.sensors
+    assert lg.answers - 1 <= px4.counters.actuator_msgs <= lg.answers    # the last may come after the stop
+    assert set(lg.per_answer[1:]) == {1}
     assert rule_breaks[0] == 0
     assert px4.counters.actuator_rejected == 0 and s.links[0].counters.rx_rejects == 0
 
@@ -163,7 +170,7 @@ def test_takeoff_hover_land_over_socket_and_clock_rule():
 def test_slow_autopilot_makes_the_sim_wait():
     s = px4_served()
     try:
-        ap = Px4TestAutopilot(s.links[0].local_port, answer_delay_s=0.01, max_sensors=80)
+        ap = Px4TestAutopilot(s.links[0].local_port, answer_delay_s=0.01, max_sensors=80, boot_reads=0)
         ap.connect()
         th = ClientThread(lambda: ap.run(until_landed=False, timeout_s=30))
         th.start()
@@ -178,30 +185,128 @@ def test_slow_autopilot_makes_the_sim_wait():
     assert st.lockstep_frames >= 75 and st.wait_s >= 0.5
 
 
+def _fly_client(s, ap, wall_s: float = 15.0, sim_s: float = 60.0):
+    """Serve ap (a Px4TestAutopilot) until it stops; a watchdog stops a deadlocked loop after wall_s."""
+    th = ClientThread(lambda: ap.run(until_landed=False, timeout_s=wall_s + 5))
+    th.start()
+    dog = threading.Timer(wall_s, s.loop.stop)
+    dog.start()
+    try:
+        s.loop.run(until=lambda f: not th.is_alive() or f.t_s > sim_s)
+    finally:
+        dog.cancel()
+    ap.stop()
+    return th.join_checked(wall_s + 10)
+
+
+def test_boot_reads_without_answering_then_answers_each():
+    """Issue 10: PX4 reads sensors while it boots before its first answer. A client that reads 20 HIL_SENSOR
+    without answering, then answers each one, must not deadlock the lockstep (it did: 21 sent, 1 answer)."""
+    s = px4_served()
+    try:
+        ap = Px4TestAutopilot(s.links[0].local_port, boot_reads=20, answer_newest=False, max_sensors=400)
+        ap.connect()
+        lg = _fly_client(s, ap)
+        px4, st = s.extra["px4"], s.loop.stats
+    finally:
+        s.close()
+    assert lg.sensors == 400 and lg.answers == 380 and lg.boot_unanswered == 20
+    assert st.lockstep_frames >= 370 and lg.step_violations == 0 and lg.time_violations == 0
+    assert 379 <= px4.counters.actuator_msgs <= 380
+
+
+def test_boot_stall_backlog_answers_the_newest_and_drains():
+    """PX4 boots, stalls 0.1 s (the sim sends ~25 sensors meanwhile, in real time), then reads them all at once
+    and answers only the newest, as PX4 does. The sim steps on that answer and from then on exactly one
+    sensor per answer: the backlog does not stay in flight (no stale answers after the first)."""
+    s = px4_served()
+    try:
+        ap = Px4TestAutopilot(s.links[0].local_port, boot_reads=45, boot_stall_s=0.1, max_sensors=600)
+        ap.connect()
+        lg = _fly_client(s, ap)
+        px4, st = s.extra["px4"], s.loop.stats
+    finally:
+        s.close()
+    assert lg.sensors == 600 and lg.boot_unanswered == 45
+    assert lg.per_answer[0] >= 45 + 10               # the boot and the stall: read together, one answer
+    assert lg.unanswered - lg.boot_unanswered >= 10  # skipped for the newest
+    assert set(lg.per_answer[1:]) == {1}             # then one sensor per answer
+    assert lg.answers + lg.unanswered == lg.sensors and px4.counters.actuator_stale <= 1
+    assert st.lockstep_frames >= lg.answers - 1 and lg.step_violations == 0
+
+
 def test_px4_restart_reconnects_without_restarting_the_sim():
+    """Two PX4 boots in a row (each reads 45 sensors before answering, as PX4 after a restart)."""
     s = px4_served()
     try:
         port = s.links[0].local_port
         px4 = s.extra["px4"]
         logs = []
         for _ in range(2):
-            ap = Px4TestAutopilot(port, max_sensors=200)
+            ap = Px4TestAutopilot(port, max_sensors=300, boot_reads=45)
             ap.connect()
-            th = ClientThread(lambda: ap.run(until_landed=False, timeout_s=30))
-            th.start()
-            s.loop.run(until=lambda f: not th.is_alive() or f.t_s > 30.0)
-            logs.append(th.join_checked(10))
+            logs.append(_fly_client(s, ap))
             # PX4 gone: the loop notices the closed connection and carries on (real time) without it
             s.loop.run(max_frames=5)
             assert not px4.holds_clock()
         t_end = s.loop.t_us
+        lockstep = s.loop.stats.lockstep_frames
     finally:
         s.close()
     first, second = logs
-    assert first.sensors == 200 and second.sensors == 200
+    assert first.sensors == 300 and second.sensors == 300
+    assert first.answers == 255 and second.answers == 255       # both booted, then answered every sensor
+    assert lockstep >= 2 * 250
     assert second.first_time_usec > first.last_time_usec      # time kept increasing across the restart
     assert px4.counters.reconnects == 1 and s.links[0].counters.connects == 2
     assert t_end >= second.last_time_usec
+
+
+def _lost_mid_air(*extra):
+    """Fly the test autopilot into the hover (2 m, t = 12 s), drop its connection, run 2 s more."""
+    s = px4_served(*extra)
+    try:
+        ap = Px4TestAutopilot(s.links[0].local_port, max_sensors=3000)
+        ap.connect()
+        _fly_client(s, ap, wall_s=60.0)
+        rec = []
+        s.loop.on_frame = lambda f: rec.append((f.t_s, f.command.source, f.command.throttle, -f.state[S["z"]]))
+        s.loop.run(duration_s=2.0)
+        px4 = s.extra["px4"]
+        return rec, px4.counters, px4.status()["link"]
+    finally:
+        s.close()
+
+
+def test_px4_lost_mid_air_holds_the_last_command_then_the_failsafe():
+    rec, c, _ = _lost_mid_air()
+    t0 = rec[0][0]
+    held = [r for r in rec if r[1] == "px4-hold"]
+    after = [r for r in rec if r[1] == "default"]
+    assert held and after and rec[0][1] == "px4-hold"
+    assert held[-1][0] - t0 == pytest.approx(1.0, abs=0.01)      # --px4-loss-hold 1 s (sim time)
+    assert all(r[2] > 0.5 for r in held) and all(r[2] == 0.0 for r in after)   # motor on, then off
+    assert held[-1][3] > 1.5                                      # still flying while held
+    assert c.loss_holds == 1 and c.loss_failsafes == 1
+    rec0, c0, _ = _lost_mid_air("--px4-loss-hold", "0")
+    assert rec0[0][1] == "default" and c0.loss_failsafes == 1     # the choice: the failsafe at once
+
+
+def test_status_says_lockstep_only_when_paced_by_lockstep():
+    out = {}
+    for pacing in ("lockstep", "realtime"):
+        s = px4_served("--pacing", pacing)
+        try:
+            ap = Px4TestAutopilot(s.links[0].local_port, max_sensors=120, boot_reads=5)
+            ap.connect()
+            seen = []
+            s.loop.on_frame = lambda f: seen.append(s.extra["px4"].status()["link"])
+            _fly_client(s, ap)
+            out[pacing] = set(seen)
+        finally:
+            s.close()
+    assert "lockstep" in out["lockstep"]
+    assert "lockstep" not in out["realtime"] and "connected" in out["realtime"]
 
 
 def test_gcs_rc_reaches_px4_as_rc_channels():

@@ -138,7 +138,7 @@ def test_garbage_into_every_port_during_a_lockstep_flight():
     # the flight completed: took off, hovered, landed, clock rule intact
     assert lg.landed_t_s is not None and max(a for _, a, *_ in lg.samples) > 1.9
     assert z_end > -0.3
-    assert lg.time_violations == 0 and lg.step_violations == 0 and lg.answers == lg.sensors
+    assert lg.time_violations == 0 and lg.step_violations == 0 and lg.answers + lg.unanswered == lg.sensors
     assert pilot.junk_sent >= MB
     # every answer got through the garbage (resync), and the rejects are counted
     assert px4.counters.actuator_msgs == lg.answers

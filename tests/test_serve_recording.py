@@ -101,9 +101,10 @@ def test_tlog_holds_every_frame_with_sim_time_stamps(live):
     types = Counter(m.get_type() for m in data.messages)
     n_frames = len(live["frames"])
     # frames before the first answer run on the loop's default command (PX4's rule: the sim sends sensors on its
-    # own until the first actuator message); how many depends on when the autopilot's first answer lands
+    # own until the first actuator message); the test autopilot boots like PX4 (45 sensors unanswered), and how
+    # many more depends on when its first answer lands
     n_default = sum(1 for f in live["frames"] if f[3] == "default")
-    assert 1 <= n_default <= 10
+    assert 46 <= n_default <= 55
     assert types["HIL_SENSOR"] == n_frames                     # sent by the sim, one per frame
     # received: one answer per lockstep frame, each answering the sensor message of the frame before
     assert types["HIL_ACTUATOR_CONTROLS"] == n_frames - n_default
