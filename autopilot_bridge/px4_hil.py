@@ -16,14 +16,16 @@ mode bit 128 = armed, flags bit 0 (value 1) = lockstep. The mixer file (params/p
 PX4's helicopter mixing into (delta, throttle).
 
 Lockstep as PX4's own simulators run it (PX4's simulator_mavlink, learnt from its source): PX4 sets its clock
-from each HIL_SENSOR and answers with one HIL_ACTUATOR_CONTROLS whenever its outputs are new, stamped with that
+from each HIL_SENSOR and sends one HIL_ACTUATOR_CONTROLS whenever its outputs are new, stamped with that
 clock, i.e. it answers the newest sensor it has read. While it boots it reads sensors and answers none (its
 outputs are not running yet); when several sensors arrive together it answers once, for the newest. So the sim
 does not count sensors against answers (that deadlocks at PX4's boot: 45 sent, 1 answer, both wait): until
 the first HIL_ACTUATOR_CONTROLS with the lockstep flag the loop sends sensors on its own in real time; after
-it, the loop steps once for each answer: it steps when an answer has come in since its newest HIL_SENSOR was
-sent (answers read together count once), and otherwise waits. An answer older than the newest sensor (the
-boot backlog) is counted ``actuator_stale``; its controls are used, as PX4's simulators do.
+it, the loop steps on each answer to its newest HIL_SENSOR and otherwise waits. An answer stamped with the time
+of an older sensor of this connection (the backlog of the boot, or a second answer to a sensor already
+stepped on) updates the controls but does not step: the answer to the newest is on its way, and once it is in,
+one sensor is in flight per answer (counted ``actuator_stale``). An answer with any other stamp steps, so a
+client with its own clock cannot stall the loop.
 
 A disconnect (PX4 restart) drops the clock and the loop carries on sending sensors until the next PX4
 connects; the new one is served from the current sim time (time keeps increasing), the simulation is not
@@ -130,8 +132,8 @@ def _quat_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float
 class Px4Counters:
     actuator_msgs: int = 0
     actuator_rejected: int = 0   # wrong length or a non-finite control
-    actuator_unsolicited: int = 0  # a further answer to the same newest sensor (read together: one step)
-    actuator_stale: int = 0      # an answer stamped before the newest sensor sent (boot backlog), still used
+    actuator_unsolicited: int = 0  # a further answer before the loop stepped (read together: one step)
+    actuator_stale: int = 0      # an answer to an older sensor of the connection: controls used, no step
     sensors_sent: int = 0
     gps_sent: int = 0
     state_sent: int = 0
@@ -156,7 +158,8 @@ class HilState:
     steps_on_answer: int = 0      # sensors sent after an answer (in lockstep: every one)
     controls: np.ndarray | None = None
     mode: int = 0
-    last_sensor_usec: int = -1
+    last_sensor_usec: int = -1    # the newest HIL_SENSOR sent on this connection
+    first_sensor_usec: int = -1
     heartbeat_seen: bool = False
     state_interval_us: int = 20000
     next_state_us: int = 0
@@ -247,11 +250,13 @@ class Px4HilBridge:
         self.counters.actuator_msgs += 1
         h = self.hil
         h.n_answers += 1
-        if h.answer_in:
+        t_us = m.time_usec
+        if h.first_sensor_usec <= t_us < h.last_sensor_usec:
+            self.counters.actuator_stale += 1      # the answer to an older sensor: the newest's is coming
+        elif h.answer_in:
             self.counters.actuator_unsolicited += 1
-        h.answer_in = True
-        if int(m.time_usec) < h.last_sensor_usec:
-            self.counters.actuator_stale += 1
+        else:
+            h.answer_in = True
         h.controls = c
         h.mode = int(m.mode)
         if int(m.flags) & LOCKSTEP_FLAG:
@@ -416,6 +421,8 @@ class Px4HilBridge:
         if link.end_batch() and link.connected:
             self.counters.sensors_sent += 1
             h.last_sensor_usec = frame.time_usec
+            if h.first_sensor_usec < 0:
+                h.first_sensor_usec = frame.time_usec
             h.n_sent += 1
             if h.answer_in:
                 h.steps_on_answer += 1

@@ -22,6 +22,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numba import njit
 
 from heli_sitl.basics import DEFAULT_HOME, is_finite_number
 from heli_sitl.frames import ned_to_geodetic
@@ -70,12 +71,55 @@ def isa_density_kg_m3(alt_m):
     return isa_pressure_hpa(alt_m) * 100.0 / (ISA_R_J_KG_K * t)
 
 
+@njit(cache=True)
 def _isa_pressure_hpa(alt_m: float) -> float:
     return ISA_P0_PA * (1.0 - ISA_LAPSE_K_M * alt_m / ISA_T0_K) ** ISA_EXP / 100.0
 
 
+@njit(cache=True)
 def _isa_density(alt_m: float) -> float:
     return _isa_pressure_hpa(alt_m) * 100.0 / (ISA_R_J_KG_K * (ISA_T0_K - ISA_LAPSE_K_M * alt_m))
+
+
+# _imu_kernel's configuration vector (SensorSuite._imu_cfg): biases, noise sigmas, earth field, home altitude
+_C_AB, _C_GB, _C_SA, _C_SG, _C_SM, _C_MAG, _C_ALT0, _C_SBARO, N_IMU_CFG = 0, 3, 6, 7, 8, 9, 12, 13, 14
+N_IMU_OUT = 13    # accel 3, gyro 3, mag 3, abs pressure hPa, diff pressure hPa, pressure altitude m, temperature C
+
+
+@njit(cache=True)
+def _imu_kernel(x, y, w, c, out) -> None:
+    """One IMU/mag/baro sample into out (N_IMU_OUT,) from the state x, the outputs y (specific force), the ten
+    standard normal draws w (accel 3, gyro 3, mag 3, baro 1) and the configuration c (N_IMU_CFG,). Compiled:
+    it runs once per frame; ``_imu_kernel.py_func`` is the same code interpreted (the test compares the two
+    bit for bit)."""
+    sfx, sfy, sfz = y[_SF_X], y[_SF_Y], y[_SF_Z]
+    phi, theta, psi = x[_PHI], x[_PHI + 1], x[_PHI + 2]
+    # R_BI = R_IB^T with R_IB = Rz(psi) Ry(theta) Rx(phi) (frames.dcm_from_euler, section 3.1)
+    cph, sph, cth, sth, cps, sps = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+                                    math.cos(psi), math.sin(psi))
+    r00, r01, r02 = cth * cps, cth * sps, -sth
+    r10, r11, r12 = sph * sth * cps - cph * sps, sph * sth * sps + cph * cps, sph * cth
+    r20, r21, r22 = cph * sth * cps + sph * sps, cph * sth * sps - sph * cps, cph * cth
+    sa, sg, sm = c[_C_SA], c[_C_SG], c[_C_SM]
+    lim_a, lim_g = ACCEL_RANGE_M_S2, GYRO_RANGE_RAD_S
+    for i in range(3):
+        # min(max(v, -lim), lim) as conditionals (the same value, NaN included)
+        a = (sfx, sfy, sfz)[i] + c[_C_AB + i] + w[i] * sa
+        out[i] = lim_a if a > lim_a else (-lim_a if a < -lim_a else a)
+        g = x[_P + i] + c[_C_GB + i] + w[3 + i] * sg
+        out[3 + i] = lim_g if g > lim_g else (-lim_g if g < -lim_g else g)
+    mn, me, md = c[_C_MAG], c[_C_MAG + 1], c[_C_MAG + 2]
+    out[6] = r00 * mn + r01 * me + r02 * md + w[6] * sm
+    out[7] = r10 * mn + r11 * me + r12 * md + w[7] * sm
+    out[8] = r20 * mn + r21 * me + r22 * md + w[8] * sm
+    alt_msl = c[_C_ALT0] - x[_Z]
+    alt_meas = alt_msl + w[9] * c[_C_SBARO]
+    u_fwd = r00 * x[_VX] + r01 * x[_VX + 1] + r02 * x[_VX + 2]     # still air: airspeed along x_B
+    q_pa = 0.5 * _isa_density(alt_msl) * u_fwd * u_fwd if u_fwd > 0.0 else 0.0
+    out[9] = _isa_pressure_hpa(alt_meas)
+    out[10] = q_pa / 100.0
+    out[11] = alt_meas
+    out[12] = ISA_T0_K - ISA_LAPSE_K_M * alt_msl - 273.15
 
 
 def dipole_field_ned_gauss(lat_deg: float, lon_deg: float) -> np.ndarray:
@@ -213,9 +257,10 @@ class SensorSuite:
         p = profile
         self.accel_bias_frd = rng.standard_normal(3) * p.accel_bias_std_m_s2
         self.gyro_bias_frd = rng.standard_normal(3) * p.gyro_bias_std_rad_s
-        self._accel_bias = self.accel_bias_frd.tolist()
-        self._gyro_bias = self.gyro_bias_frd.tolist()
-        self._mag = self.mag_ned_gauss.tolist()
+        self._imu_cfg = np.concatenate([self.accel_bias_frd, self.gyro_bias_frd,
+                                        [p.accel_std_m_s2, p.gyro_std_rad_s, p.mag_std_gauss], self.mag_ned_gauss,
+                                        [self.home[2], p.baro_alt_std_m]]).astype(float)
+        assert self._imu_cfg.shape == (N_IMU_CFG,)
         self._gps_err = rng.standard_normal(3) * np.array([p.gps_pos_std_h_m, p.gps_pos_std_h_m, p.gps_pos_std_v_m])
         self._gps_t: float | None = None
 
@@ -223,39 +268,16 @@ class SensorSuite:
     def imu(self, t_s: float, x, y) -> ImuSample:
         """x: state (N_STATE,); y: output (N_OUT,) or StepOutput, for the specific force sf_x..sf_z (FRD).
 
-        Written in scalar floats (no small numpy temporaries): it runs once per physics frame in lockstep.
-        """
-        p = self.profile
-        xs = x.tolist() if type(x) is np.ndarray and x.dtype == np.float64 else np.asarray(x, dtype=float).tolist()
+        The arithmetic is the compiled _imu_kernel (it runs once per frame in lockstep)."""
+        if not (type(x) is np.ndarray and x.dtype == np.float64):
+            x = np.asarray(x, dtype=float)
         ys = getattr(y, "out", y)
-        ys = ys.tolist() if type(ys) is np.ndarray and ys.dtype == np.float64 else \
-            np.asarray(ys, dtype=float).tolist()
-        sfx, sfy, sfz = ys[_SF_X], ys[_SF_Y], ys[_SF_Z]
-        phi, theta, psi = xs[_PHI], xs[_PHI + 1], xs[_PHI + 2]
-        # R_BI = R_IB^T with R_IB = Rz(psi) Ry(theta) Rx(phi) (frames.dcm_from_euler, section 3.1)
-        cph, sph, cth, sth, cps, sps = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
-                                        math.cos(psi), math.sin(psi))
-        r00, r01, r02 = cth * cps, cth * sps, -sth
-        r10, r11, r12 = sph * sth * cps - cph * sps, sph * sth * sps + cph * cps, sph * cth
-        r20, r21, r22 = cph * sth * cps + sph * sps, cph * sth * sps - sph * cps, cph * cth
-        w = self.rng.standard_normal(10).tolist()     # one draw per sample: accel 3, gyro 3, mag 3, baro 1
-        ab, gb = self._accel_bias, self._gyro_bias
-        sa, sg, sm = p.accel_std_m_s2, p.gyro_std_rad_s, p.mag_std_gauss
-        lim_a, lim_g = ACCEL_RANGE_M_S2, GYRO_RANGE_RAD_S
-        a0, a1, a2 = sfx + ab[0] + w[0] * sa, sfy + ab[1] + w[1] * sa, sfz + ab[2] + w[2] * sa
-        g0, g1, g2 = xs[_P] + gb[0] + w[3] * sg, xs[_P + 1] + gb[1] + w[4] * sg, xs[_P + 2] + gb[2] + w[5] * sg
-        # min(max(v, -lim), lim) as conditionals (the same value, NaN included; no builtin calls)
-        accel = [lim_a if v > lim_a else (-lim_a if v < -lim_a else v) for v in (a0, a1, a2)]
-        gyro = [lim_g if v > lim_g else (-lim_g if v < -lim_g else v) for v in (g0, g1, g2)]
-        mn, me, md = self._mag
-        mag = (r00 * mn + r01 * me + r02 * md + w[6] * sm, r10 * mn + r11 * me + r12 * md + w[7] * sm,
-               r20 * mn + r21 * me + r22 * md + w[8] * sm)
-        alt_msl = self.home[2] - xs[_Z]
-        alt_meas = alt_msl + w[9] * p.baro_alt_std_m
-        u_fwd = r00 * xs[_VX] + r01 * xs[_VX + 1] + r02 * xs[_VX + 2]     # still air: airspeed along x_B
-        q_pa = 0.5 * _isa_density(alt_msl) * u_fwd * u_fwd if u_fwd > 0.0 else 0.0
-        sample = ImuSample(np.array(accel), np.array(gyro), np.array(mag), _isa_pressure_hpa(alt_meas),
-                           q_pa / 100.0, alt_meas, ISA_T0_K - ISA_LAPSE_K_M * alt_msl - 273.15)
+        if not (type(ys) is np.ndarray and ys.dtype == np.float64):
+            ys = np.asarray(ys, dtype=float)
+        r = np.empty(N_IMU_OUT)
+        _imu_kernel(x, ys, self.rng.standard_normal(10), self._imu_cfg, r)   # one draw of ten per sample
+        v = r.tolist()
+        sample = ImuSample(r[0:3], r[3:6], r[6:9], v[9], v[10], v[11], v[12])
         return self._imu_delay.push(sample)
 
     # -- GPS ---------------------------------------------------------------------------------------------

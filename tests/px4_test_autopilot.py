@@ -121,7 +121,7 @@ class HeliGeometry:
     pitch_curve: tuple = (-0.05, 0.0725, 0.2, 0.325, 0.45)
     yaw_cp_s: float = 0.0
     yaw_cp_o: float = 0.0
-    yaw_th_s: float = 0.0
+    yaw_th_s: float = 0.58
     yaw_sign: float = 1.0
     ch_motor1: int = 0
     ch_tail: int = 1
@@ -413,7 +413,10 @@ class Px4TestAutopilot:
         coll = math.degrees(d_o) / k.collective_deg_per_unit
         thrust = invert_curve(coll, self.g.pitch_curve)
         tail = (max(math.degrees(d_psi), 0.0) / k.tail_esc_full_deg) ** (1.0 / k.tail_esc_exponent)
-        yaw = tail * self.g.yaw_sign   # the tail feed-forwards of the mixing are zero in this airframe
+        # the yaw setpoint that gives this tail output after the mixing's throttle feed-forward
+        # (CA_HELI_YAW_CP_S is 0 in this airframe)
+        throttle = interpolate_n(thrust, self.g.thr_curve) * spool
+        yaw = (tail - throttle * self.g.yaw_th_s) * self.g.yaw_sign
         return px4_heli_mix(self.g, roll, pitch, yaw, thrust, spool), ARMED
 
     # ------------------------------------------------------------------------------------ run

@@ -162,7 +162,7 @@ def test_takeoff_hover_land_over_socket_and_clock_rule():
     # PX4's boot (45 sensors unanswered), then one answer per sensor: the sim stepped on each answer
     assert lg.boot_unanswered == 45 and lg.answers + lg.unanswered == lg.sensors
     assert lg.answers - 1 <= px4.counters.actuator_msgs <= lg.answers    # the last may come after the stop
-    assert set(lg.per_answer[1:]) == {1}
+    assert set(lg.per_answer[10:]) == {1}       # one sensor in flight (the first few: PX4's boot, in real time)
     assert rule_breaks[0] == 0
     assert px4.counters.actuator_rejected == 0 and s.links[0].counters.rx_rejects == 0
 
@@ -217,8 +217,9 @@ def test_boot_reads_without_answering_then_answers_each():
 
 def test_boot_stall_backlog_answers_the_newest_and_drains():
     """PX4 boots, stalls 0.1 s (the sim sends ~25 sensors meanwhile, in real time), then reads them all at once
-    and answers only the newest, as PX4 does. The sim steps on that answer and from then on exactly one
-    sensor per answer: the backlog does not stay in flight (no stale answers after the first)."""
+    and answers only the newest, as PX4 does. The sim steps on the answer to its newest sensor (answers to older
+    ones do not step) and from then on sends exactly one sensor per answer: the backlog does not stay in
+    flight."""
     s = px4_served()
     try:
         ap = Px4TestAutopilot(s.links[0].local_port, boot_reads=45, boot_stall_s=0.1, max_sensors=600)
@@ -230,9 +231,9 @@ def test_boot_stall_backlog_answers_the_newest_and_drains():
     assert lg.sensors == 600 and lg.boot_unanswered == 45
     assert lg.per_answer[0] >= 45 + 10               # the boot and the stall: read together, one answer
     assert lg.unanswered - lg.boot_unanswered >= 10  # skipped for the newest
-    assert set(lg.per_answer[1:]) == {1}             # then one sensor per answer
-    assert lg.answers + lg.unanswered == lg.sensors and px4.counters.actuator_stale <= 1
-    assert st.lockstep_frames >= lg.answers - 1 and lg.step_violations == 0
+    assert set(lg.per_answer[5:]) == {1}             # then one sensor per answer
+    assert lg.answers + lg.unanswered == lg.sensors and px4.counters.actuator_stale <= 5
+    assert st.lockstep_frames >= lg.answers - 5 and lg.step_violations == 0
 
 
 def test_px4_restart_reconnects_without_restarting_the_sim():
@@ -255,8 +256,9 @@ def test_px4_restart_reconnects_without_restarting_the_sim():
         s.close()
     first, second = logs
     assert first.sensors == 300 and second.sensors == 300
-    assert first.answers == 255 and second.answers == 255       # both booted, then answered every sensor
-    assert lockstep >= 2 * 250
+    for lg in logs:          # both booted, then were served (one answer per sensor, or per batch read together)
+        assert lg.boot_unanswered == 45 and lg.answers + lg.unanswered == 300 and lg.answers >= 245
+    assert lockstep >= 2 * 240             # one step per answer to the newest sensor
     assert second.first_time_usec > first.last_time_usec      # time kept increasing across the restart
     assert px4.counters.reconnects == 1 and s.links[0].counters.connects == 2
     assert t_end >= second.last_time_usec
@@ -280,6 +282,7 @@ def _lost_mid_air(*extra):
 
 def test_px4_lost_mid_air_holds_the_last_command_then_the_failsafe():
     rec, c, _ = _lost_mid_air()
+    rec = [r for r in rec if r[1] != "px4"]         # from the frame where the loss is noticed
     t0 = rec[0][0]
     held = [r for r in rec if r[1] == "px4-hold"]
     after = [r for r in rec if r[1] == "default"]
@@ -289,7 +292,7 @@ def test_px4_lost_mid_air_holds_the_last_command_then_the_failsafe():
     assert held[-1][3] > 1.5                                      # still flying while held
     assert c.loss_holds == 1 and c.loss_failsafes == 1
     rec0, c0, _ = _lost_mid_air("--px4-loss-hold", "0")
-    assert rec0[0][1] == "default" and c0.loss_failsafes == 1     # the choice: the failsafe at once
+    assert [r[1] for r in rec0 if r[1] != "px4"][0] == "default" and c0.loss_failsafes == 1   # the failsafe at once
 
 
 def test_status_says_lockstep_only_when_paced_by_lockstep():

@@ -10,7 +10,7 @@ from heli_sitl.frames import WGS84_A, WGS84_E2, dcm_from_euler, geodetic_to_ned
 from heli_sitl.sensors import (ACCEL_RANGE_M_S2, DEFAULT_HOME, G0_M_S2, JMAVSIM_MAG_NED_GAUSS, PROFILES,
                                DelayLine, NoiseProfile, SensorSuite, dipole_field_ned_gauss, isa_altitude_m,
                                isa_pressure_hpa, isa_temperature_c)
-from heli_sitl.state import N_OUT, O, S, zero_state
+from heli_sitl.state import N_OUT, N_STATE, O, S, zero_state
 
 G = 9.80665
 
@@ -216,3 +216,20 @@ def test_bad_arguments_are_clear_errors():
         SensorSuite("ideal", rng=np.random.default_rng(0), latency_s=-0.1)
     with pytest.raises(ValueError, match="imu_rate_hz"):
         SensorSuite("ideal", rng=np.random.default_rng(0), imu_rate_hz=0.0)
+
+
+def test_compiled_imu_kernel_is_the_interpreted_one_bit_for_bit():
+    """SensorSuite.imu runs the compiled _imu_kernel; numba must give CPython's numbers exactly (no FMA
+    contraction or reassociation): the same code interpreted (py_func), on random states, saturation included."""
+    from heli_sitl.sensors import N_IMU_OUT, _imu_kernel
+    rng = np.random.default_rng(7)
+    suite = SensorSuite("jmavsim", rng=np.random.default_rng(1))
+    cfg = suite._imu_cfg
+    a, b = np.empty(N_IMU_OUT), np.empty(N_IMU_OUT)
+    for _ in range(3000):
+        x = rng.normal(size=N_STATE) * rng.choice([0.1, 3.0, 300.0])
+        y = rng.normal(size=N_OUT) * rng.choice([1.0, 30.0, 500.0])     # 500 m/s^2: beyond the 16 g clip
+        w = rng.standard_normal(10)
+        _imu_kernel(x, y, w, cfg, a)
+        _imu_kernel.py_func(x, y, w, cfg, b)
+        assert np.array_equal(a, b, equal_nan=True)

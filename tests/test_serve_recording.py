@@ -106,15 +106,18 @@ def test_tlog_holds_every_frame_with_sim_time_stamps(live):
     n_default = sum(1 for f in live["frames"] if f[3] == "default")
     assert 46 <= n_default <= 55
     assert types["HIL_SENSOR"] == n_frames                     # sent by the sim, one per frame
-    # received: one answer per lockstep frame, each answering the sensor message of the frame before
-    assert types["HIL_ACTUATOR_CONTROLS"] == n_frames - n_default
+    # received: one answer per lockstep frame, each answering the sensor message of the frame before, and the
+    # answers to older sensors at the end of the boot (they do not step)
+    pc = s.extra["px4"].counters
+    assert types["HIL_ACTUATOR_CONTROLS"] == n_frames - n_default + pc.actuator_stale + pc.actuator_unsolicited
+    assert pc.actuator_stale + pc.actuator_unsolicited <= 5
     assert types["ATTITUDE"] >= 170 and types["HEARTBEAT"] >= 18   # GCS telemetry (20 Hz), heartbeats both ways
     # timestamps: the start wall time + sim time. A sensor message is stamped with its own time_usec; a lockstep
     # answer is stamped with the sim time of the poll that took it: the time of the sensor it answers
     t, sens = data.of_type("HIL_SENSOR")
     assert [int(v) - EPOCH_US for v in t] == [m.time_usec for m in sens] == [f[0] for f in live["frames"]]
     t, act = data.of_type("HIL_ACTUATOR_CONTROLS")
-    assert np.all(np.diff(t)[n_default:] == FRAME_US)      # lockstep: one answer per frame
+    assert np.all(np.diff(t)[n_default + 5:] == FRAME_US)  # lockstep: one answer per frame
     assert [int(v) - EPOCH_US for v in t] == [m.time_usec for m in act]
     assert np.all(np.diff(np.asarray(data.t_us, dtype=np.int64)) >= 0)
     # pymavlink's own tlog reader reads the same number of messages

@@ -35,7 +35,7 @@ def test_px4_interpolate_n_is_piecewise_linear_and_constant_outside():
 
 
 def test_px4_mix_matches_updatesetpoint_by_hand():
-    m = load_px4_mixer()
+    m = load_px4_mixer(CA_HELI_YAW_TH_S=0.0)
     assert (m.airframe, m.n_servos) == (10, 3)
     roll, pitch, yaw, thrust = 0.1, -0.2, 0.3, 0.5
     c = m.mix(roll, pitch, yaw, thrust)
@@ -97,7 +97,7 @@ def test_px4_actuators_to_delta_inverts_delta_to_actuators(airframe, d_o_deg, d_
 
 
 def test_px4_signs_follow_the_model_convention():
-    m = load_px4_mixer()
+    m = load_px4_mixer(CA_HELI_YAW_TH_S=0.0)     # the geometry alone (the shipped airframe feeds throttle forward)
     base, _ = m.actuators_to_delta(m.mix(0, 0, 0.5, 0.5))
     d, _ = m.actuators_to_delta(m.mix(0.2, 0, 0.5, 0.5))
     assert d[1] == pytest.approx(0.2 * 0.008)                # PX4 roll right -> delta_phi > 0
