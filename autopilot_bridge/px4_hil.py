@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from numba import njit
 
 from autopilot_bridge.link import MavLink, Packer, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
 from heli_sitl.basics import DEFAULT_HOME
@@ -78,6 +79,48 @@ _SENSOR = Packer(mavlink2.MAVLink_hil_sensor_message)
 _STATE = Packer(mavlink2.MAVLink_hil_state_quaternion_message)
 
 
+@njit(cache=True)
+def _geodetic(n: float, e: float, d: float, o, r) -> tuple:
+    """heli_sitl.frames.ned_to_geodetic around a fixed home given as its ECEF point o (3,) and the rows r (9,) of
+    its NED->ECEF rotation (the same expressions, compiled)."""
+    x = o[0] + (r[0] * n + r[3] * e + r[6] * d)
+    y = o[1] + (r[1] * n + r[4] * e + r[7] * d)
+    z = o[2] + (r[2] * n + r[5] * e + r[8] * d)
+    lon = math.atan2(y, x)
+    p = math.hypot(x, y)
+    lat = math.atan2(z, p * (1 - WGS84_E2))
+    for _ in range(6):
+        sl = math.sin(lat)
+        nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
+        alt = p / math.cos(lat) - nn
+        lat = math.atan2(z, p * (1 - WGS84_E2 * nn / (nn + alt)))
+    sl = math.sin(lat)
+    nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
+    alt = p / math.cos(lat) - nn
+    return math.degrees(lat), math.degrees(lon), alt
+
+
+@njit(cache=True)
+def _quat_from_euler(phi: float, theta: float, psi: float) -> tuple:
+    """heli_sitl.frames.quat_from_euler in scalars (the same expressions, compiled): (w, x, y, z), w >= 0."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    w = cr * cp * cy + sr * sp * sy
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    return (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
+
+
+@njit(cache=True)
+def _pose(s, o, r) -> tuple:
+    """(qw, qx, qy, qz, lat_deg, lon_deg, alt_m) of the state s: HIL_STATE_QUATERNION's pose, one compiled call."""
+    qw, qx, qy, qz = _quat_from_euler(s[_PHI], s[_THETA], s[_PSI])
+    lat, lon, alt = _geodetic(s[_X], s[_Y], s[_Z], o, r)
+    return qw, qx, qy, qz, lat, lon, alt
+
+
 class HomeGeodetic:
     """heli_sitl.frames.ned_to_geodetic around one fixed home, in scalar floats: the home's ECEF point and
     NED->ECEF rotation computed once (the same expressions, so the same numbers as frames' version, test);
@@ -88,44 +131,14 @@ class HomeGeodetic:
         lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
         sl, cl = math.sin(lat0), math.cos(lat0)
         n = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
-        self._o = ((n + alt0_m) * cl * math.cos(lon0), (n + alt0_m) * cl * math.sin(lon0),
-                   (n * (1 - WGS84_E2) + alt0_m) * sl)
+        self.o = np.array(((n + alt0_m) * cl * math.cos(lon0), (n + alt0_m) * cl * math.sin(lon0),
+                           (n * (1 - WGS84_E2) + alt0_m) * sl))
         so, co = math.sin(lon0), math.cos(lon0)
         # columns of R_ned_ecef^T = rows of R_ned_ecef: ecef = o + R^T [n e d]
-        self._r = ((-sl * co, -sl * so, cl), (-so, co, 0.0), (-cl * co, -cl * so, -sl))
+        self.r = np.array((-sl * co, -sl * so, cl, -so, co, 0.0, -cl * co, -cl * so, -sl))
 
     def __call__(self, n: float, e: float, d: float) -> tuple[float, float, float]:
-        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._r
-        o0, o1, o2 = self._o
-        x = o0 + (a0 * n + b0 * e + c0 * d)
-        y = o1 + (a1 * n + b1 * e + c1 * d)
-        z = o2 + (a2 * n + b2 * e + c2 * d)
-        lon = math.atan2(y, x)
-        p = math.hypot(x, y)
-        lat = math.atan2(z, p * (1 - WGS84_E2))
-        sin, cos, sqrt, atan2 = math.sin, math.cos, math.sqrt, math.atan2
-        for _ in range(6):
-            sl = sin(lat)
-            nn = WGS84_A / sqrt(1 - WGS84_E2 * sl * sl)
-            alt = p / cos(lat) - nn
-            lat = atan2(z, p * (1 - WGS84_E2 * nn / (nn + alt)))
-        sl = sin(lat)
-        nn = WGS84_A / sqrt(1 - WGS84_E2 * sl * sl)
-        alt = p / cos(lat) - nn
-        return math.degrees(lat), math.degrees(lon), alt
-
-
-def _quat_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
-    """heli_sitl.frames.quat_from_euler in scalars (the same expressions): (w, x, y, z), w >= 0."""
-    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
-    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
-    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-    w = cr * cp * cy + sr * sp * sy
-    x = sr * cp * cy - cr * sp * sy
-    y = cr * sp * cy + sr * cp * sy
-    z = cr * cp * sy - sr * sp * cy
-    return (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
-
+        return _geodetic(float(n), float(e), float(d), self.o, self.r)
 
 
 @dataclass
@@ -349,9 +362,10 @@ class Px4HilBridge:
 
     def state_values(self, frame: Frame) -> tuple:
         """The HIL_STATE_QUATERNION fields of encode_state in wire order (quaternion flattened), in scalars."""
-        x = frame.state.tolist()
-        qw, qx, qy, qz = _quat_from_euler(x[_PHI], x[_THETA], x[_PSI])
-        lat, lon, alt = self._geodetic(x[_X], x[_Y], x[_Z])
+        st = frame.state
+        g = self._geodetic
+        qw, qx, qy, qz, lat, lon, alt = _pose(st, g.o, g.r)
+        x = st.tolist()
         vn, ve, vd = x[_VX], x[_VY], x[_VZ]
         if frame.step is None:
             sfx, sfy, sfz = frame.imu.accel_frd.tolist()

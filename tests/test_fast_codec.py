@@ -345,3 +345,15 @@ def test_test_autopilot_codec_equals_pymavlink():
             got += [key(m) for m in ap._parse(data)]
         assert got == ref
     assert sum(r[0] == "HIL_SENSOR" for r in ref) > 100 and sum(r[0] == "BAD_DATA" for r in ref) > 10
+
+
+def test_compiled_pose_is_the_interpreted_one_bit_for_bit():
+    """state_values' compiled pose (quaternion and geodetic position) gives exactly the numbers of the same
+    code interpreted by CPython (py_func): numba contracts or reorders nothing."""
+    from autopilot_bridge.px4_hil import _pose
+    from heli_sitl.state import N_STATE
+    rng = np.random.default_rng(3)
+    g = HomeGeodetic(47.397742, 8.545594, 488.0)
+    for _ in range(3000):
+        x = rng.normal(size=N_STATE) * rng.choice([0.5, 50.0, 5e3])
+        assert _pose(x, g.o, g.r) == _pose.py_func(x, g.o, g.r)
