@@ -40,7 +40,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from numba import njit
+
+from heli_sitl.jit import njit   # numba's, with the package's cache rule (heli_sitl/jit.py)
 
 from autopilot_bridge.link import MavLink, Packer, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
 from heli_sitl.basics import DEFAULT_HOME
@@ -114,10 +115,11 @@ def _quat_from_euler(phi: float, theta: float, psi: float) -> tuple:
 
 
 @njit(cache=True)
-def _pose(s, o, r) -> tuple:
-    """(qw, qx, qy, qz, lat_deg, lon_deg, alt_m) of the state s: HIL_STATE_QUATERNION's pose, one compiled call."""
-    qw, qx, qy, qz = _quat_from_euler(s[_PHI], s[_THETA], s[_PSI])
-    lat, lon, alt = _geodetic(s[_X], s[_Y], s[_Z], o, r)
+def _pose(phi: float, theta: float, psi: float, n: float, e: float, d: float, o, r) -> tuple:
+    """(qw, qx, qy, qz, lat_deg, lon_deg, alt_m): HIL_STATE_QUATERNION's pose, one compiled call (scalars in:
+    no state indices are frozen into the cached code)."""
+    qw, qx, qy, qz = _quat_from_euler(phi, theta, psi)
+    lat, lon, alt = _geodetic(n, e, d, o, r)
     return qw, qx, qy, qz, lat, lon, alt
 
 
@@ -362,10 +364,9 @@ class Px4HilBridge:
 
     def state_values(self, frame: Frame) -> tuple:
         """The HIL_STATE_QUATERNION fields of encode_state in wire order (quaternion flattened), in scalars."""
-        st = frame.state
+        x = frame.state.tolist()
         g = self._geodetic
-        qw, qx, qy, qz, lat, lon, alt = _pose(st, g.o, g.r)
-        x = st.tolist()
+        qw, qx, qy, qz, lat, lon, alt = _pose(x[_PHI], x[_THETA], x[_PSI], x[_X], x[_Y], x[_Z], g.o, g.r)
         vn, ve, vd = x[_VX], x[_VY], x[_VZ]
         if frame.step is None:
             sfx, sfy, sfz = frame.imu.accel_frd.tolist()

@@ -22,7 +22,7 @@ import dataclasses
 import math
 
 import numpy as np
-from numba import njit
+from heli_sitl.jit import njit
 
 from heli_sitl.basics import DEFAULT_HOME, is_finite_number
 from heli_sitl.frames import ned_to_geodetic

@@ -351,9 +351,8 @@ def test_compiled_pose_is_the_interpreted_one_bit_for_bit():
     """state_values' compiled pose (quaternion and geodetic position) gives exactly the numbers of the same
     code interpreted by CPython (py_func): numba contracts or reorders nothing."""
     from autopilot_bridge.px4_hil import _pose
-    from heli_sitl.state import N_STATE
     rng = np.random.default_rng(3)
     g = HomeGeodetic(47.397742, 8.545594, 488.0)
     for _ in range(3000):
-        x = rng.normal(size=N_STATE) * rng.choice([0.5, 50.0, 5e3])
-        assert _pose(x, g.o, g.r) == _pose.py_func(x, g.o, g.r)
+        v = (rng.normal(size=6) * rng.choice([0.5, 50.0, 5e3])).tolist()
+        assert _pose(*v, g.o, g.r) == _pose.py_func(*v, g.o, g.r)
