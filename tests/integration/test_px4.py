@@ -5,10 +5,15 @@ The test does what docs/px4.md tells a user to do, and nothing else: the shipped
 params/px4/22001_heli_sitl goes into (a copy of) the build's etc/init.d-posix/airframes/, PX4 starts with
 PX4_SIM_MODEL=heli_sitl and connects to `heli-sitl serve --autopilot px4` (lockstep); no parameter is set by
 hand. Everything else goes over MAVLink with pymavlink, as a ground station would: arm, take off to 5 m, hover
-30 s, move 5 m north, land, and wait for PX4 to disarm on the ground. The figures come from the sim's own
-ground-truth telemetry (its GCS link, a separate system id): hover x/y standard deviation < 0.1 m, attitude
-< 1 deg rms, the move reached within 1 m, disarmed with the skids on the ground. Prints the figures and the
-lockstep real-time factor (sim time / wall time over the flight).
+30 s, move 5 m north, land, and wait for PX4 to disarm on the ground.
+
+Figures: the hover's x/y standard deviation of PX4's own position estimate (LOCAL_POSITION_NED, the hold)
+< 0.1 m; the true position (the sim's ground-truth telemetry on its GCS link, a separate system id) also
+follows the simulated GPS error (jMAVSim profile: a 0.3 m Gauss-Markov walk), so its spread is bounded by that
+0.3 m; attitude: rms of the true roll and pitch about their hover mean (the trim: the fuselage hangs 1.5 deg
+to the side against the tail rotor's thrust) < 1 deg; the move reached within 1 m (truth); disarmed with the
+skids on the ground (truth). Prints the figures and the lockstep real-time factor (sim time / wall time over
+the flight).
 """
 from __future__ import annotations
 
@@ -113,6 +118,7 @@ class Gcs:
         self.texts: list = []
         self.home_amsl_m = None
         self.lat_lon = None
+        self.est: list = []          # PX4's LOCAL_POSITION_NED: (t_boot_s, x, y, z)
         self._stop = False
         self.th = threading.Thread(target=self._run, daemon=True)
         self.th.start()
@@ -143,6 +149,8 @@ class Gcs:
                 self.home_amsl_m = m.altitude * 1e-3
             elif t == "GLOBAL_POSITION_INT":
                 self.lat_lon = (m.lat * 1e-7, m.lon * 1e-7)
+            elif t == "LOCAL_POSITION_NED":
+                self.est.append((m.time_boot_ms * 1e-3, m.x, m.y, m.z))
 
     def command(self, cmd: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
@@ -200,10 +208,11 @@ def test_real_px4_flies_the_helicopter(tmp_path):
     sim_log, px4_log = tmp_path / "serve.log", tmp_path / "px4.log"
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     # docs/px4.md step 2: the sim
+    sim_out, px4_out = open(sim_log, "w"), open(px4_log, "w")
     sim = subprocess.Popen([sys.executable, "-m", "heli_sitl.cli", "serve", "--autopilot", "px4",
                             "--px4", f"tcpin:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{truth_port}",
                             "--gcs-sysid", str(SIM_SYSID), "--status-hz", "0.5"],
-                           cwd=ROOT, env=env, stdout=open(sim_log, "w"), stderr=subprocess.STDOUT)
+                           cwd=ROOT, env=env, stdout=sim_out, stderr=subprocess.STDOUT)
     truth = Truth(truth_port)
     gcs = px4 = None
     try:
@@ -211,7 +220,7 @@ def test_real_px4_flies_the_helicopter(tmp_path):
         # docs/px4.md step 3: PX4 with the airframe, nothing else
         px4_env = dict(os.environ, PX4_SIM_MODEL="heli_sitl")
         px4 = subprocess.Popen([str(build / "bin" / "px4"), "-d", "-i", str(inst), "-w", str(rootfs), str(etc)],
-                               cwd=rootfs, env=px4_env, stdout=open(px4_log, "w"), stderr=subprocess.STDOUT,
+                               cwd=rootfs, env=px4_env, stdout=px4_out, stderr=subprocess.STDOUT,
                                stdin=subprocess.DEVNULL)
         procs = [(sim, "heli-sitl serve"), (px4, "px4")]
         gcs = Gcs(api_port, inst + 1)
@@ -225,17 +234,21 @@ def test_real_px4_flies_the_helicopter(tmp_path):
             time.sleep(1.0)
         assert gcs.command_ack(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan,
                                gcs.home_amsl_m + TAKEOFF_M) == 0
-        _wait(lambda: -truth.last()[3] > TAKEOFF_M - 0.3, 300, "the climb to 5 m", procs)
+        z_ground_est = gcs.est[-1][3] if gcs.est else 0.0
+        _wait(lambda: gcs.est and z_ground_est - gcs.est[-1][3] > TAKEOFF_M - 0.3, 300, "the climb to 5 m", procs)
         t_settle = truth.t + 8.0                      # let the takeoff's overshoot die out
+        e_settle = gcs.est[-1][0] + 8.0               # the same instant on PX4's clock (lockstep: sim time)
         _wait(lambda: truth.t > t_settle + HOVER_S, 600, "the 30 s hover", procs)
-        pos = np.array(truth.pos)
-        att = np.array(truth.att)
+        pos, att, est = np.array(truth.pos), np.array(truth.att), np.array(gcs.est)
         hv = pos[(pos[:, 0] >= t_settle) & (pos[:, 0] <= t_settle + HOVER_S)]
         ha = att[(att[:, 0] >= t_settle) & (att[:, 0] <= t_settle + HOVER_S)]
-        x_std, y_std = float(np.std(hv[:, 1])), float(np.std(hv[:, 2]))
-        alt_mean = float(-np.mean(hv[:, 3]))
-        roll_rms = math.degrees(math.sqrt(np.mean(ha[:, 1] ** 2)))
-        pitch_rms = math.degrees(math.sqrt(np.mean(ha[:, 2] ** 2)))
+        he = est[(est[:, 0] >= e_settle) & (est[:, 0] <= e_settle + HOVER_S)]
+        x_std, y_std = float(np.std(he[:, 1])), float(np.std(he[:, 2]))
+        xt_std, yt_std = float(np.std(hv[:, 1])), float(np.std(hv[:, 2]))
+        alt_est = float(z_ground_est - np.mean(he[:, 3]))
+        alt_true = float(-np.mean(hv[:, 3]))
+        roll_mean, pitch_mean = (math.degrees(float(np.mean(ha[:, k]))) for k in (1, 2))
+        roll_rms, pitch_rms = (math.degrees(float(np.std(ha[:, k]))) for k in (1, 2))
         n0, e0 = float(np.mean(hv[:, 1])), float(np.mean(hv[:, 2]))
         # move 5 m north (DO_REPOSITION at the same altitude)
         lat, lon = gcs.lat_lon
@@ -272,11 +285,16 @@ def test_real_px4_flies_the_helicopter(tmp_path):
         truth.close()
         if gcs is not None:
             gcs.close()
-    print(f"\nPX4 {build}: hover {HOVER_S:.0f} s at {alt_mean:.2f} m: x std {x_std:.3f} m, y std {y_std:.3f} m, "
-          f"roll rms {roll_rms:.2f} deg, pitch rms {pitch_rms:.2f} deg; 5 m move reached within {moved:.2f} m; "
-          f"disarmed at {alt_end:.2f} m (CG height); lockstep real-time factor {rtf:.2f}")
-    assert abs(alt_mean - TAKEOFF_M) < 0.5
+        sim_out.close()
+        px4_out.close()
+    print(f"\nPX4 {build}: hover {HOVER_S:.0f} s at {alt_est:.2f} m above home (PX4's estimate; true CG height "
+          f"{alt_true:.2f} m): x std {x_std:.3f} m, y std {y_std:.3f} m (PX4's estimate; true {xt_std:.3f} / "
+          f"{yt_std:.3f} m with the GPS error), roll {roll_mean:.2f} deg mean {roll_rms:.2f} deg rms, pitch "
+          f"{pitch_mean:.2f} deg mean {pitch_rms:.2f} deg rms; 5 m move reached within {moved:.2f} m; disarmed at "
+          f"{alt_end:.2f} m (CG height on the skids 0.22 m); lockstep real-time factor {rtf:.2f}")
+    assert abs(alt_est - TAKEOFF_M) < 0.5
     assert x_std < 0.1 and y_std < 0.1
+    assert xt_std < 0.3 and yt_std < 0.3
     assert roll_rms < 1.0 and pitch_rms < 1.0
     assert moved < 1.0
     assert alt_end < 0.5                       # the CG rests about 0.2 m above the ground on the skids
