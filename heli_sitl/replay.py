@@ -293,6 +293,7 @@ def load_schedule(path, source: str = "auto", rc_map=None, actuator_map=None, sw
 
 # bytes a replay holds per model step: time, delta, throttle, row index, state and outputs
 _BYTES_PER_STEP = 8 * (1 + 4 + 1 + 1 + N_STATE + len(O))
+AFAP_BLOCK = 1 << 18    # steps per compiled call when nothing is shown between blocks (~1000 s at 4 ms, 100 MB)
 GAP_NOTE_S = 0.5    # a row interval longer than the live RC failsafe timeout (heli_sitl.rc.RcInput) is noted
 
 
@@ -404,7 +405,10 @@ def replay(sched: InputSchedule, params, options, x0=None, *, pacing: str = "afa
     X = np.empty((n + 1, N_STATE))
     Y = np.empty((n + 1, len(O)))
     X[0] = x0
-    per_block = n if pacing == "afap" and recorder is None and progress is None else max(1, int(round(block_s / dt)))
+    # afap without a recorder or progress: few long compiled calls, each at most AFAP_BLOCK steps (its own
+    # trajectory is a second copy of the block: unbounded it doubled a long replay's memory)
+    per_block = min(n, AFAP_BLOCK) if pacing == "afap" and recorder is None and progress is None else \
+        max(1, int(round(block_s / dt)))
     k = 0
     try:
         while k < n:
