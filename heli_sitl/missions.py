@@ -146,14 +146,22 @@ def load_mission(path) -> Mission:
     if "duration_s" not in mi:
         raise m.err("mission.duration_s", "missing (the run length in seconds)")
     m.duration_s = _num(m, "mission.duration_s", mi["duration_s"], positive=True)
-    m.name = str(mi.get("name", path.stem))
+    m.name = mi.get("name", path.stem)
+    if not isinstance(m.name, str):
+        raise m.err("mission.name", f"must be a string, got {m.name!r}")
     seed = mi.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise m.err("mission.seed", f"must be a non-negative integer, got {seed!r}")
     m.seed = seed
     m.command_rate_hz = _num(m, "mission.command_rate_hz", mi.get("command_rate_hz", 50.0), positive=True)
+    for t in ("inputs", "disturbances", "checks"):
+        if not isinstance(data.get(t, []), list):
+            raise m.err(t, f"must be an array of tables ([[{t}]]), got {data[t]!r}")
     for i, inp in enumerate(data.get("inputs", [])):
         _check_keys(m, f"inputs[{i}]", inp, INPUT_KEYS)
+        seed = inp.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise m.err(f"inputs[{i}].seed", f"must be a non-negative integer, got {seed!r}")
         if inp.get("channel") not in CHANNELS:
             raise m.err(f"inputs[{i}].channel", f"must be one of {', '.join(CHANNELS)}, got {inp.get('channel')!r}")
         if inp.get("type") not in INPUT_TYPES:
@@ -176,11 +184,27 @@ def load_mission(path) -> Mission:
             raise m.err(f"checks[{i}]", "needs approx (+ tol), above or below")
         if "approx" in c and "tol" not in c:
             raise m.err(f"checks[{i}].tol", "missing (approx needs a tolerance)")
+        for k in ("t_s", "approx", "above", "below", "target", "when_below", "when_above"):
+            if k in c:
+                _num(m, f"checks[{i}].{k}", c[k])
+        for k in ("tol", "band"):
+            if k in c:
+                _num(m, f"checks[{i}].{k}", c[k], nonneg=True)
+        for k in ("name", "signal", "when", "reference"):
+            if k in c and not isinstance(c[k], str):
+                raise m.err(f"checks[{i}].{k}", f"must be a string, got {c[k]!r}")
+        if "window" in c:
+            _vec(m, f"checks[{i}].window", c["window"], 2)
     if "pilot" in data:
         for i, tg in enumerate(data["pilot"].get("targets", [])):
             _check_keys(m, f"pilot.targets[{i}]", tg, TARGET_KEYS)
+    if not isinstance(data.get("variants", {}), dict):
+        raise m.err("variants", f"must be a table of [variants.NAME], got {data['variants']!r}")
     for name, v in data.get("variants", {}).items():
         _check_keys(m, f"variants.{name}", v, VARIANT_KEYS)
+        for k in ("options", "params"):
+            if k in v and not isinstance(v[k], dict):
+                raise m.err(f"variants.{name}.{k}", f"must be a table, got {v[k]!r}")
     # build everything once so that bad values fail now, with their key
     for vname in variant_names(m):
         options, params = _options_params(m, vname)
@@ -359,7 +383,11 @@ def _pilot(m: Mission, params, options, trim, x0):
     if trim is None:
         from heli_sitl.sim import hover_trim
         trim = hover_trim(params, options)
-    gains = design_gains(params, options, delay_s=delay, trim=trim, **{k: float(v) for k, v in gk.items()})
+    gk = {k: _num(m, f"pilot.gains.{k}", v) for k, v in gk.items()}
+    try:
+        gains = design_gains(params, options, delay_s=delay, trim=trim, **gk)
+    except (ValueError, OverflowError, ZeroDivisionError, TypeError) as exc:
+        raise m.err("pilot.gains", f"no pilot can be designed from {gk}: {exc}") from None
     pilot = Pilot(params, options, gains=gains, delay_s=delay, stick_noise=noise,
                   rng=np.random.default_rng([m.seed, 7]), trim=trim)
     targets = []

@@ -139,6 +139,11 @@ RUN_CASES = [
     ("unknown_key.toml", ("unknown_key.toml:3", "mission.duraton_s", "unknown key")),
     ("collective_1000.toml", ("collective_1000.toml:6", "base.delta", "delta_o = 1000", "not physical")),
     ("hold_1000.toml", ("hold_1000.toml:5", "inputs[0]", "delta_o = 1000", "t = 0.500 s", "not physical")),
+    ("check_window_text.toml", ("check_window_text.toml:7", "checks[0].window[0]", "'a'")),
+    ("check_signal_number.toml", ("check_signal_number.toml:4", "checks[0].signal", "got 5")),
+    ("input_seed_text.toml", ("input_seed_text.toml:7", "inputs[0].seed", "'x'")),
+    ("pilot_gain_huge.toml", ("pilot_gain_huge.toml:3", "pilot.gains", "1e+300")),
+    ("variant_options_number.toml", ("variant_options_number.toml:4", "variants.a.options", "got 5")),
 ]
 
 
