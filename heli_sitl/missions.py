@@ -708,7 +708,7 @@ def load_plan(path) -> dict:
     if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
         raise MissionError(f"{path}: key 'mission.items' missing")
     home = mission.get("plannedHomePosition")
-    if not (isinstance(home, list) and len(home) == 3 and all(_is_num(v) for v in home)):
+    if not (isinstance(home, list) and len(home) == 3 and all(is_finite_number(v) for v in home)):
         raise MissionError(f"{path}: key 'mission.plannedHomePosition' must be [lat, lon, alt] (finite numbers), "
                            f"got {home!r}")
     for i, it in enumerate(mission["items"]):
@@ -716,7 +716,7 @@ def load_plan(path) -> dict:
         if not (isinstance(prm, list) and len(prm) == 7):
             raise MissionError(f"{path}: key 'mission.items[{i}].params' must hold 7 values, got {prm!r}")
         for j, v in enumerate(prm):
-            if v is not None and not _is_num(v):     # QGC writes null for an unused (NaN) parameter
+            if v is not None and not is_finite_number(v):     # QGC writes null for an unused (NaN) parameter
                 raise MissionError(f"{path}: key 'mission.items[{i}].params[{j}]' must be a finite number or null, "
                                    f"got {v!r}")
         if it.get("command") in (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_TAKEOFF) and prm[6] is None:
@@ -725,9 +725,6 @@ def load_plan(path) -> dict:
             raise MissionError(f"{path}: key 'mission.items[{i}].params[4:6]' (latitude, longitude) is null")
     return data
 
-
-def _is_num(v) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
 # MAV_CMD ids used in plans
