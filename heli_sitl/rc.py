@@ -35,9 +35,7 @@ from typing import Sequence
 
 import numpy as np
 
-from heli_sitl.basics import DEG, is_finite_number
-from heli_sitl.basics import interpolate_n as curve_eval   # the RC map's collective and throttle curves
-from heli_sitl.basics import invert_curve as curve_invert
+from heli_sitl.basics import DEG, interpolate_n, invert_curve, is_finite_number
 from heli_sitl.resources import data_path, find
 
 FUNCTIONS = ("roll", "pitch", "throttle", "yaw")   # order of RcResult.sticks
@@ -180,12 +178,12 @@ class RcMap:
         y = expo_apply(yaw, self.axes["yaw"].expo)
         lo, mid, hi = self.delta_psi_rad
         delta = np.array([
-            curve_eval(thr, self.collective_rad),
+            interpolate_n(thr, self.collective_rad),
             r * self.delta_phi_max_m,                  # right stick -> rolls right
             -p * self.delta_theta_max_m,               # stick forward -> nose down -> delta_theta < 0
             mid + y * ((hi - mid) if y >= 0 else (mid - lo)),
         ])
-        return delta, curve_eval(thr, self.throttle_curve)
+        return delta, interpolate_n(thr, self.throttle_curve)
 
     def delta_to_sticks(self, delta) -> np.ndarray:
         """Inverse of sticks_to_delta (delta outside the throws is clamped to them)."""
@@ -196,7 +194,7 @@ class RcMap:
         p = min(max(-d_theta / self.delta_theta_max_m, -1.0), 1.0)
         y = min(max(y, -1.0), 1.0)
         return np.array([expo_invert(r, self.axes["roll"].expo), expo_invert(p, self.axes["pitch"].expo),
-                         curve_invert(d_o, self.collective_rad), expo_invert(y, self.axes["yaw"].expo)])
+                         invert_curve(d_o, self.collective_rad), expo_invert(y, self.axes["yaw"].expo)])
 
     # -- PWM <-> sticks ----------------------------------------------------------------------------------
     def pwm_to_sticks(self, pwm_func_us) -> np.ndarray:

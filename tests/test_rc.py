@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from heli_sitl.rc import (DEFAULT_DIR, RcInput, RcMapError, curve_eval, curve_invert, expo_apply, expo_invert,
+from heli_sitl.basics import interpolate_n as curve_eval, invert_curve as curve_invert
+from heli_sitl.rc import (DEFAULT_DIR, RcInput, RcMapError, expo_apply, expo_invert,
                           load_rc_map, rc_map_from_mapping)
 
 DEG = math.pi / 180
