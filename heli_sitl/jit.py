@@ -19,8 +19,8 @@ stale function).
 """
 from __future__ import annotations
 
-import ast
 import hashlib
+import re
 from functools import lru_cache
 from pathlib import Path
 
@@ -52,31 +52,38 @@ def _module_file(root: Path, name: str, module: str) -> Path | None:
     return None
 
 
-def _imported_files(root: Path, name: str, f: Path) -> set[Path]:
-    """Files of the package that ``f`` imports (``from .x import y``, ``from pkg.x import y``, ``import pkg.x``),
-    with the ``__init__.py`` of each package on the way; ``from pkg import sub`` names the submodule's file too."""
+_FROM = re.compile(r"^[ \t]*from[ \t]+(\.*)([\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#]*)", re.M)
+_IMPORT = re.compile(r"^[ \t]*import[ \t]+([^\n#]*)", re.M)
+
+
+@lru_cache(maxsize=None)
+def _imported_files(root: Path, name: str, f: Path) -> frozenset[Path]:
+    """Files of the package that ``f`` imports (``from .x import y``, ``from pkg.x import y``, ``import pkg.x``,
+    at any indentation), with the ``__init__.py`` of each package on the way; ``from pkg import sub`` names the
+    submodule's file too. A scan of the text, not a parse (a parse of the whole closure costs ~0.5 s at every
+    start): an import-like line in a docstring only adds a file to the stamp, which is safe."""
     rel = f.relative_to(root).with_suffix("").parts
-    here = [name, *rel] if rel[-1] != "__init__" else [name, *rel[:-1]]
+    pkg_parts = [name, *rel[:-1]]
+    text = f.read_text(encoding="utf-8", errors="replace")
+    mods: list[str] = []
+    for dots, module, names in _FROM.findall(text):
+        if dots:
+            up = pkg_parts[:len(pkg_parts) - (len(dots) - 1)]
+            base = ".".join(up + ([module] if module else []))
+        else:
+            base = module
+        mods.append(base)
+        mods += [f"{base}.{n.split()[0]}" for n in names.strip("()").replace("\n", " ").split(",") if n.strip()]
+    for names in _IMPORT.findall(text):
+        mods += [n.split()[0] for n in names.split(",") if n.strip()]
     out: set[Path] = set()
-    for node in ast.walk(ast.parse(f.read_bytes(), str(f))):
-        mods: list[str] = []
-        if isinstance(node, ast.Import):
-            mods = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                pkg = here[:-1] if rel[-1] != "__init__" else here
-                pkg = pkg[:len(pkg) - (node.level - 1)]
-                base = ".".join(pkg + ([node.module] if node.module else []))
-            else:
-                base = node.module or ""
-            mods = [base] + [f"{base}.{a.name}" for a in node.names]
-        for m in mods:
-            parts = m.split(".")
-            for k in range(1, len(parts) + 1):     # the packages it passes through run their __init__.py
-                g = _module_file(root, name, ".".join(parts[:k]))
-                if g is not None:
-                    out.add(g.resolve())
-    return out
+    for m in mods:
+        parts = m.split(".")
+        for k in range(1, len(parts) + 1):     # the packages it passes through run their __init__.py
+            g = _module_file(root, name, ".".join(parts[:k]))
+            if g is not None:
+                out.add(g.resolve())
+    return frozenset(out)
 
 
 @lru_cache(maxsize=None)
@@ -138,6 +145,7 @@ def register(root: str | Path, name: str) -> None:
     """Stamp cached functions of the package ``name`` in folder ``root`` by their import closure (idempotent)."""
     _ROOTS[Path(root).resolve()] = name
     source_stamp.cache_clear()
+    _imported_files.cache_clear()
     classes = _numba("CacheImpl")._locator_classes
     for cls in reversed(_LOCATORS):
         if cls not in classes:
