@@ -183,6 +183,7 @@ def _with_overrides(m: Mission, ov: dict) -> Mission:
 
 def fly_runs(plan: Plan, rows: np.ndarray, threads: int | None = 1) -> list[dict[str, Run] | str]:
     """The runs of each sample (variant -> Run), or the error text of a sample that could not be flown."""
+    from heli_sitl.params import to_vector
     from heli_sitl.sim import simulate_batch
     m = plan.mission
     k = len(rows)
@@ -218,7 +219,6 @@ def fly_runs(plan: Plan, rows: np.ndarray, threads: int | None = 1) -> list[dict
             ok.append((i, params, cmd))
             X0.append(x0)
             U.append(np.repeat(cmd, spc, axis=0)[:n])
-            from heli_sitl.params import to_vector
             P.append(to_vector(params))
         if not ok:
             continue
