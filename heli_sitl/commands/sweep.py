@@ -92,6 +92,9 @@ def main(args) -> int:
             try:
                 res = run_on_dask(client, plan, samples, chunk, method, args.seed,
                                   lambda r: bar.update(len(r.errors)))
+            except Exception as exc:     # noqa: BLE001 - a chunk that failed on every retry (KilledWorker, ...)
+                print(f"error: sweep failed on the cluster: {type(exc).__name__}: {exc}", file=sys.stderr)
+                return 1
             finally:
                 client.close()
                 if cluster is not None:
