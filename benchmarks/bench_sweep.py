@@ -5,7 +5,9 @@ Prints per size and mode the wall time, the cost per sample and where the time g
   compile   loading the compiled model (numba cache) at the first call: in process once, on the cluster once
             per worker process (both measured as the first call's excess over a warm call), plus the cluster's
             start-up
-  flights   trims, inputs and the compiled batch (summed over chunks; on the cluster divided by the workers)
+  setup     per-sample trims and input arrays before the batch (summed over chunks; on the cluster divided
+            by the workers)
+  batch     the compiled batch calls (same accounting)
   checks    evaluating the mission checks on each sample's runs (same accounting)
   schedule  the rest of the wall time of the sweep: drawing the design, task submission, pickling, transfers
             and idle workers at the end
@@ -138,8 +140,9 @@ def main(argv=None) -> int:
                 write_table(res, tmp / f"{mode}_{n}")
                 t_out = time.perf_counter() - t0
                 fly = sum(c.t_fly_s for c in chunks) / par
+                bat = sum(c.t_batch_s for c in chunks) / par
                 chk = sum(c.t_checks_s for c in chunks) / par
-                rows.append((n, mode, ch, wall, fly, chk, max(0.0, wall - fly - chk), t_out,
+                rows.append((n, mode, ch, wall, fly - bat, bat, chk, max(0.0, wall - fly - chk), t_out,
                              float(np.mean(np.all(res.passed, axis=1)))))
                 print(f"  {mode:9s} {n:6d} samples: {wall:7.2f} s", flush=True)
     finally:
@@ -148,11 +151,11 @@ def main(argv=None) -> int:
             cluster.close()
     print(f"\ncompile: in process {t_compile_ip:.2f} s (first call over warm); cluster start {t_cluster:.2f} s, "
           f"first task per worker {t_compile_cl:.2f} s over warm")
-    print(f"{'samples':>8s} {'mode':>10s} {'chunk':>6s} {'wall s':>8s} {'ms/sample':>10s} {'flights s':>10s} "
-          f"{'checks s':>9s} {'schedule s':>11s} {'output s':>9s} {'pass':>6s}")
-    for n, mode, ch, wall, fly, chk, sch, out, pr in rows:
-        print(f"{n:8d} {mode:>10s} {ch:6d} {wall:8.2f} {1e3 * wall / n:10.2f} {fly:10.2f} {chk:9.2f} {sch:11.2f} "
-              f"{out:9.2f} {100 * pr:5.1f}%")
+    print(f"{'samples':>8s} {'mode':>10s} {'chunk':>6s} {'wall s':>8s} {'ms/sample':>10s} {'setup s':>8s} "
+          f"{'batch s':>8s} {'checks s':>9s} {'schedule s':>11s} {'output s':>9s} {'pass':>6s}")
+    for n, mode, ch, wall, setup, bat, chk, sch, out, pr in rows:
+        print(f"{n:8d} {mode:>10s} {ch:6d} {wall:8.2f} {1e3 * wall / n:10.2f} {setup:8.2f} {bat:8.2f} {chk:9.2f} "
+              f"{sch:11.2f} {out:9.2f} {100 * pr:5.1f}%")
     for n in sizes:
         w = {mode: wall for nn, mode, _, wall, *_ in rows if nn == n}
         if "inprocess" in w and "local" in w:

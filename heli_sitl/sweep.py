@@ -181,8 +181,11 @@ def _with_overrides(m: Mission, ov: dict) -> Mission:
     return Mission(m.path, m.text, data, m.name, m.duration_s, m.seed, m.command_rate_hz)
 
 
-def fly_runs(plan: Plan, rows: np.ndarray, threads: int | None = 1) -> list[dict[str, Run] | str]:
-    """The runs of each sample (variant -> Run), or the error text of a sample that could not be flown."""
+def fly_runs(plan: Plan, rows: np.ndarray, threads: int | None = 1, timing: dict | None = None
+             ) -> list[dict[str, Run] | str]:
+    """The runs of each sample (variant -> Run), or the error text of a sample that could not be flown.
+    timing, when given, gets "batch": the seconds spent in the compiled batch calls."""
+    import time
     from heli_sitl.params import to_vector
     from heli_sitl.sim import simulate_batch
     m = plan.mission
@@ -202,6 +205,9 @@ def fly_runs(plan: Plan, rows: np.ndarray, threads: int | None = 1) -> list[dict
         spc = max(1, int(round(1.0 / (m.command_rate_hz * dt))))
         n_cmd = int(math.ceil(n / spc))
         fb, mb, wn = _disturbances(m, dt, n)
+        # the scripted inputs depend on the mission only (not on params or the trim): built once per variant
+        add, hold = _script(m, base_params, opts, np.zeros(4), spc * dt, n_cmd)
+        free = np.isnan(hold)
         ok, X0, U, P = [], [], [], []
         for i, row in enumerate(rows):
             if isinstance(out[i], str):
@@ -210,20 +216,21 @@ def fly_runs(plan: Plan, rows: np.ndarray, threads: int | None = 1) -> list[dict
                 params = base_params.replace(**plan.overrides(row))
                 x0, trim = _initial(m, params, opts)
                 base = _base(m, params, opts, trim)
-                add, hold = _script(m, params, opts, base, spc * dt, n_cmd)
             except ValueError as exc:
                 out[i] = f"{type(exc).__name__}: {exc}"
                 continue
-            cmd = base + add
-            cmd = np.where(np.isnan(hold), cmd, hold)
+            cmd = np.where(free, base + add, hold)
             ok.append((i, params, cmd))
             X0.append(x0)
             U.append(np.repeat(cmd, spc, axis=0)[:n])
             P.append(to_vector(params))
         if not ok:
             continue
+        tb = time.perf_counter()
         X, Y = simulate_batch(np.array(P), opts, np.array(X0), np.array(U), force_b=fb, moment_b=mb, wind_ned=wn,
                               threads=threads)
+        if timing is not None:
+            timing["batch"] = timing.get("batch", 0.0) + time.perf_counter() - tb
         t = dt * np.arange(n + 1)
         for j, (i, params, cmd) in enumerate(ok):
             D = np.empty((n + 1, 4))
@@ -242,6 +249,7 @@ class ChunkResult:
     worker: str = ""
     t_fly_s: float = 0.0        # time in the flights (trim, inputs, compiled batch) on the worker
     t_checks_s: float = 0.0     # time evaluating the checks
+    t_batch_s: float = 0.0      # of t_fly_s, the time in the compiled batch calls
 
 
 def fly_chunk(plan: Plan, start: int, rows: np.ndarray, threads: int | None = 1) -> ChunkResult:
@@ -253,8 +261,9 @@ def fly_chunk(plan: Plan, start: int, rows: np.ndarray, threads: int | None = 1)
     vals = np.full((len(rows), nc), np.nan)
     passed = np.zeros((len(rows), nc), dtype=bool)
     errs = []
+    timing: dict = {}
     t0 = time.perf_counter()
-    flown = fly_runs(plan, np.asarray(rows, dtype=float), threads)
+    flown = fly_runs(plan, np.asarray(rows, dtype=float), threads, timing)
     t1 = time.perf_counter()
     for i, runs in enumerate(flown):
         if isinstance(runs, str):
@@ -264,7 +273,7 @@ def fly_chunk(plan: Plan, start: int, rows: np.ndarray, threads: int | None = 1)
         for j, c in enumerate(evaluate_checks(plan.mission, runs)):
             vals[i, j], passed[i, j] = c.value, c.passed
     return ChunkResult(start, vals, passed, errs, f"{socket.gethostname()}:{os.getpid()}", t1 - t0,
-                       time.perf_counter() - t1)
+                       time.perf_counter() - t1, timing.get("batch", 0.0))
 
 
 # ------------------------------------------------------------------------------------------------ results
