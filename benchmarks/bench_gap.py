@@ -10,7 +10,13 @@ files, diagnoses each with the effects withheld, and prints:
 A name counts as right when the true effect is in the first named group and, if that group holds more than one
 effect, the ambiguity is flagged (it always is: groups are built from flagged ties).
 
-    .venv/bin/python benchmarks/bench_gap.py [--seeds 5] [--jobs 2] [--scheduler tcp://HOST:8786] [--quick] [--out DIR]
+    .venv/bin/python benchmarks/bench_gap.py [--half tuning|report] [--source heli|truth2|both]
+        [--noise low,high] [--seeds 5] [--jobs 2] [--scheduler tcp://HOST:8786] [--quick] [--out DIR]
+        [--report-cost N]
+
+Two truth sources: heli_sitl.gap.generator (heli_sitl's own model with withheld effects) and benchmarks.truth2
+(the paper written apart, other model forms and effect forms). Seeds are split: the tuning half (seeds 0..) is the
+only one thresholds may be tuned on; the report half (seeds 1000..) gives the quoted figures (docs/gap.md).
 """
 from __future__ import annotations
 
@@ -29,25 +35,82 @@ PAIRS = ((("servo_bandwidth", "wind"), "free"), (("sensor_bias", "fuselage_drag"
          (("ground_effect", "servo_delay"), "free"), (("cross_coupling", "param_off"), "roll"))
 
 
+NOISE_SCALE = {"low": 1.0, "high": 2.0 / 0.3}   # heli_sitl generator: 0.3 deg -> the paper's 2 deg
+HALF_SEED = {"tuning": 0, "report": 1000}       # disjoint seed ranges: tune on the first, report the second
+
+
 def one(job):
     from heli_sitl.gap.data import GapData
     from heli_sitl.gap.diagnose import diagnose
-    from heli_sitl.gap.generator import generate
     from heli_sitl.logs.flightlog import read_flight_log
     from heli_sitl.params import load_params
-    effects, stand, seed, dur, folder = job
-    g = generate(list(effects), stand=stand, seed=seed, duration_s=dur)
-    name = f"{'+'.join(effects) or 'none'}_{stand}_{seed}.csv"
+    source, effects, stand, seed, dur, noise, folder = job
+    if source == "truth2":
+        from benchmarks.truth2 import EFFECT_CLASS, generate as generate2
+        g = generate2(list(effects), stand=stand, seed=seed, duration_s=dur, noise=noise)
+        classes = [EFFECT_CLASS[e] for e in effects]
+    else:
+        from heli_sitl.gap.generator import generate
+        g = generate(list(effects), stand=stand, seed=seed, duration_s=dur, noise_scale=NOISE_SCALE[noise])
+        classes = list(effects)
+    name = f"{source}_{'+'.join(effects) or 'none'}_{stand}_{noise}_{seed}.csv"
     path = g.write(Path(folder) / name)
     log = read_flight_log(path)               # the diagnosis sees only the file
     data = GapData.from_log(log)
     t0 = time.perf_counter()
     dg = diagnose(data, load_params())
     dt = time.perf_counter() - t0
-    return {"effects": list(effects), "stand": stand, "seed": seed, "verdict": dg.verdict, "named": dg.named,
+    return {"source": source, "labels": list(effects), "effects": classes, "stand": stand, "seed": seed,
+            "noise": noise, "verdict": dg.verdict, "answer": dg.answer, "named": dg.named,
             "groups": dg.groups, "ambiguous": [[a, b] for a, b, _ in dg.ambiguous], "shrink": dg.shrink_pct,
-            "gap_shrink": dg.gap_shrink_pct, "seg": dg.seg_len_s, "time_s": dt,
-            "fits": [(f.candidate, f.theta.tolist()) for f in dg.accepted]}
+            "gap_shrink": dg.gap_shrink_pct, "remaining_gap": dg.remaining_gap_pct, "seg": dg.seg_len_s,
+            "time_s": dt, "fits": [(f.candidate, f.theta.tolist()) for f in dg.accepted],
+            "named_at_bound": [f.candidate for f in dg.accepted if f.at_bound], "detectable": dg.detectable,
+            "nominal_over_floor": dg.test_cost_nominal / max(dg.noise_ms * dg.n_test_obs, 1e-12)}
+
+
+def run_pool(fn, jobs, workers: int, scheduler: str | None = None) -> list:
+    """Run fn over jobs, results in job order: one Dask task per log (docs/scale.md)."""
+    from heli_sitl.sweep_dask import map_in_order
+    return map_in_order(fn, jobs, scheduler=scheduler, n_workers=workers)
+
+
+def heli_jobs(seeds, noises, d_stand, d_free, folder, only=None, pairs=True):
+    from heli_sitl.gap.generator import EFFECT_CLASSES
+    labels = list(EFFECT_CLASSES) if not only else only
+    jobs = []
+    for noise in noises:
+        for s in seeds:
+            for lbl in labels:
+                stands = [st for st in EFFECT_CLASSES[lbl].stands if st != "free"]
+                if stands:
+                    jobs.append(("heli", (lbl,), stands[s % len(stands)], 100 + s, d_stand, noise, folder))
+                jobs.append(("heli", (lbl,), "free", 200 + s, d_free, noise, folder))
+            if not only:
+                jobs.append(("heli", (), ("roll", "pitch", "yaw", "heave")[s % 4], 300 + s, d_stand, noise, folder))
+                jobs.append(("heli", (), "free", 400 + s, d_free, noise, folder))
+                if pairs:
+                    for pair, st in PAIRS:
+                        jobs.append(("heli", pair, st, 500 + s, d_free if st == "free" else d_stand, noise, folder))
+    return jobs
+
+
+def truth2_jobs(seeds, noises, d_stand, d_free, folder, only=None):
+    from benchmarks.truth2 import EFFECT_CLASS, EFFECT_STANDS
+    labels = list(EFFECT_CLASS) if not only else only
+    jobs = []
+    for noise in noises:
+        for s in seeds:
+            for lbl in labels:
+                stands = [st for st in EFFECT_STANDS[lbl] if st != "free"]
+                if stands:
+                    jobs.append(("truth2", (lbl,), stands[s % len(stands)], 600 + s, d_stand, noise, folder))
+                if "free" in EFFECT_STANDS[lbl]:
+                    jobs.append(("truth2", (lbl,), "free", 700 + s, d_free, noise, folder))
+            if not only:
+                jobs.append(("truth2", (), ("roll", "pitch", "yaw")[s % 3], 800 + s, d_stand, noise, folder))
+                jobs.append(("truth2", (), "free", 900 + s, d_free, noise, folder))
+    return jobs
 
 
 def correct_top(r) -> bool:
@@ -73,84 +136,108 @@ def both_named(r) -> bool:
     return all(e in r["named"] for e in r["effects"])
 
 
+def figures(rs) -> dict:
+    """The acceptance readings of one set of results (issue 12)."""
+    single = [r for r in rs if len(r["effects"]) == 1]
+    none = [r for r in rs if not r["effects"]]
+    pairs = [r for r in rs if len(r["effects"]) == 2]
+    eff = single + pairs
+    f = {"logs": len(rs), "single": len(single), "free_of_effects": len(none)}
+    f["group_rule"] = 100 * np.mean([correct_top(r) for r in single]) if single else float("nan")
+    f["strict"] = (100 * np.mean([bool(r["groups"]) and r["groups"][0][0] == r["effects"][0] for r in single])
+                   if single else float("nan"))
+    f["false_claims"] = sum(1 for r in none if r["verdict"] == "effect")
+    f["gap_shrink_median"] = float(np.median([r["gap_shrink"] for r in eff])) if eff else float("nan")
+    f["shrink_median"] = float(np.median([r["shrink"] for r in eff])) if eff else float("nan")
+    f["named_at_bound"] = sum(len(r["named_at_bound"]) for r in rs)
+    f["both_named"] = f"{sum(map(both_named, pairs))}/{len(pairs)}" if pairs else ""
+    f["stand"] = (f"{sum(correct_top(r) for r in single if r['stand'] != 'free')}/"
+                  f"{sum(1 for r in single if r['stand'] != 'free')}")
+    f["free"] = f"{sum(correct_top(r) for r in single if r['stand'] == 'free')}/" \
+                f"{sum(1 for r in single if r['stand'] == 'free')}"
+    return f
+
+
+def print_confusion(single, labels_of):
+    labels = sorted({r["effects"][0] for r in single})
+    conf = {t: {} for t in labels}
+    for r in single:
+        top = r["groups"][0][0] if r["groups"] else r["verdict"]
+        conf[r["effects"][0]][top] = conf[r["effects"][0]].get(top, 0) + 1
+    col = sorted({c for row in conf.values() for c in row})
+    print(f"{'':20s}" + "".join(f"{c[:9]:>10s}" for c in col))
+    for t in labels:
+        print(f"{t:20s}" + "".join(f"{conf[t].get(c, 0):>10d}" for c in col))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=2, help="LocalCluster worker processes")
     ap.add_argument("--scheduler", help="a running Dask scheduler (tcp://HOST:8786) instead of a LocalCluster")
-    ap.add_argument("--quick", action="store_true", help="one seed, short logs, no 10-minute timing")
+    ap.add_argument("--half", choices=("tuning", "report"), default="tuning",
+                    help="seed half: tune on 'tuning' only; 'report' is for the figures quoted (docs/gap.md)")
+    ap.add_argument("--source", choices=("heli", "truth2", "both"), default="both")
+    ap.add_argument("--noise", default="low,high", help="comma-separated: low (0.3 deg), high (2 deg)")
+    ap.add_argument("--quick", action="store_true", help="short logs, no pairs, no 10-minute timing")
+    ap.add_argument("--no-pairs", action="store_true")
     ap.add_argument("--out", help="folder for the logs and results.json (default: a temporary folder)")
-    ap.add_argument("--only", help="comma-separated effect labels")
+    ap.add_argument("--only", help="comma-separated effect labels (of the chosen source)")
+    ap.add_argument("--report-cost", type=int, default=0, metavar="N",
+                    help="also time the report (matplotlib) against the diagnosis on N logs")
     args = ap.parse_args(argv)
-    from heli_sitl.gap.generator import EFFECT_CLASSES
-    seeds = range(1 if args.quick else args.seeds)
+    noises = [n for n in args.noise.split(",") if n]
+    for n in noises:
+        if n not in NOISE_SCALE:
+            print(f"bench_gap: unknown noise level {n!r} (low, high)", file=sys.stderr)
+            return 2
+    base = HALF_SEED[args.half]
+    seeds = [base + s for s in range(args.seeds)]
     d_stand, d_free = (30.0, 40.0) if args.quick else (40.0, 60.0)
     folder = Path(args.out or tempfile.mkdtemp(prefix="bench_gap_"))
     folder.mkdir(parents=True, exist_ok=True)
-    labels = list(EFFECT_CLASSES) if not args.only else args.only.split(",")
+    only = args.only.split(",") if args.only else None
     jobs = []
-    for s in seeds:
-        for lbl in labels:
-            cls = EFFECT_CLASSES[lbl]
-            stands = [st for st in cls.stands if st != "free"]
-            if stands:
-                jobs.append(((lbl,), stands[s % len(stands)], 100 + s, d_stand, str(folder)))
-            jobs.append(((lbl,), "free", 200 + s, d_free, str(folder)))
-        if not args.only:
-            jobs.append(((), ("roll", "pitch", "yaw", "heave")[s % 4], 300 + s, d_stand, str(folder)))
-            jobs.append(((), "free", 400 + s, d_free, str(folder)))
-            for pair, st in PAIRS:
-                jobs.append((pair, st, 500 + s, d_free if st == "free" else d_stand, str(folder)))
+    if args.source in ("heli", "both"):
+        jobs += heli_jobs(seeds, noises, d_stand, d_free, str(folder), only, pairs=not (args.quick or args.no_pairs))
+    if args.source in ("truth2", "both"):
+        jobs += truth2_jobs(seeds, noises, d_stand, d_free, str(folder), only)
     t0 = time.perf_counter()
-    from heli_sitl.sweep_dask import map_in_order     # one Dask task per log (docs/scale.md)
-    results = map_in_order(one, jobs, scheduler=args.scheduler, n_workers=args.jobs)
+    results = run_pool(one, jobs, args.jobs, args.scheduler)
     wall = time.perf_counter() - t0
-    single = [r for r in results if len(r["effects"]) == 1]
-    none = [r for r in results if not r["effects"]]
-    pairs = [r for r in results if len(r["effects"]) == 2]
-    # confusion matrix: true x first named group's first effect
-    names = labels + ["none/unexplained"]
-    conf = {t: {} for t in labels}
-    for r in single:
-        top = r["groups"][0][0] if r["groups"] else "none/unexplained"
-        conf[r["effects"][0]][top] = conf[r["effects"][0]].get(top, 0) + 1
-    print(f"{len(results)} logs in {wall:.0f} s ({args.jobs} workers)\n")
-    print("confusion (rows: true effect; columns: first named; '*' marks a flagged ambiguous group)")
-    col = sorted({c for row in conf.values() for c in row}, key=lambda c: names.index(c) if c in names else 99)
-    print(f"{'':20s}" + "".join(f"{c[:9]:>10s}" for c in col))
-    for t in labels:
-        print(f"{t:20s}" + "".join(f"{conf[t].get(c, 0):>10d}" for c in col))
-    print("\nper true effect: top-1 right / logs (stand, free)")
-    for t in labels:
-        rs = [r for r in single if r["effects"][0] == t]
-        st = [r for r in rs if r["stand"] != "free"]
-        fr = [r for r in rs if r["stand"] == "free"]
-        amb = sum(1 for r in rs if correct_top(r) and len(r["groups"][0]) > 1)
-        print(f"  {t:20s} stand {sum(map(correct_top, st))}/{len(st)}  free {sum(map(correct_top, fr))}/{len(fr)}"
-              f"  (of the right ones, {amb} as a flagged ambiguous group)")
-    top1 = np.mean([correct_top(r) for r in single]) if single else float("nan")
-    shr = [r["shrink"] for r in single + pairs]
-    gshr = [r["gap_shrink"] for r in single + pairs]
-    false_claim = np.mean([not correct_top(r) for r in none]) if none else float("nan")
-    strict = np.mean([bool(r["groups"]) and r["groups"][0][0] == r["effects"][0] for r in single]) if single \
-        else float("nan")
-    alone = np.mean([bool(r["groups"]) and r["groups"][0] == [r["effects"][0]] for r in single]) if single \
-        else float("nan")
-    struct = np.mean([correct_structural(r) for r in single]) if single else float("nan")
-    print(f"\ntop-1 accuracy (single effect, {len(single)} logs): {100 * top1:.1f}% (true effect in the first named "
-          f"group, ambiguity flagged); first name = truth, or a structural pair holding it: {100 * struct:.1f}%; "
-          f"first name = truth: {100 * strict:.1f}%; named alone: {100 * alone:.1f}%")
-    if pairs:
-        print(f"two-effect logs: both named in {sum(map(both_named, pairs))}/{len(pairs)}")
-    print(f"median held-out rms shrink where an effect is present: {np.median(shr):.1f}% "
-          f"(gap above the noise floor: {np.median(gshr):.1f}%)")
-    if none:
-        print(f"effect-free logs: 'no effect' or 'unexplained' on {100 * (1 - false_claim):.1f}% "
-              f"({len(none)} logs; false-claim rate {100 * false_claim:.1f}%)")
-    print(f"mean effects named per effect log: {np.mean([len(r['named']) for r in single + pairs]):.2f}")
+    (folder / "results.json").write_text(json.dumps(results, indent=1, default=float))
+    print(f"{args.half} half (seeds {seeds[0]}-{seeds[-1]}): {len(results)} logs in {wall:.0f} s "
+          f"({args.jobs} workers)\n")
+    for src in ("heli", "truth2"):
+        for noise in noises:
+            rs = [r for r in results if r["source"] == src and r["noise"] == noise]
+            if not rs:
+                continue
+            f = figures(rs)
+            print(f"== source {src}, noise {noise}: {f['logs']} logs ==")
+            print(f"  group rule (truth in the first named group): {f['group_rule']:.1f}% "
+                  f"(stand {f['stand']}, free {f['free']})")
+            print(f"  strict (first name = truth's class): {f['strict']:.1f}%")
+            print(f"  false claims on effect-free logs: {f['false_claims']}/{f['free_of_effects']}")
+            print(f"  median gap-above-noise shrink, effect present: {f['gap_shrink_median']:.1f}% "
+                  f"(raw rms {f['shrink_median']:.1f}%)")
+            print(f"  named effects with a parameter at a search bound: {f['named_at_bound']}")
+            if f["both_named"]:
+                print(f"  two-effect logs, both named: {f['both_named']}")
+            single = [r for r in rs if len(r["effects"]) == 1]
+            if single:
+                print_confusion(single, None)
+            for r in rs:
+                if not r["effects"] and r["verdict"] == "effect":
+                    print(f"  FALSE CLAIM {r['stand']} seed {r['seed']}: {r['answer']}")
+            print()
+    allr = figures(results)
+    print(f"all: group rule {allr['group_rule']:.1f}%, strict {allr['strict']:.1f}%, false claims "
+          f"{allr['false_claims']}/{allr['free_of_effects']}, median gap shrink {allr['gap_shrink_median']:.1f}%")
     print(f"median diagnosis time per log: {np.median([r['time_s'] for r in results]):.1f} s")
-    (folder / "results.json").write_text(json.dumps(results, indent=1))
-    if not args.quick:
+    if args.report_cost:
+        report_cost(results[:args.report_cost], folder)
+    if not args.quick and args.source in ("heli", "both"):
         from heli_sitl.gap.data import GapData
         from heli_sitl.gap.diagnose import diagnose
         from heli_sitl.gap.generator import generate
@@ -163,6 +250,31 @@ def main(argv=None) -> int:
               f"-> {dg.named} (shrink {dg.shrink_pct:.1f}%)")
     print(f"results: {folder / 'results.json'}")
     return 0
+
+
+def report_cost(rs, folder: Path) -> None:
+    """Time a whole `heli-sitl gap --report` run (diagnosis, where-analysis, report) per log; print the report's
+    share (issue 12: under 20 %)."""
+    from heli_sitl.gap.data import GapData
+    from heli_sitl.gap.diagnose import Diagnoser
+    from heli_sitl.gap.report import write_report
+    from heli_sitl.gap.residuals import analyse
+    from heli_sitl.logs.flightlog import read_flight_log
+    from heli_sitl.params import load_params
+    shares = []
+    for r in rs:
+        name = f"{r['source']}_{'+'.join(r['labels']) or 'none'}_{r['stand']}_{r['noise']}_{r['seed']}.csv"
+        t0 = time.perf_counter()
+        d = Diagnoser(GapData.from_log(read_flight_log(folder / name)), load_params())
+        dg = d.run()
+        where = analyse(d.engine)
+        t1 = time.perf_counter()
+        write_report(d, dg, where, folder / ("report_" + name[:-4]), source=name)
+        t2 = time.perf_counter()
+        shares.append((t2 - t1) / (t2 - t0))
+        print(f"  report cost {name}: diagnosis+analysis {t1 - t0:.1f} s, report {t2 - t1:.1f} s "
+              f"({100 * shares[-1]:.0f}% of the run)")
+    print(f"report share of the run: median {100 * np.median(shares):.0f}% over {len(shares)} logs (target < 20%)")
 
 
 if __name__ == "__main__":

@@ -91,11 +91,12 @@ def _fit(dg, candidates):
 
 @pytest.mark.slow
 def test_buffer_delay_in_closed_loop_free_flight(tmp_path):
-    """A 60 ms transport delay (3 log samples) is named, as the delay / latency pair the data cannot split,
-    and its value comes back within 3 ms."""
+    """A 60 ms transport delay (3 log samples) is named, as the delay / latency pair the data cannot split (a
+    servo-bandwidth form may join it when it fits within the tie rule), and its value comes back within 3 ms."""
     dg = diagnose(GapData.from_log(read_flight_log(fly(tmp_path / "d.csv", seed=1, delay_rows=3))), P)
     assert dg.verdict == "effect"
-    assert set(dg.groups[0]) <= {"servo_delay", "sensor_latency"} and "servo_delay" in dg.groups[0]
+    assert {"servo_delay", "sensor_latency"} <= set(dg.groups[0]) <= {"servo_delay", "sensor_latency",
+                                                                       "servo_bandwidth"}
     f = _fit(dg, ("servo_delay", "sensor_latency"))
     assert f is not None and abs(float(f.theta[0]) - 0.060) < 0.003
     assert dg.shrink_pct > 60.0

@@ -7,12 +7,13 @@ Choices (docs/gap.md, "The second truth source"):
   rotor azimuth a state, classical RK4 at 1 ms; the cyclic moments use the per-revolution form of section 3.6 with
   the flybar disc tilt reconstructed in quadrature from the instantaneous beta and beta' (A = beta cos xi -
   beta'/Omega sin xi, C = beta sin xi + beta'/Omega cos xi), not a per-revolution peak search;
-* tail rotor: eq. 24 blade-element thrust with the tail hub's climb through the yaw rate in lambda_T and the
-  induced inflow from momentum theory at hover, held there in flight (with the momentum feedback live, the
-  curvature of T_T in delta_psi put a mean yaw moment into every yaw-stand log that the library reads, rightly, as
-  a tail offset; the side-speed term N_v is left out for the same reason: heli_sitl has none), geometry not in the paper (R_T 0.13 m, K_Omega 4.5, two blades), rigged so that
-  its hover trim and its slope equal Table III's M_delta_psi, and the gyro gain lowered by the yaw damping the tail
-  inflow adds at hover (the paper identified the total);
+* tail rotor: eq. 24 blade-element thrust with the induced inflow from momentum theory at hover, held there,
+  geometry not in the paper (R_T 0.13 m, K_Omega 4.5, two blades, chord 8 mm), rigged (pitch = gain x delta_psi +
+  offset) so that its hover trim and slope equal Table III's M_delta_psi. Tried and dropped: the momentum feedback
+  live (the curvature of T_T in delta_psi put a mean yaw moment into every yaw-stand log, read, rightly, as a tail
+  offset) and the tail hub's climb through the yaw rate and side speed (with the inflow held it is a side force
+  of 0.7 N per m/s of climb heli_sitl lacks: every free-flight log carried a lateral gap 4x its noise). Both are
+  real physics; the effect-free logs of this source must carry a small gap only;
 * fuselage drag: quadratic per body axis, D_i = 1/2 rho CdA_i v_i |v_i| (heli_sitl: the airspeed magnitude);
 * main-rotor inflow: lambda = 0 at the rotor as in the paper's simulation (momentum inflow on the main rotor adds a
   heave damping the replay's nominal model lacks, i.e. a library effect; it is not part of the effect-free truth);
@@ -83,9 +84,9 @@ def build_params(tab: dict | None = None, **change) -> np.ndarray:
     pv[SKID] = t["skid_z_m"]
     pv[HR] = t["h_r_m"]
     pv[GE_R] = Rr
-    # tail rotor (not in the paper): two blades, R_T 0.13 m, chord 0.02 m, a_T 5.5, K_Omega 4.5
+    # tail rotor (not in the paper): two blades, R_T 0.13 m, chord 8 mm, a_T 5.5, K_Omega 4.5
     rt, kom = 0.13, 4.5
-    pv[TKT] = 0.5 * 2 * 5.5 * 0.02 * rho * math.pi * rt ** 3 * (kom * om) ** 2
+    pv[TKT] = 0.5 * 2 * 5.5 * 0.008 * rho * math.pi * rt ** 3 * (kom * om) ** 2
     pv[TB3], pv[TB2] = B ** 3 / 3.0, B ** 2 / 2.0
     pv[TAREA], pv[TVTIP] = math.pi * rt ** 2, kom * om * rt
     # hover trim thrust (upright, no drag) and the tail rigging: T_T(theta_T) L_T = M_dpsi * delta_psi at hover,
@@ -101,10 +102,7 @@ def build_params(tab: dict | None = None, **change) -> np.ndarray:
     dth = (_tail_pitch_for(pv, tt_trim + e, 0.0) - _tail_pitch_for(pv, tt_trim - e, 0.0)) / (2 * e)  # rad per N
     pv[TRIG_S] = mdp / pv[LT] * dth
     pv[TRIG_0] = th_t - pv[TRIG_S] * (tt_trim * pv[LT] / mdp)
-    # gyro: the total yaw damping at hover equals Table III's K_g
-    dv = 1e-4
-    damp = -(tail_thrust(pv, th_t, dv) - tail_thrust(pv, th_t, -dv)) / (2 * dv) * pv[LT] * pv[LT]
-    pv[KG] = t["k_g_n_m_s_per_rad"] - damp
+    pv[KG] = t["k_g_n_m_s_per_rad"]
     pv[DROOP_TAU], pv[DROOP_K] = 1.0, 0.0
     for k, v in change.items():
         idx = {"ixx": IXX, "iyy": IYY, "izz": IZZ, "lr_x": LRX, "lr_y": LRY, "ge": GE, "ge_r": GE_R,
@@ -169,9 +167,9 @@ def deriv(x, u, pv, stand, wind_ned, dx):
     if pv[GE] > 0.0:
         h = max(-x[Z] + pv[HR], 0.5 * pv[GE_R])
         thrust *= 1.0 + pv[GE] * 0.0382 * (2.0 * pv[GE_R] / h) ** 2
-    # tail (eq. 24 with momentum inflow): the tail hub climbs along -y_B at r L_T
+    # tail (eq. 24, inflow held at its hover value, no climb term: module docstring)
     th_t = pv[TRIG_S] * u[3] + pv[TRIG_0]
-    tt = tail_thrust(pv, th_t, r * pv[LT]) * s2
+    tt = tail_thrust(pv, th_t, 0.0) * s2
     # drag: quadratic per body axis
     k = 0.5 * pv[RHO]
     fx = -k * pv[CDX] * ub * abs(ub)

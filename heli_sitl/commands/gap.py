@@ -53,15 +53,17 @@ def main(args) -> int:
         x = where.xcorr[0]
         print(f"       residual of {x['channel']} vs {x['input']}: peak {x['peak']:.2f} at lag {x['peak_lag_s']:.3f} s")
     if dg.verdict == "effect":
-        print("which: " + "; then ".join(" / ".join(g) for g in dg.groups))
+        print("which: " + dg.answer)
         for a, b, why in dg.ambiguous:
             print(f"       ambiguous: {a} and {b} ({why})")
         for f in dg.accepted:
             ps = ", ".join(f"{n} = {v:.4g} +- {c:.2g} {u}" for n, (v, c, u) in f.params_dict().items())
             print(f"       {f.candidate}: {ps} (held-out reduction {100 * f.gain:.1f}%)")
     else:
-        print(f"which: {dg.verdict}")
+        print(f"which: {dg.answer}")
     print(f"how far: held-out rms shrink {dg.shrink_pct:.1f}% (gap above noise: {dg.gap_shrink_pct:.1f}%)")
+    for note in dg.notes:
+        print(f"       {note}")
     if args.report:
         from heli_sitl.gap.report import write_report
         write_report(diag, dg, where, args.report, source=str(args.log))

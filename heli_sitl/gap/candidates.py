@@ -21,7 +21,10 @@ from heli_sitl.gap.data import ANGLES
 
 EFFECTS = ("servo_delay", "servo_bandwidth", "linkage_compliance", "ground_effect", "rotor_droop",
            "inflow_dynamics", "cross_coupling", "fuselage_drag", "sensor_latency", "input_offset", "sensor_bias",
-           "wind", "param_off")
+           "wind", "param_off", "command_deadband")
+# command groups of the per-group servo candidates (delta_o, delta_phi, delta_theta, delta_psi)
+GROUPS = {"collective": (True, False, False, False), "cyclic": (False, True, True, False),
+          "tail": (False, False, False, True)}
 # pairs the data may not tell apart (issue 6, point 7): named together when both pay about equally
 STRUCTURAL_PAIRS = ({"servo_delay", "sensor_latency"}, {"input_offset", "sensor_bias"},
                     # a static collective compliance and the thrust/lift-slope (or mass) scale are the same thing
@@ -41,6 +44,8 @@ class Case:
     servo: list = field(default_factory=list)          # ("lag1", tau_s), ("lag2", wn_rad_s, zeta) or
     #                                                    ("slew1", tau_s, cyclic rate m/s, collective/tail rad/s)
     delay_s: float = 0.0                               # servo transport delay of all four commands
+    delay_ch: np.ndarray = field(default_factory=lambda: np.zeros(4))  # extra delay per command, s
+    deadband: tuple | None = None                      # (half-widths (4,), centres (4,)): servo dead zone
     latency_s: float = 0.0                             # sensor latency of all measured channels
     bias: dict = field(default_factory=dict)           # state field -> sensor bias (rad, rad/s)
     wind_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s
@@ -53,6 +58,14 @@ class Param:
     lo: float
     hi: float
     starts: tuple = ()          # starting values for the multi-start (first = default)
+    natural: str = ""           # which bound is a physical limit ("lo", "hi", "both"): a fit there is the
+    #                             effect's own edge (no delay, no relief), not a search bound it was stopped at
+
+    def at_search_bound(self, v: float, frac: float = 0.01) -> bool:
+        """Is v within frac of the range of a bound that only limits the search (issue 12: not a diagnosis)?"""
+        tol = frac * (self.hi - self.lo)
+        return ((v <= self.lo + tol and self.natural not in ("lo", "both"))
+                or (v >= self.hi - tol and self.natural not in ("hi", "both")))
 
 
 class Candidate:
@@ -99,7 +112,7 @@ def _free(ctx) -> bool:
 class ServoDelay(Candidate):
     name, effect = "servo_delay", "servo_delay"
     description = "transport delay of all four servo commands (fractional-sample shift)"
-    params = (Param("delay_s", "s", 0.0, 0.15, (0.02, 0.06, 0.1)),)
+    params = (Param("delay_s", "s", 0.0, 0.25, (0.02, 0.06, 0.1), "lo"),)
 
     def apply(self, case, theta, ctx):
         case.delay_s += float(theta[0])
@@ -108,7 +121,7 @@ class ServoDelay(Candidate):
 class ServoLag1(Candidate):
     name, effect = "servo_lag1", "servo_bandwidth"
     description = "first-order servo: delta_act' = (delta - delta_act) / tau"
-    params = (Param("tau_s", "s", 0.001, 0.25, (0.02, 0.06, 0.12)),)
+    params = (Param("tau_s", "s", 0.001, 0.4, (0.02, 0.06, 0.12), "lo"),)
 
     def apply(self, case, theta, ctx):
         case.servo.append(("lag1", float(theta[0])))
@@ -117,8 +130,8 @@ class ServoLag1(Candidate):
 class ServoLag2(Candidate):
     name, effect = "servo_lag2", "servo_bandwidth"
     description = "second-order servo: wn^2 / (s^2 + 2 zeta wn s + wn^2)"
-    params = (Param("wn_rad_s", "rad/s", 6.0, 200.0, (25.0, 60.0, 12.0)),
-              Param("zeta", "-", 0.3, 1.5, (0.7, 0.7, 0.9)))
+    params = (Param("wn_rad_s", "rad/s", 3.0, 300.0, (25.0, 60.0, 12.0), "hi"),
+              Param("zeta", "-", 0.15, 2.5, (0.7, 0.7, 0.9)))
 
     def apply(self, case, theta, ctx):
         case.servo.append(("lag2", float(theta[0]), float(theta[1])))
@@ -128,12 +141,87 @@ class ServoSlew(Candidate):
     name, effect = "servo_slew", "servo_bandwidth"
     description = ("rate-limited first-order servo: the output follows (delta - delta_act) / tau but moves at most "
                    "at its slew rate (hobby servos: a few tenths of a second per 60 deg of arm)")
-    params = (Param("tau_s", "s", 0.001, 0.25, (0.02, 0.05, 0.01)),
-              Param("cyclic_rate_m_s", "m/s", 0.003, 1.0, (0.05, 0.1, 0.02)),
-              Param("rate_rad_s", "rad/s", 0.05, 20.0, (1.0, 2.0, 0.5)))
+    params = (Param("tau_s", "s", 0.001, 0.4, (0.02, 0.05, 0.01), "lo"),
+              Param("cyclic_rate_m_s", "m/s", 0.001, 1.0, (0.05, 0.1, 0.02), "hi"),
+              Param("rate_rad_s", "rad/s", 0.02, 20.0, (1.0, 2.0, 0.5), "hi"))
 
     def apply(self, case, theta, ctx):
         case.servo.append(("slew1", float(theta[0]), float(theta[1]), float(theta[2])))
+
+
+def _group_relevant(ctx, group: str) -> bool:
+    """A per-group servo candidate is tried where that group is not the only one the log responds to (on the
+    roll and pitch stands only the cyclic acts: the all-command candidate is the same hypothesis)."""
+    if ctx.stand == "free":
+        return True
+    return ctx.stand == "yaw" and group in ("collective", "tail")
+
+
+class GroupDelay(Candidate):
+    effect = "servo_delay"
+
+    def __init__(self, group):
+        self.group, self.mask = group, np.array(GROUPS[group], dtype=float)
+        self.name = f"servo_delay_{group}"
+        self.description = f"transport delay of the {group} command(s) only"
+        self.params = (Param("delay_s", "s", 0.0, 0.25, (0.02, 0.06, 0.1), "lo"),)
+
+    def relevant(self, ctx):
+        return _group_relevant(ctx, self.group)
+
+    def apply(self, case, theta, ctx):
+        case.delay_ch = case.delay_ch + float(theta[0]) * self.mask
+
+
+class GroupLag1(Candidate):
+    effect = "servo_bandwidth"
+
+    def __init__(self, group):
+        self.group = group
+        self.name = f"servo_lag1_{group}"
+        self.description = f"first-order servo on the {group} command(s) only"
+        self.params = (Param("tau_s", "s", 0.001, 0.4, (0.02, 0.06, 0.12), "lo"),)
+
+    def relevant(self, ctx):
+        return _group_relevant(ctx, self.group)
+
+    def apply(self, case, theta, ctx):
+        case.servo.append(("lag1", float(theta[0]), GROUPS[self.group]))
+
+
+class GroupSlew(Candidate):
+    effect = "servo_bandwidth"
+
+    def __init__(self, group):
+        self.group = group
+        self.name = f"servo_slew_{group}"
+        self.description = f"rate-limited first-order servo on the {group} command(s) only"
+        self.params = (Param("tau_s", "s", 0.001, 0.4, (0.02, 0.05, 0.01), "lo"),
+                       Param("rate", "m/s" if group == "cyclic" else "rad/s", 0.001 if group == "cyclic" else 0.02,
+                             1.0 if group == "cyclic" else 20.0, (0.05, 0.1, 0.02) if group == "cyclic"
+                             else (1.0, 2.0, 0.5), "hi"))
+
+    def relevant(self, ctx):
+        return _group_relevant(ctx, self.group)
+
+    def apply(self, case, theta, ctx):
+        r = float(theta[1])
+        case.servo.append(("slew1", float(theta[0]), r, r, GROUPS[self.group]))
+
+
+class CommandDeadband(Candidate):
+    name, effect = "command_deadband", "command_deadband"
+    description = ("servo dead zone about the trim command (the log's median): the servo does not move for "
+                   "command changes smaller than the half-width, cyclic and tail")
+    params = (Param("cyclic_half_m", "m", 0.0, 1.0e-3, (1e-4, 3e-5, 3e-4), "lo"),
+              Param("tail_half_rad", "rad", 0.0, 0.04, (0.005, 0.002, 0.01), "lo"))
+
+    def relevant(self, ctx):
+        return ctx.stand in ("free", "roll", "pitch", "yaw")
+
+    def apply(self, case, theta, ctx):
+        half = np.array([0.0, float(theta[0]), float(theta[0]), float(theta[1])])
+        case.deadband = (half, np.asarray(ctx.u_median, dtype=float))
 
 
 class LinkageCompliance(Candidate):
@@ -142,7 +230,7 @@ class LinkageCompliance(Candidate):
                    "by s: same damping ratio) and pitch relief under the blade load (theta_o settles k_r T lower)")
     params = (Param("static_gain", "-", 0.4, 1.4, (1.0, 0.9, 1.0)),
               Param("stiffness_scale", "-", 0.1, 2.0, (1.0, 0.5, 0.3)),
-              Param("relief_mrad_per_n", "mrad/N", 0.0, 4.0, (1.0, 0.3, 3.0)))
+              Param("relief_mrad_per_n", "mrad/N", 0.0, 4.0, (1.0, 0.3, 3.0), "lo"))
 
     # relief bound: 4 mrad/N gives up ~60 % of the hover blade pitch at hover thrust, beyond a flyable linkage
     # (and a stiffer loop than RK4 at 10 ms can carry with the stiffness scale at its top)
@@ -160,7 +248,7 @@ class LinkageCompliance(Candidate):
 class GroundEffect(Candidate):
     name, effect = "ground_effect", "ground_effect"
     description = "Cheeseman-Bennett ground effect on thrust, strength factor (1 = the textbook curve)"
-    params = (Param("strength", "-", 0.0, 3.0, (1.0, 0.5, 2.0)),)
+    params = (Param("strength", "-", 0.0, 5.0, (1.0, 0.5, 2.0), "lo"),)
 
     def relevant(self, ctx):
         return ctx.stand in ("free", "heave") and "z" in ctx.channels_all
@@ -172,8 +260,8 @@ class GroundEffect(Candidate):
 class RotorDroop(Candidate):
     name, effect = "rotor_droop", "rotor_droop"
     description = "rotor speed a state under a governor: spool time constant and droop per N m of load"
-    params = (Param("tau_spool_s", "s", 0.05, 6.0, (1.0, 0.3, 3.0)),
-              Param("droop_rad_s_per_n_m", "rad/s/(N m)", 0.0, 400.0, (20.0, 60.0, 5.0)))
+    params = (Param("tau_spool_s", "s", 0.02, 10.0, (1.0, 0.3, 3.0), "lo"),
+              Param("droop_rad_s_per_n_m", "rad/s/(N m)", 0.0, 600.0, (20.0, 60.0, 5.0), "lo"))
 
     def relevant(self, ctx):
         return ctx.stand in ("free", "heave")
@@ -186,7 +274,7 @@ class RotorDroop(Candidate):
 class InflowDynamics(Candidate):
     name, effect = "inflow_dynamics", "inflow_dynamics"
     description = "uniform momentum inflow with a first-order lag tau (SimOptions inflow='dynamic')"
-    params = (Param("tau_inflow_s", "s", 0.005, 1.0, (0.05, 0.2, 0.02)),)
+    params = (Param("tau_inflow_s", "s", 0.005, 2.0, (0.05, 0.2, 0.02), "lo"),)
 
     def relevant(self, ctx):
         return ctx.stand in ("free", "heave") and ctx.base_options.inflow != "dynamic"
@@ -199,7 +287,7 @@ class InflowDynamics(Candidate):
 class ProductOfInertia(Candidate):
     name, effect = "cross_coupling_ixz", "cross_coupling"
     description = "product of inertia I_xz (pitch-roll-yaw inertial coupling)"
-    params = (Param("i_xz_kg_m2", "kg m^2", -0.06, 0.06, (0.01, -0.01)),)
+    params = (Param("i_xz_kg_m2", "kg m^2", -0.1, 0.1, (0.01, -0.01)),)
 
     def relevant(self, ctx):
         return ctx.stand == "free"
@@ -211,7 +299,7 @@ class ProductOfInertia(Candidate):
 class SwashPhase(Candidate):
     name, effect = "swash_phase", "cross_coupling"
     description = "swashplate phase error: the cyclic acts rotated by this angle (pitch-roll cross-coupling)"
-    params = (Param("swash_phase_deg", "deg", -40.0, 40.0, (5.0, -5.0, 20.0)),)
+    params = (Param("swash_phase_deg", "deg", -60.0, 60.0, (5.0, -5.0, 20.0)),)
 
     def relevant(self, ctx):
         return ctx.stand in ("free", "roll", "pitch")
@@ -223,9 +311,9 @@ class SwashPhase(Candidate):
 class FuselageDrag(Candidate):
     name, effect = "fuselage_drag", "fuselage_drag"
     description = "fuselage drag areas Cd*A along the body axes (replacing the nominal values)"
-    params = (Param("cd_a_x_m2", "m^2", 0.0, 0.6, (0.05, 0.15)),
-              Param("cd_a_y_m2", "m^2", 0.0, 0.6, (0.08, 0.2)),
-              Param("cd_a_z_m2", "m^2", 0.0, 0.6, (0.1, 0.2)))
+    params = (Param("cd_a_x_m2", "m^2", 0.0, 1.0, (0.05, 0.15), "lo"),
+              Param("cd_a_y_m2", "m^2", 0.0, 1.0, (0.08, 0.2), "lo"),
+              Param("cd_a_z_m2", "m^2", 0.0, 1.0, (0.1, 0.2), "lo"))
 
     def relevant(self, ctx):
         return _free(ctx)
@@ -237,7 +325,7 @@ class FuselageDrag(Candidate):
 class SensorLatency(Candidate):
     name, effect = "sensor_latency", "sensor_latency"
     description = "latency of all measured channels (the log shows the state of tau seconds ago)"
-    params = (Param("latency_s", "s", 0.0, 0.15, (0.02, 0.06, 0.1)),)
+    params = (Param("latency_s", "s", 0.0, 0.25, (0.02, 0.06, 0.1), "lo"),)
 
     def apply(self, case, theta, ctx):
         case.latency_s += float(theta[0])
@@ -263,7 +351,7 @@ class SensorBias(Candidate):
 
     def __init__(self, channels):
         self.channels = tuple(c for c in channels if c in ANGLES or c in ("p", "q", "r"))
-        self.params = tuple(Param(f"bias_{c}", "rad" if c in ANGLES else "rad/s", -0.25, 0.25, (0.0,))
+        self.params = tuple(Param(f"bias_{c}", "rad" if c in ANGLES else "rad/s", -0.5, 0.5, (0.0,))
                             for c in self.channels)
 
     def relevant(self, ctx):
@@ -300,7 +388,7 @@ class NominalRefit(Candidate):
 
     def __init__(self, stand):
         self.fields = self.FIELDS[stand]
-        self.params = tuple(Param(f"scale_{f}", "-", 0.4, 2.5, (1.0, 1.3, 0.8)) for f in self.fields)
+        self.params = tuple(Param(f"scale_{f}", "-", 0.25, 4.0, (1.0, 1.3, 0.8)) for f in self.fields)
 
     def apply(self, case, theta, ctx):
         for f, s in zip(self.fields, theta):
@@ -311,7 +399,8 @@ def library(stand: str, channels) -> list[Candidate]:
     """All candidates for a log on this stand with these measured channels."""
     return [ServoDelay(), ServoLag1(), ServoLag2(), ServoSlew(), LinkageCompliance(), GroundEffect(), RotorDroop(),
             InflowDynamics(), ProductOfInertia(), SwashPhase(), FuselageDrag(), SensorLatency(), InputOffset(),
-            SensorBias(channels), SteadyWind(), NominalRefit(stand)]
+            SensorBias(channels), SteadyWind(), NominalRefit(stand), CommandDeadband(),
+            *[GroupDelay(g) for g in GROUPS], *[GroupLag1(g) for g in GROUPS], GroupSlew("cyclic")]
 
 
 def build_case(parts, ctx) -> Case:

@@ -15,9 +15,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from heli_sitl.gap.candidates import PARTNERS, STRUCTURAL_PAIRS, Candidate, build_case, library
+from heli_sitl.gap.candidates import PARTNERS, STRUCTURAL_PAIRS, Candidate, Case, NominalRefit, build_case, library
 from heli_sitl.gap.data import GapData, nanmean
-from heli_sitl.gap.engine import Engine
+from heli_sitl.gap.engine import RES_CAP as RES_CAP_D, Engine, wrap as wrap_angle
+
+NominalRefitFields = NominalRefit.FIELDS
 from heli_sitl.gap.fit import fit
 
 PENALTY = 0.01        # per fitted parameter, in relative held-out reduction
@@ -31,7 +33,15 @@ SCREEN_TEST_S = 30.0  # screening stage: held-out data, s
 SCREEN_KEEP = 4       # candidates refitted on the full budget after the screening
 NOISE_LEVEL = 1.5     # nominal held-out mean square, relative to the noise-only expectation, below which the
                       # nominal model "fits" (engine.noise_ms: noise plus its effect through the initial states)
-MIN_GAP_FRACTION = 0.05  # the first effect must explain this fraction of the nominal gap above the noise floor
+MIN_GAP_FRACTION = 0.25  # the first effect must explain this fraction of the nominal gap above the noise floor
+EVIDENCE_Z = 2.0      # ... and its held-out reduction must be this many standard errors (paired over held-out
+                      # segments) above zero
+FURTHER_GAP = 0.30    # after the named effects, a remaining gap above noise beyond this share of the nominal one
+                      # (and beyond the "no effect" level) is reported as "a further unexplained gap remains"
+# classes whose forms all act as a timing of the command-to-measurement path: a tie among them is never split by
+# the frequency-response statistic (a 2nd-order servo within the tie rule of a delay stays in its group)
+TIMING = {"servo_delay", "sensor_latency", "servo_bandwidth"}
+DELAY_PAIR = ("servo_delay", "sensor_latency")
 CUR_GAP_FRACTION = 0.5   # a second or third one this fraction of the gap still left above the noise floor
 FR_Z = 2.0            # a tied runner-up with a frequency-response misfit this many standard errors below the best's
                       # is ranked first
@@ -58,6 +68,8 @@ class EffectFit:
     n_eval: int
     screened: bool = False   # only screened (stage A), not refitted
     fr_misfit: float = np.nan  # held-out residual power coherent with the nominal response (noise variances)
+    at_bound: tuple = ()     # names of parameters fitted at a search bound (not a diagnosis: issue 12)
+    evidence_z: float = np.nan  # held-out reduction against the model before it, in paired standard errors
 
     def params_dict(self) -> dict:
         return {n: (float(v), float(c), u) for n, v, c, u in zip(self.param_names, self.theta, self.ci95,
@@ -85,6 +97,34 @@ class Diagnosis:
     parts: list = field(default_factory=list)   # [(Candidate, theta)] of the final model
     noise_ms: float = 1.0            # expected held-out mean square of a perfect model (noise variances)
     n_test_obs: int = 0
+    notes: list = field(default_factory=list)   # plain sentences: bound rejections, what is left, detectability
+    at_bound_best: str = ""          # the best candidate, rejected because a parameter sat at a search bound
+    detectable: dict = field(default_factory=dict)   # smallest delay (s), lag (s), inertia change (fraction)
+
+    @property
+    def remaining_gap_pct(self) -> float:
+        """Mean square above the noise floor left after the named effects, % of the nominal one."""
+        floor = self.noise_ms * self.n_test_obs
+        before = self.test_cost_nominal - floor
+        if before <= 0:
+            return 0.0
+        return 100.0 * max(self.test_cost_final - floor, 0.0) / before
+
+    @property
+    def further_gap(self) -> bool:
+        floor = self.noise_ms * self.n_test_obs
+        return (self.verdict == "effect" and self.test_cost_final > NOISE_LEVEL * floor
+                and self.remaining_gap_pct > 100.0 * FURTHER_GAP)
+
+    @property
+    def answer(self) -> str:
+        """One line: the named groups, or the verdict (with the best candidate rejected at its bound)."""
+        if self.verdict == "effect":
+            s = "; then ".join(" / ".join(g) for g in self.groups)
+            return s + ("; a further unexplained gap remains" if self.further_gap else "")
+        if self.verdict == "unexplained" and self.at_bound_best:
+            return f"unexplained (best candidate {self.at_bound_best} at its bound)"
+        return self.verdict
 
     @property
     def gap_shrink_pct(self) -> float:
@@ -248,6 +288,8 @@ class Diagnoser:
         j_nom = j_cur
         j_cur_a = self.cost([], self.test_a)
         rounds, acc_fits, groups, ambiguous, named = [], [], [], [], []
+        notes: list = []
+        at_bound_best = ""
         used_effects: set = set()
         floor = eng.noise_ms * n_test_obs
         for _ in range(MAX_EFFECTS):
@@ -272,9 +314,17 @@ class Diagnoser:
             for item in screened[SCREEN_KEEP:]:
                 if item[1].effect == partner:
                     keep.append(item)
+            # servo delay and sensor latency are always compared fully (they are named as one group)
+            if any(k[1].effect in DELAY_PAIR for k in keep):
+                for e in DELAY_PAIR:
+                    if not any(k[1].effect == e for k in keep):
+                        extra = [it for it in screened if it[1].effect == e]
+                        if extra:
+                            keep.append(extra[0])
             fits = []
             seg_cost: dict = {}
             fr_R: dict = {}
+            seg_cur = self.seg_costs(accepted, self.test)
             for gain_a, cand, parts_a in keep:
                 parts, res = self.fit_candidate(accepted, cand, self.train, warm=parts_a)
                 sc = self.seg_costs(parts, self.test)
@@ -285,10 +335,16 @@ class Diagnoser:
                 k_eff = int(res.identified[-cand.n_params:].sum()) if cand.n_params else 0
                 gain = (j_cur - j_test) / j_cur if j_cur > 0 else 0.0
                 score = gain - PENALTY * k_eff
+                d_ev = seg_cur - sc
+                se_ev = float(np.sqrt(len(d_ev)) * np.std(d_ev)) if len(d_ev) > 1 else np.inf
+                bound = tuple(pr.name for c_, th_ in parts for pr, v in zip(c_.params, th_)
+                              if pr.at_search_bound(float(v)))
                 fits.append((EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
                                        tuple(p.unit for p in cand.params), res.theta[-cand.n_params:],
                                        res.ci95[-cand.n_params:], res.cost, j_test, gain, score, k_eff,
-                                       res.n_eval, fr_misfit=self.fr_misfit_of(S_fr, R_fr)), parts, res))
+                                       res.n_eval, fr_misfit=self.fr_misfit_of(S_fr, R_fr), at_bound=bound,
+                                       evidence_z=float(d_ev.sum()) / se_ev if se_ev > 0 else np.inf),
+                             parts, res))
             fits.sort(key=lambda f: -f[0].score)
             ranked = [f[0] for f in fits]
             for gain_a, cand, _ in [x for x in screened if all(x is not k for k in keep)]:
@@ -299,12 +355,27 @@ class Diagnoser:
             rounds.append(ranked)
             if not fits:
                 break
-            best, parts, res = fits[0]
-            pays = (best.score >= ACCEPT and (j_cur - best.test_cost) >= SIGNIF * max(best.n_params, 1)
-                    and ((j_cur - best.test_cost) >= MIN_GAP_FRACTION * max(j_nom - floor, 0.0) if not acc_fits
-                         else (j_cur - best.test_cost) >= CUR_GAP_FRACTION * max(j_cur - floor, 0.0)))
-            if not pays:
+
+            def pays(f):
+                gain_abs = j_cur - f.test_cost
+                return (f.score >= ACCEPT and gain_abs >= SIGNIF * max(f.n_params, 1)
+                        and f.evidence_z >= EVIDENCE_Z
+                        and (gain_abs >= MIN_GAP_FRACTION * max(j_nom - floor, 0.0) if not acc_fits
+                             else gain_abs >= CUR_GAP_FRACTION * max(j_cur - floor, 0.0)))
+
+            # a fit with a parameter at a search bound is not a diagnosis: it is left out (and said so); the
+            # best of the rest may still be named if it pays on its own
+            if fits[0][0].at_bound and pays(fits[0][0]):
+                b0 = fits[0][0]
+                note = (f"{b0.candidate} ({b0.effect}) fitted best but with {', '.join(b0.at_bound)} at its search "
+                        f"bound: not named")
+                if not acc_fits and not at_bound_best:
+                    at_bound_best = b0.candidate
+                notes.append(note)
+            fits = [f for f in fits if not f[0].at_bound]
+            if not fits or not pays(fits[0][0]):
                 break
+            best, parts, res = fits[0]
             # the near-ties: runner-ups of other classes whose held-out cost is not significantly above the best's
             # (paired over the held-out segments, TIE_Z standard errors) or within `tie` (relative) of it
             tied, seen = [fits[0]], {best.effect}
@@ -346,7 +417,8 @@ class Diagnoser:
                 first = tied[0]
                 kept = [first]
                 for f in tied[1:]:
-                    if _pair_structural(f[0].effect, first[0].effect):
+                    if (_pair_structural(f[0].effect, first[0].effect)
+                            or {f[0].effect, first[0].effect} <= TIMING):
                         kept.append(f)
                         continue
                     z = self.fr_z(S_nom, fr_R[f[0].candidate], fr_R[first[0].candidate])
@@ -354,10 +426,30 @@ class Diagnoser:
                         kept.append(f)
                 tied = kept
             best, parts, res = tied[0]
+            # servo delay and sensor latency are the same system in (command, measurement) data: whichever is
+            # named, the other is named with it (flagged) unless the data separate them: a delay of one command
+            # group only, significantly better than a latency of every channel
+            te = {f[0].effect for f in tied}
+            for a, b in (DELAY_PAIR, DELAY_PAIR[::-1]):
+                if a in te and b not in te:
+                    partner = [f for f in fits if f[0].effect == b]
+                    if not partner:
+                        continue
+                    pf = partner[0]
+                    if best.candidate.startswith("servo_delay_") and a == "servo_delay":
+                        dsum, se = _paired(seg_cost, best.candidate, pf[0].candidate)
+                        if dsum < -TIE_Z * se and best.test_cost < (1.0 - TIE) * pf[0].test_cost:
+                            notes.append(f"{best.candidate} told apart from sensor_latency: only that command "
+                                         f"group is late (held-out cost {best.test_cost / pf[0].test_cost:.2f} x "
+                                         f"the latency's, {-dsum / se:.1f} standard errors)")
+                            continue
+                    tied.append(pf)
             group = [best.effect]
             for other, _, _ in tied[1:]:
                 group.append(other.effect)
                 why = ("the same system in (command, measurement) data" if _pair_structural(best.effect, other.effect)
+                       else "both time the command-to-measurement path within the tie rule"
+                       if {best.effect, other.effect} <= TIMING
                        else "no frequency-response difference beyond its uncertainty")
                 ambiguous.append((best.effect, other.effect,
                                   f"held-out cost left {other.test_cost / best.test_cost:.3f} x the best's "
@@ -379,16 +471,75 @@ class Diagnoser:
             verdict = "no effect" if j_nom / max(n_test_obs, 1) <= NOISE_LEVEL * eng.noise_ms else "unexplained"
         before = self._rms(build_case([], eng.ctx))
         after = self._rms(build_case(accepted, eng.ctx))
-        return Diagnosis(verdict=verdict, named=named, groups=groups, ambiguous=ambiguous, accepted=acc_fits,
-                         rounds=rounds, seg_len_s=self.seg_len_s, seg_table=self.seg_table,
-                         n_train=len(self.train), n_test=len(self.test), test_cost_nominal=j_nom,
-                         test_cost_final=j_cur, rms_before=before, rms_after=after, noise=dict(self.data.noise),
-                         timings=dict(self.timings), parts=accepted, noise_ms=eng.noise_ms,
-                         n_test_obs=n_test_obs)
+        dg = Diagnosis(verdict=verdict, named=named, groups=groups, ambiguous=ambiguous, accepted=acc_fits,
+                       rounds=rounds, seg_len_s=self.seg_len_s, seg_table=self.seg_table,
+                       n_train=len(self.train), n_test=len(self.test), test_cost_nominal=j_nom,
+                       test_cost_final=j_cur, rms_before=before, rms_after=after, noise=dict(self.data.noise),
+                       timings=dict(self.timings), parts=accepted, noise_ms=eng.noise_ms,
+                       n_test_obs=n_test_obs, notes=notes, at_bound_best=at_bound_best if not acc_fits else "")
+        if verdict == "effect":
+            dg.notes.append(f"left after the named effects: {dg.remaining_gap_pct:.0f}% of the nominal gap above "
+                            f"noise (held-out mean square {j_cur / max(n_test_obs, 1) / eng.noise_ms:.2f} x the "
+                            f"noise-only level)" + ("; a further unexplained gap remains" if dg.further_gap else ""))
+        t1 = time.perf_counter()
+        dg.detectable = self.detectable(j_nom)
+        self.timings["detectable_s"] = time.perf_counter() - t1
+        dg.timings = dict(self.timings)
+        if verdict != "effect" and dg.detectable:
+            d = dg.detectable
+            dg.notes.append("smallest effects this log could have shown: " + ", ".join(
+                f"{k.replace('_', ' ')} {_fmt_det(k, v)}" for k, v in d.items()))
+        return dg
+
+    # ------------------------------------------------------------------------------------------------
+    DET_LADDER = {"servo_delay_s": (0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.15, 0.25),
+                  "servo_lag_s": (0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.15, 0.3),
+                  "inertia_change": (0.02, 0.05, 0.1, 0.2, 0.4, 0.8, 1.5, 3.0)}
+
+    def detectable(self, j_nom: float) -> dict:
+        """The smallest delay, first-order servo lag and inertia change the acceptance rules could have named on
+        this log: the held-out prediction change (in noise variances) that a correct model would remove must
+        reach max(SIGNIF, (ACCEPT + PENALTY) x nominal cost, MIN_GAP_FRACTION of the nominal gap). Found on a
+        ladder of sizes (one batched replay per form), interpolated in log size; inf beyond the ladder."""
+        eng = self.engine
+        floor = eng.noise_ms * eng.n_finite(self.test)
+        need = max(SIGNIF, (ACCEPT + PENALTY) * j_nom, MIN_GAP_FRACTION * max(j_nom - floor, 0.0))
+        inertia = [f for f in ("i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2")
+                   if f in NominalRefitFields.get(self.data.stand, ())]
+        forms = {"servo_delay_s": lambda v: Case(delay_s=v),
+                 "servo_lag_s": lambda v: Case(servo=[("lag1", v)])}
+        if inertia:
+            forms["inertia_change"] = lambda v: Case(scales={f: 1.0 + v for f in inertia})
+        _, p0 = eng.predict([Case()], self.test)
+        out = {}
+        for name, make in forms.items():
+            ladder = self.DET_LADDER[name]
+            _, pr = eng.predict([make(v) for v in ladder], self.test)
+            d = (pr - p0) / eng.sigma
+            d[..., eng.is_angle] = wrap_angle(d[..., eng.is_angle] * eng.sigma[eng.is_angle]) / eng.sigma[eng.is_angle]
+            d = np.where(np.isfinite(d), d, RES_CAP_D)
+            ok = np.isfinite(eng.meas[self.engine._rows(self.test)[0]])[None]
+            dj = np.sum(np.where(ok, d * d, 0.0), axis=(1, 2))
+            hit = np.nonzero(dj >= need)[0]
+            if not len(hit):
+                out[name] = np.inf
+            elif hit[0] == 0:
+                out[name] = ladder[0]
+            else:
+                i = hit[0]
+                f = (np.log(need) - np.log(max(dj[i - 1], 1e-12))) / (np.log(dj[i]) - np.log(max(dj[i - 1], 1e-12)))
+                out[name] = float(np.exp(np.log(ladder[i - 1]) + f * (np.log(ladder[i]) - np.log(ladder[i - 1]))))
+        return out
 
     def _rms(self, case) -> dict:
         _, r, _ = self.engine.residual_rows(case, self.test)
         return {c: float(np.sqrt(nanmean(r[:, j] ** 2))) for j, c in enumerate(self.engine.channels)}
+
+
+def _fmt_det(k, v) -> str:
+    if not np.isfinite(v):
+        return "beyond the tried range"
+    return f"{100 * v:.0f}%" if k == "inertia_change" else f"{1000 * v:.0f} ms"
 
 
 def diagnose(data: GapData, params, options=None, **kw) -> Diagnosis:

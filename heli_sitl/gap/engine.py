@@ -43,6 +43,7 @@ class Context:
     base_options: SimOptions
     stand: str
     channels_all: tuple
+    u_median: tuple = (0.0, 0.0, 0.0, 0.0)   # the log's median command (the dead-zone candidate's centre)
 
 
 def wrap(a):
@@ -161,7 +162,8 @@ class Engine:
         opt = options or SimOptions(flybar="averaged")
         self.options = opt.replace(stand=data.stand, **({} if dt is None else {"dt": dt}))
         self.h = self.options.step_s
-        self.ctx = Context(params, self.options, data.stand, data.channels)
+        self.ctx = Context(params, self.options, data.stand, data.channels,
+                           tuple(float(v) for v in np.median(data.delta, axis=0)))
         t = data.t_s
         self.n_grid = int(math.floor(t[-1] / self.h + 1e-9)) + 1
         self.t_grid = np.arange(self.n_grid) * self.h
@@ -285,39 +287,55 @@ class Engine:
         return self.options.replace(**case.options) if case.options else self.options
 
     def inputs(self, case: Case) -> np.ndarray:
-        """The command each RK4 step sees: offsets, servo filters, transport delay (G, 4)."""
+        """The command each RK4 step sees: offsets, dead zone, servo filters, transport delay (G, 4). A servo spec
+        may end with a channel mask (4 bools: a per-command-group servo); without one it acts on all four."""
         u = self.u_grid + case.input_offset
         h = self.h
+        if case.deadband is not None:
+            half, centre = case.deadband
+            e = u - centre
+            u = centre + np.sign(e) * np.maximum(np.abs(e) - half, 0.0)
         for spec in case.servo:
+            mask = None
+            if isinstance(spec[-1], tuple):
+                mask, spec = np.array(spec[-1], dtype=bool), spec[:-1]
+            u_in = u
             if spec[0] == "slew1":
                 y = np.empty_like(u)
                 a = math.exp(-h / max(spec[1], 1e-6))
                 step = h * np.array([spec[3], spec[2], spec[2], spec[3]])
                 _lag_slew_run(np.ascontiguousarray(u), a, max(spec[1], 1e-6) / h, step, y)
                 u = y
-                continue
-            # the servo output averaged over each RK4 step (the step holds one value): the state at the step's
-            # start alone would add h/2 of lag that a fitted tau absorbs (17 % at tau = 40 ms)
-            key = tuple(spec)
-            if key not in self._fast_cache:
-                if len(self._fast_cache) > 256:
-                    self._fast_cache = {k: v for k, v in self._fast_cache.items() if k[0] not in ("lag1", "lag2")}
-                if spec[0] == "lag1":
-                    w = 1.0 / max(spec[1], 1e-6)
-                    self._fast_cache[key] = zoh_mean_tf([w], [1.0, w], h)
-                else:
-                    wn, zeta = spec[1], spec[2]
-                    self._fast_cache[key] = zoh_mean_tf([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn], h)
-            b, den = self._fast_cache[key]
-            zi = signal.lfilter_zi(b, den)[:, None] * u[0][None, :]
-            u, _ = signal.lfilter(b, den, u, axis=0, zi=zi)
-        if case.delay_s > 0.0:
-            s = case.delay_s / h
-            n = int(math.floor(s))
-            f = s - n
-            idx0 = np.clip(np.arange(len(u)) - n, 0, None)
-            idx1 = np.clip(idx0 - 1, 0, None)
-            u = (1.0 - f) * u[idx0] + f * u[idx1]
+            else:
+                # the servo output averaged over each RK4 step (the step holds one value): the state at the
+                # step's start alone would add h/2 of lag that a fitted tau absorbs (17 % at tau = 40 ms)
+                key = tuple(spec)
+                if key not in self._fast_cache:
+                    if len(self._fast_cache) > 256:
+                        self._fast_cache = {k: v for k, v in self._fast_cache.items()
+                                            if k[0] not in ("lag1", "lag2")}
+                    if spec[0] == "lag1":
+                        w = 1.0 / max(spec[1], 1e-6)
+                        self._fast_cache[key] = zoh_mean_tf([w], [1.0, w], h)
+                    else:
+                        wn, zeta = spec[1], spec[2]
+                        self._fast_cache[key] = zoh_mean_tf([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn], h)
+                b, den = self._fast_cache[key]
+                zi = signal.lfilter_zi(b, den)[:, None] * u[0][None, :]
+                u, _ = signal.lfilter(b, den, u, axis=0, zi=zi)
+            if mask is not None:
+                u = np.where(mask[None, :], u, u_in)
+        delay = case.delay_s + np.asarray(case.delay_ch, dtype=float)
+        if np.any(delay > 0.0):
+            out = np.empty_like(u)
+            for j in range(4):
+                s = delay[j] / h
+                n = int(math.floor(s))
+                f = s - n
+                idx0 = np.clip(np.arange(len(u)) - n, 0, None)
+                idx1 = np.clip(idx0 - 1, 0, None)
+                out[:, j] = (1.0 - f) * u[idx0, j] + f * u[idx1, j]
+            u = out
         return u
 
     def _fast_states(self, opt: SimOptions, seg: np.ndarray, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:

@@ -54,6 +54,29 @@ def summary_dict(dg: Diagnosis, where: WhereAnalysis | None = None, source: str 
     return json.loads(json.dumps(out, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else float(o)))
 
 
+MAX_CHANNELS = 4    # channels drawn in the overlay and residual figures (largest nominal residual first)
+MAX_FR = 2          # frequency-response pairs drawn
+DPI = 72
+MAX_POINTS = 1500   # points per plotted series: the figures show shape, and drawing every row cost most of the
+                    # report's time (issue 12: the report must stay under 20 % of a run)
+
+
+def _tidy(fig) -> None:
+    """Fixed margins (tight_layout measured every text box) and few ticks (making tick artists was the largest
+    share of the drawing time)."""
+    from matplotlib.ticker import LogLocator, MaxNLocator, NullLocator
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.1, top=0.9, wspace=0.25, hspace=0.3)
+    for ax in fig.axes:
+        for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
+            axis.set_major_locator(LogLocator(numticks=4) if scale == "log" else MaxNLocator(4))
+            axis.set_minor_locator(NullLocator())
+            axis.set_tick_params(labelsize=7)
+
+
+def _every(n: int) -> int:
+    return max(1, int(np.ceil(n / MAX_POINTS)))
+
+
 def _plots(diag, dg: Diagnosis, where: WhereAnalysis, out: Path) -> list:
     import matplotlib
     matplotlib.use("Agg")
@@ -66,36 +89,48 @@ def _plots(diag, dg: Diagnosis, where: WhereAnalysis, out: Path) -> list:
     t = eng.data.t_s[rows]
     chans = eng.channels
     imgs = []
-    n = len(chans)
+    # the plotted channels: the MAX_CHANNELS with the largest nominal residual in noise sigmas (all are in the
+    # tables, the JSON and the .rrd); fewer axes keep the report cheap
+    w_rms = np.sqrt(np.nanmean((r_nom / eng.sigma) ** 2, axis=0)) if len(rows) else np.zeros(len(chans))
+    show = sorted(np.argsort(-np.nan_to_num(w_rms))[:MAX_CHANNELS].tolist())
+    n = len(show)
     ncol = 2 if n > 1 else 1
     nrow = int(np.ceil(n / ncol))
     # overlay
     fig, axs = plt.subplots(nrow, ncol, figsize=(11, 2.2 * nrow), squeeze=False, sharex=True)
-    for j, c in enumerate(chans):
-        ax = axs[j // ncol][j % ncol]
-        ax.plot(eng.data.t_s, eng.meas[:, j], ".", ms=1.5, color="0.4", label="measured")
-        for piece in np.split(np.arange(len(rows)), np.nonzero(np.diff(rows) != 1)[0] + 1):
-            ax.plot(t[piece], p_nom[piece, j], color="tab:red", lw=0.8)
-            ax.plot(t[piece], p_cor[piece, j], color="tab:green", lw=0.8)
+    for a_, j in enumerate(show):
+        c = chans[j]
+        ax = axs[a_ // ncol][a_ % ncol]
+        k = _every(len(eng.data.t_s))
+        ax.plot(eng.data.t_s[::k], eng.meas[::k, j], ",", color="0.4", label="measured")
+        # segments as one line each, broken by NaN between them
+        brk = np.nonzero(np.diff(rows) != 1)[0] + 1
+        kk = _every(len(rows))
+        idx = np.arange(0, len(rows), kk)
+        tt = np.insert(t[idx].astype(float), np.searchsorted(idx, brk), np.nan)
+        for pr, col in ((p_nom, "tab:red"), (p_cor, "tab:green")):
+            ax.plot(tt, np.insert(pr[idx, j].astype(float), np.searchsorted(idx, brk), np.nan), color=col, lw=0.8)
         ax.set_ylabel(STATE_TO_OUTPUT.get(c, c), fontsize=8)
     axs[0][0].plot([], [], color="tab:red", label="nominal")
     axs[0][0].plot([], [], color="tab:green", label="corrected")
     axs[0][0].legend(fontsize=7, loc="upper right")
     fig.suptitle(f"measured vs replay, {dg.seg_len_s:.1f} s segments")
-    fig.tight_layout()
-    fig.savefig(out / "overlay.png", dpi=90)
+    _tidy(fig)
+    fig.savefig(out / "overlay.png", dpi=DPI)
     plt.close(fig)
     imgs.append(("overlay.png", "Measured (dots), nominal (red) and corrected (green) multiple-shooting replay"))
     # residuals
     fig, axs = plt.subplots(nrow, ncol, figsize=(11, 2.0 * nrow), squeeze=False, sharex=True)
-    for j, c in enumerate(chans):
-        ax = axs[j // ncol][j % ncol]
-        ax.plot(t, r_nom[:, j], ".", ms=1.5, color="tab:red")
-        ax.plot(t, r_cor[:, j], ".", ms=1.5, color="tab:green")
+    for a_, j in enumerate(show):
+        c = chans[j]
+        ax = axs[a_ // ncol][a_ % ncol]
+        k = _every(len(t))
+        ax.plot(t[::k], r_nom[::k, j], ",", color="tab:red")
+        ax.plot(t[::k], r_cor[::k, j], ",", color="tab:green")
         ax.axhline(0, color="k", lw=0.5)
         ax.set_ylabel(f"res {c}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "residuals.png", dpi=90)
+    _tidy(fig)
+    fig.savefig(out / "residuals.png", dpi=DPI)
     plt.close(fig)
     imgs.append(("residuals.png", "Residual measured - simulated: nominal (red), corrected (green)"))
     # spectra
@@ -108,31 +143,30 @@ def _plots(diag, dg: Diagnosis, where: WhereAnalysis, out: Path) -> list:
         ax.set_xlabel("Hz")
         ax.set_ylabel("residual PSD / sigma^2 (1/Hz)")
         ax.legend(fontsize=7, ncol=3)
-        fig.tight_layout()
-        fig.savefig(out / "spectra.png", dpi=90)
+        _tidy(fig)
+        fig.savefig(out / "spectra.png", dpi=DPI)
         plt.close(fig)
         imgs.append(("spectra.png", "Residual spectra (nominal), normalised by each channel's noise variance"))
-    # regimes
+    # regimes: one axes, a group of quartile bars per regime variable
     if where.regimes:
-        k = len(where.regimes)
-        fig, axs = plt.subplots(1, k, figsize=(3.2 * k, 3), squeeze=False)
+        fig, ax = plt.subplots(figsize=(9, 3))
+        labels = []
         for a, (name, reg) in enumerate(where.regimes.items()):
-            ax = axs[0][a]
-            e = reg["edges"]
-            mids = 0.5 * (e[:-1] + e[1:])
-            ax.bar(range(len(mids)), reg["rms_weighted"], color="tab:blue")
-            ax.set_xticks(range(len(mids)), [f"{m:.3g}" for m in mids], fontsize=7)
-            ax.set_title(name, fontsize=8)
-            ax.set_ylabel("rms residual / sigma", fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "regimes.png", dpi=90)
+            v = np.asarray(reg["rms_weighted"], dtype=float)
+            ax.bar(a * (len(v) + 1) + np.arange(len(v)), v, color=f"C{a}")
+            labels.append((a * (len(v) + 1) + (len(v) - 1) / 2, name))
+        ax.set_ylabel("rms residual / sigma", fontsize=7)
+        _tidy(fig)
+        ax.set_xticks([x for x, _ in labels], [nm for _, nm in labels], fontsize=7)
+        fig.savefig(out / "regimes.png", dpi=DPI)
         plt.close(fig)
-        imgs.append(("regimes.png", "Residual by flight regime (quartile bins)"))
+        imgs.append(("regimes.png", "Residual by flight regime (quartile bins, low to high, per variable)"))
     # frequency responses
     if where.freq_response:
-        k = len(where.freq_response)
-        fig, axs = plt.subplots(3, k, figsize=(3.3 * k, 6.5), squeeze=False, sharex=True)
-        for a, fr in enumerate(where.freq_response):
+        frs = where.freq_response[:MAX_FR]
+        k = len(frs)
+        fig, axs = plt.subplots(3, k, figsize=(3.3 * k + 1, 6.5), squeeze=False, sharex=True)
+        for a, fr in enumerate(frs):
             f = fr["f_hz"]
             m = (f > 0) & (f < 10)
             axs[0][a].loglog(f[m], fr["gain_meas"][m], color="k", label="measured")
@@ -147,8 +181,8 @@ def _plots(diag, dg: Diagnosis, where: WhereAnalysis, out: Path) -> list:
         axs[0][0].set_ylabel("gain")
         axs[1][0].set_ylabel("phase deg")
         axs[2][0].set_ylabel("coherence")
-        fig.tight_layout()
-        fig.savefig(out / "freq_response.png", dpi=90)
+        _tidy(fig)
+        fig.savefig(out / "freq_response.png", dpi=DPI)
         plt.close(fig)
         imgs.append(("freq_response.png", "Frequency response, measured vs nominal replay, with coherence"))
     if where.xcorr:
@@ -158,8 +192,8 @@ def _plots(diag, dg: Diagnosis, where: WhereAnalysis, out: Path) -> list:
         ax.axvline(0, color="k", lw=0.5)
         ax.set_xlabel("lag s (positive: residual after the input change)")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "xcorr.png", dpi=90)
+        _tidy(fig)
+        fig.savefig(out / "xcorr.png", dpi=DPI)
         plt.close(fig)
         imgs.append(("xcorr.png", "Cross-correlation of residual changes with input changes (top five pairs)"))
     return imgs, (rows, p_nom, p_cor)
