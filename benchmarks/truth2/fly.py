@@ -19,8 +19,8 @@ A CG offset is a moment proportional to thrust; in the model's terms it is a cyc
 thrust), so the class expected is input_offset.
 
 Pilots (not heli_sitl.pilot): on a stand a PD loop on the free axis; in free flight a cascade (position PD ->
-tilt, attitude PD -> cyclic, height PID -> collective, heading PI -> tail) to random waypoints 0.5-2.5 m above the
-ground. Excitation: a multisine on every command (seven tones, 0.15-4 Hz, random phases) or, for some seeds, a
+tilt, attitude PD -> cyclic, height PID -> collective, heading PI -> tail) to random waypoints 0.7-2.5 m above the
+ground (lower, overshoots touched the skids: a contact model is not what this source tests). Excitation: a multisine on every command (seven tones, 0.15-4 Hz, random phases) or, for some seeds, a
 log chirp 0.2-5 Hz. The loop sees the measured (noisy, late) state. Noise: "low" 0.3 deg, 0.6 deg/s, 1 cm, 2 cm/s;
 "high" (the paper's sensor: 2 deg, 0.5 in) 2 deg, 4 deg/s, 1.3 cm, 4 cm/s. 50 Hz rows, commands held per row.
 """
@@ -231,7 +231,7 @@ def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float |
                 psi_t, t_wp = rng.uniform(-0.15, 0.15), t + rng.uniform(3, 6)
         else:
             if t >= t_wp:
-                target = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), -rng.uniform(0.5, 2.5)])
+                target = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), -rng.uniform(0.7, 2.5)])
                 psi_t, t_wp = rng.uniform(-0.3, 0.3), t + rng.uniform(3, 6)
             pos = np.array([ms["x"], ms["y"], ms["z"]])
             vel = np.array([ms["vx"], ms["vy"], ms["vz"]])

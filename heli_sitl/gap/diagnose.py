@@ -36,6 +36,9 @@ NOISE_LEVEL = 1.5     # nominal held-out mean square, relative to the noise-only
 MIN_GAP_FRACTION = 0.25  # the first effect must explain this fraction of the nominal gap above the noise floor
 EVIDENCE_Z = 2.0      # ... and its held-out reduction must be this many standard errors (paired over held-out
                       # segments) above zero
+EVIDENCE_Z_QUIET = 4.0  # the same when the nominal model already fits within the "no effect" level: a claim
+                        # against a fit at noise level needs stronger evidence (tuning half: a latency "found" in
+                        # an effect-free free-flight log at 2 deg noise, nominal 1.34 x the noise level)
 FURTHER_GAP = 0.30    # after the named effects, a remaining gap above noise beyond this share of the nominal one
                       # (and beyond the "no effect" level) is reported as "a further unexplained gap remains"
 # classes whose forms all act as a timing of the command-to-measurement path: a tie among them is never split by
@@ -359,7 +362,7 @@ class Diagnoser:
             def pays(f):
                 gain_abs = j_cur - f.test_cost
                 return (f.score >= ACCEPT and gain_abs >= SIGNIF * max(f.n_params, 1)
-                        and f.evidence_z >= EVIDENCE_Z
+                        and f.evidence_z >= (EVIDENCE_Z_QUIET if j_nom <= NOISE_LEVEL * floor else EVIDENCE_Z)
                         and (gain_abs >= MIN_GAP_FRACTION * max(j_nom - floor, 0.0) if not acc_fits
                              else gain_abs >= CUR_GAP_FRACTION * max(j_cur - floor, 0.0)))
 
