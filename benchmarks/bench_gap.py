@@ -77,7 +77,8 @@ def run_pool(fn, jobs, workers: int, scheduler: str | None = None) -> list:
 
 def heli_jobs(seeds, noises, d_stand, d_free, folder, only=None, pairs=True):
     from heli_sitl.gap.generator import EFFECT_CLASSES
-    labels = list(EFFECT_CLASSES) if not only else only
+    labels = [lb for lb in (only or EFFECT_CLASSES) if lb != "none"]
+    want_none = not only or "none" in only
     jobs = []
     for noise in noises:
         for s in seeds:
@@ -86,9 +87,10 @@ def heli_jobs(seeds, noises, d_stand, d_free, folder, only=None, pairs=True):
                 if stands:
                     jobs.append(("heli", (lbl,), stands[s % len(stands)], 100 + s, d_stand, noise, folder))
                 jobs.append(("heli", (lbl,), "free", 200 + s, d_free, noise, folder))
-            if not only:
+            if want_none:
                 jobs.append(("heli", (), ("roll", "pitch", "yaw", "heave")[s % 4], 300 + s, d_stand, noise, folder))
                 jobs.append(("heli", (), "free", 400 + s, d_free, noise, folder))
+            if not only:
                 if pairs:
                     for pair, st in PAIRS:
                         jobs.append(("heli", pair, st, 500 + s, d_free if st == "free" else d_stand, noise, folder))
@@ -97,7 +99,8 @@ def heli_jobs(seeds, noises, d_stand, d_free, folder, only=None, pairs=True):
 
 def truth2_jobs(seeds, noises, d_stand, d_free, folder, only=None):
     from benchmarks.truth2 import EFFECT_CLASS, EFFECT_STANDS
-    labels = list(EFFECT_CLASS) if not only else only
+    labels = [lb for lb in (only or EFFECT_CLASS) if lb != "none"]
+    want_none = not only or "none" in only
     jobs = []
     for noise in noises:
         for s in seeds:
@@ -107,7 +110,7 @@ def truth2_jobs(seeds, noises, d_stand, d_free, folder, only=None):
                     jobs.append(("truth2", (lbl,), stands[s % len(stands)], 600 + s, d_stand, noise, folder))
                 if "free" in EFFECT_STANDS[lbl]:
                     jobs.append(("truth2", (lbl,), "free", 700 + s, d_free, noise, folder))
-            if not only:
+            if want_none:
                 jobs.append(("truth2", (), ("roll", "pitch", "yaw")[s % 3], 800 + s, d_stand, noise, folder))
                 jobs.append(("truth2", (), "free", 900 + s, d_free, noise, folder))
     return jobs
@@ -182,7 +185,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="short logs, no pairs, no 10-minute timing")
     ap.add_argument("--no-pairs", action="store_true")
     ap.add_argument("--out", help="folder for the logs and results.json (default: a temporary folder)")
-    ap.add_argument("--only", help="comma-separated effect labels (of the chosen source)")
+    ap.add_argument("--only", help="comma-separated effect labels (of the chosen source); 'none': effect-free logs")
     ap.add_argument("--report-cost", type=int, default=0, metavar="N",
                     help="also time the report (matplotlib) against the diagnosis on N logs")
     args = ap.parse_args(argv)
