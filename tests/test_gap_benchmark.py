@@ -1,6 +1,10 @@
 """Reduced withheld-effect benchmark (the full one: benchmarks/bench_gap.py): logs flown with an effect the
 diagnosis does not know, written as flight-log v1 and read back, must be diagnosed right; effect-free logs must
-not get an effect."""
+not get an effect.
+
+The heave log is 40 s (the benchmark's stand length): at 24 s it had three held-out segments, and the paired
+per-segment evidence rule (docs/gap.md 3b) cannot reach 2 standard errors with three, however large the gain (a
+98.8 % reduction, concentrated in the segment nearest the ground, read "unexplained")."""
 from __future__ import annotations
 
 import pytest
@@ -12,7 +16,7 @@ from heli_sitl.logs.flightlog import read_flight_log
 from heli_sitl.params import load_params
 
 CASES = [((), "roll", 11, 24.0), (("servo_delay",), "roll", 12, 24.0), (("input_offset",), "pitch", 13, 24.0),
-         (("ground_effect",), "heave", 14, 24.0), (("wind",), "free", 15, 30.0), ((), "free", 16, 30.0)]
+         (("ground_effect",), "heave", 14, 40.0), (("wind",), "free", 15, 30.0), ((), "free", 16, 30.0)]
 
 
 @pytest.mark.slow
