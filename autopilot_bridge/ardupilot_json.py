@@ -10,13 +10,29 @@ with no spaces (its parser needs ``"key":value``), timestamp in seconds of sim t
 (a timestamp going backwards is a reset to ArduPilot). gyro FRD rad/s, accel_body FRD specific force m/s^2,
 position/velocity NED m and m/s, quaternion body-to-NED (w, x, y, z).
 
+ArduPilot's side (libraries/SITL/SIM_JSON.cpp): each scheduler tick it sends one servo packet and blocks
+for a reply (100 ms receive timeout; after about 1 s without one it sends the same packet again, same
+frame_count). Its frame_count goes up by one per reply it accepts. It takes the newest complete
+newline-framed record, needs timestamp, imu/gyro, imu/accel_body, position, velocity and an attitude, and
+advances its clock by the timestamp difference; that difference is also its IMU sample interval, so the
+frame rate is the gyro rate its pre-arm check compares with 1.8 x its loop rate (400 Hz copter: a frame of
+at most 1.39 ms, hence ``serve``'s 1000 Hz default for ArduPilot). A timestamp going backwards is a physics
+reset to it; a step of 0.1 s or more is taken without pacing.
+
 Lockstep: each new servo packet lets the loop step one frame; the reply carries the state after it. A
 packet with the same frame_count as the last one is a resend: it is answered again without stepping. A
 smaller frame_count is an ArduPilot restart: accepted, the sim goes on from its current time. Packets of the
 wrong size or magic are counted and dropped. If no packet comes for ``lost_timeout_s`` (injected monotonic
 clock) the bridge lets go of the clock and the loop goes back to real time until ArduPilot returns.
 
-Servos: 1-3 swashplate (ArduPilotSwash kind H3_120 / H3_140 / H1), 4 tail, 8 rotor speed (interlock).
+Peers: the first address that sends a valid servo packet owns the port; packets from any other address are
+counted (``rx_refused_peer``), never parsed into the model, never answered. When the owner has been lost
+(``lost_timeout_s`` without a packet: a restarted ArduPilot sends from a new port) the next valid sender
+takes the port over (``peer_changes``).
+
+Servos (heli_sitl.swashplate.ArduPilotSwash, built from an ArduPilot .parm by ``serve --ardupilot-params``):
+swashplate servos 1-3, tail, rotor speed (RSC) on the outputs SERVOn_FUNCTION names. Pulses outside
+SERVOn_MIN..MAX are clamped and counted (``servo_clamped``), the policy of heli_sitl.limits.
 """
 from __future__ import annotations
 
@@ -50,6 +66,9 @@ class JsonCounters:
     rx_bad_size: int = 0
     rx_bad_magic: int = 0
     rx_bad_pwm: int = 0        # a packet whose servo values the swashplate refused
+    rx_refused_peer: int = 0   # a packet from another address than the owner of the port
+    peer_changes: int = 0      # a new owner after the old one was lost
+    servo_clamped: int = 0     # servo pulses outside SERVOn_MIN..MAX, clamped (heli_sitl.limits)
     rx_resends: int = 0
     rx_restarts: int = 0
     rx_truncated_polls: int = 0
@@ -163,6 +182,9 @@ class ArduPilotJsonBridge:
             except OSError:
                 break
             c.rx_bytes += len(data)
+            if self.peer is not None and addr != self.peer and self._lockstep:
+                c.rx_refused_peer += 1          # the port has an owner that is still talking
+                continue
             r = parse_servo_packet(data)
             if isinstance(r, str):
                 if r == "size":
@@ -180,7 +202,11 @@ class ArduPilotJsonBridge:
             except Exception:  # noqa: BLE001 - a packet the swashplate cannot map is a counted reject
                 c.rx_bad_pwm += 1
                 continue
+            c.servo_clamped += int(getattr(self.swash, "last_clamped", 0))
             c.rx_packets += 1
+            if self.peer is not None and addr != self.peer:
+                c.peer_changes += 1             # the owner was lost; a restarted ArduPilot takes over
+                self._last_count = None
             self.peer = addr
             self.frame_rate = int(rate)
             self._last_rx_wall = self.clock()

@@ -46,6 +46,7 @@ from heli_sitl.jit import njit   # numba's, with the package's cache rule (heli_
 from autopilot_bridge.link import MavLink, Packer, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
 from heli_sitl.basics import DEFAULT_HOME
 from heli_sitl.frames import WGS84_A, WGS84_E2, ned_to_geodetic, quat_from_euler
+from heli_sitl.limits import clamp_counted
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import O, S
 
@@ -149,6 +150,7 @@ class Px4Counters:
     actuator_rejected: int = 0   # wrong length or a non-finite control
     actuator_unsolicited: int = 0  # a further answer before the loop stepped (read together: one step)
     actuator_stale: int = 0      # an answer to an older sensor of the connection: controls used, no step
+    actuator_clamped: int = 0    # controls outside -1..1, clamped (heli_sitl.limits)
     sensors_sent: int = 0
     gps_sent: int = 0
     state_sent: int = 0
@@ -245,19 +247,18 @@ class Px4HilBridge:
 
     def _on_actuators(self, m) -> None:
         c = m.controls
-        if type(c) is list and len(c) == 16:     # as pymavlink decodes it: 16 Python floats, checked in scalars
-            ok = True
-            for v in c:
-                if v - v != 0.0:                 # NaN or inf
-                    ok = False
-                    break
+        try:
+            n = len(c)
+        except TypeError:
+            n = 0
+        ok = n == 16
+        if ok:
+            # the range policy shared with the RC and ArduPilot paths (heli_sitl.limits): clamp and count
+            vals, clamped, bad = clamp_counted(c, -1.0, 1.0)
+            ok = bad == 0
             if ok:
-                c = np.array([1.0 if v > 1.0 else (-1.0 if v < -1.0 else v) for v in c])
-        else:
-            c = np.asarray(c, dtype=float)
-            ok = c.shape == (16,) and bool(np.all(np.isfinite(c)))
-            if ok:
-                c = np.clip(c, -1.0, 1.0)
+                c = np.array(vals)
+                self.counters.actuator_clamped += clamped
         if not ok:
             self.counters.actuator_rejected += 1
             self.link.counters.rx_rejected += 1

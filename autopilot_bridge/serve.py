@@ -33,6 +33,11 @@ from heli_sitl.swashplate import SWASH_KINDS
 
 DEFAULT_MIXER = data_path("params/px4_heli.toml")
 DEFAULT_RC_MAP = data_path("params/rc/mode2.toml")
+DEFAULT_ARDUPILOT_PARAMS = data_path("params/ardupilot/heli.parm")
+# ArduPilot's pre-arm check wants its gyro rate (1 / the JSON timestamp step) >= 1.8 x its loop rate (400 Hz
+# copter): 250 Hz frames are refused, 1000 Hz pass with margin (and are a whole number of 1 ms RK4 steps)
+DEFAULT_SENSOR_HZ = {"ardupilot": 1000.0}
+DEFAULT_SENSOR_HZ_OTHER = 250.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,8 +57,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "command (motor off; 0 = at once). docs/px4.md")
     p.add_argument("--ardupilot-host", default="127.0.0.1")
     p.add_argument("--ardupilot-port", type=int, default=9002)
-    p.add_argument("--swash", choices=SWASH_KINDS, default=SWASH_KINDS[0],
-                   help="ArduPilot swashplate type (H_SW_TYPE)")
+    p.add_argument("--ardupilot-params", default=None, metavar="FILE",
+                   help="ArduPilot parameter file (.parm) that defines the servo outputs, collective range and "
+                        "rotor speed set point (H_SW_TYPE, H_COL_*, H_RSC_SETPOINT, SERVOn_*); default: the "
+                        "shipped params/ardupilot/heli.parm, the file ArduPilot is started with")
+    p.add_argument("--ardupilot-allow-remote", action="store_true",
+                   help="let --ardupilot-host be beyond loopback (the JSON interface has no authentication)")
+    p.add_argument("--swash", choices=SWASH_KINDS, default=None,
+                   help="ArduPilot swashplate type, overriding the parameter file's H_SW_TYPE")
     p.add_argument("--params", default=None, help="airframe params TOML (default params/ikarus_eco.toml)")
     p.add_argument("--rc-map", default=str(DEFAULT_RC_MAP))
     p.add_argument("--rc-failsafe", choices=("hold", "neutral", "collective_down"), default="collective_down")
@@ -62,7 +73,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="default: lockstep with an autopilot, realtime without")
     p.add_argument("--speed", type=float, default=None, help="real-time factor for pacing (default 1 / as fast "
                    "as the autopilot answers in lockstep)")
-    p.add_argument("--sensor-hz", type=float, default=250.0, help="HIL_SENSOR / frame rate")
+    p.add_argument("--sensor-hz", type=float, default=None,
+                   help="sensor / frame rate (default 1000 with --autopilot ardupilot, else 250)")
     p.add_argument("--gps-hz", type=float, default=10.0)
     p.add_argument("--telemetry-hz", type=float, default=20.0)
     p.add_argument("--flybar", choices=CHOICES["flybar"], default=SimOptions.flybar)
@@ -89,6 +101,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 class ServeError(ValueError):
     pass
+
+
+def sensor_rate_hz(args) -> float:
+    """--sensor-hz, or the default for the autopilot (ArduPilot's pre-arm check needs 1000 Hz)."""
+    if getattr(args, "sensor_hz", None) is not None:
+        return float(args.sensor_hz)
+    return DEFAULT_SENSOR_HZ.get(args.autopilot, DEFAULT_SENSOR_HZ_OTHER)
+
+
+def ardupilot_swash(args):
+    """The ArduPilot servo map from --ardupilot-params (default: the shipped heli.parm); --swash, when
+    given, overrides the file's H_SW_TYPE. A bad file is a ValueError naming file, line and value."""
+    from heli_sitl.swashplate import H_SW_TYPE, ArduPilotSwash, load_ardupilot_parm
+    path = getattr(args, "ardupilot_params", None) or DEFAULT_ARDUPILOT_PARAMS
+    params = load_ardupilot_parm(path)
+    if getattr(args, "swash", None):
+        params["H_SW_TYPE"] = H_SW_TYPE[args.swash]
+        params.lines.pop("H_SW_TYPE", None)
+    return ArduPilotSwash.from_ardupilot_params(params, str(path))
 
 
 def _home(text: str) -> tuple[float, float, float]:
@@ -309,9 +340,10 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
     params = load_params(args.params) if args.params else load_params()
     sim = Simulator(params, SimOptions(flybar=args.flybar, inflow=args.inflow, rotor="governor"))
     sim.reset()
-    rates = LoopRates(sensor_hz=args.sensor_hz, gps_hz=args.gps_hz, telemetry_hz=args.telemetry_hz)
+    sensor_hz = sensor_rate_hz(args)
+    rates = LoopRates(sensor_hz=sensor_hz, gps_hz=args.gps_hz, telemetry_hz=args.telemetry_hz)
     sensors = SensorSuite(args.sensor_profile, rng=np.random.default_rng(args.seed), home=home,
-                          imu_rate_hz=args.sensor_hz, gps_rate_hz=args.gps_hz)
+                          imu_rate_hz=sensor_hz, gps_rate_hz=args.gps_hz)
     rc_map = load_rc_map(args.rc_map)
     participants, links = [], []
     extra: dict = {}
@@ -370,9 +402,12 @@ def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clo
         extra["px4"] = px4
     elif args.autopilot == "ardupilot":
         from autopilot_bridge.ardupilot_json import ArduPilotJsonBridge
-        from autopilot_bridge.swashplate import ArduPilotSwash
-        ap = ArduPilotJsonBridge(ArduPilotSwash(kind=args.swash), host=args.ardupilot_host,
-                                 port=args.ardupilot_port, allow_remote=key is not None)
+        from autopilot_bridge.link import is_loopback
+        host = args.ardupilot_host
+        if not is_loopback(host) and not getattr(args, "ardupilot_allow_remote", False):
+            raise ServeError(f"--ardupilot-host {host}: ArduPilot's JSON interface has no authentication; add "
+                             "--ardupilot-allow-remote to listen beyond loopback anyway")
+        ap = ArduPilotJsonBridge(ardupilot_swash(args), host=host, port=args.ardupilot_port, allow_remote=True)
         participants.append(ap)
         extra["ardupilot"] = ap
     if gcs is not None:

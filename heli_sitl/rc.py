@@ -36,6 +36,7 @@ from typing import Sequence
 import numpy as np
 
 from heli_sitl.basics import DEG, interpolate_n, invert_curve, is_finite_number
+from heli_sitl.limits import clamp_counted
 from heli_sitl.resources import data_path, find
 
 FUNCTIONS = ("roll", "pitch", "throttle", "yaw")   # order of RcResult.sticks
@@ -229,26 +230,18 @@ class RcMap:
     # -- the two public directions ----------------------------------------------------------------------
     def pwm_to_delta(self, pwm_us) -> RcResult:
         """Channel PWM (us; a sequence of up to 16 values, channel 1 first) -> RcResult. Never raises."""
-        clamped = rejected = 0
         try:
             values = list(pwm_us) if pwm_us is not None else []
         except TypeError:
             values = []
-        for k, f in enumerate(FUNCTIONS):
-            ch = self.channels[f]
-            v = values[ch] if ch < len(values) else None
-            try:
-                v = float(v)
-            except (TypeError, ValueError):
-                v = math.nan
-            if not math.isfinite(v):
-                rejected += 1                       # keeps self._last_us[k]
-                continue
-            if v < PWM_VALID_MIN_US or v > PWM_VALID_MAX_US:
-                clamped += 1
-                cal = self.axes[f]
-                v = cal.min_us if v < PWM_VALID_MIN_US else cal.max_us
-            self._last_us[k] = v
+        n = len(values)
+        raw = [values[self.channels[f]] if self.channels[f] < n else None for f in FUNCTIONS]
+        # the range policy shared with the PX4 and ArduPilot paths (heli_sitl.limits): 800..2200 us is what a
+        # receiver decodes; beyond it the channel saturates (at its endpoint: the same stick) and is counted
+        vals, clamped, rejected = clamp_counted(raw, PWM_VALID_MIN_US, PWM_VALID_MAX_US)
+        for k, v in enumerate(vals):
+            if v == v:                              # a NaN (rejected) keeps self._last_us[k]
+                self._last_us[k] = v
         sticks = self.pwm_to_sticks(self._last_us)
         delta, throttle = self.sticks_to_delta(sticks)
         return RcResult(delta=delta, throttle=throttle, sticks=sticks, ok=rejected == 0,

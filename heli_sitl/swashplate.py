@@ -19,19 +19,23 @@ PX4 (src/modules/control_allocator/ActuatorEffectiveness/ActuatorEffectivenessHe
 ArduPilot (libraries/AP_Motors/AP_MotorsHeli_Swash.cpp get_servo_out, AP_MotorsHeli::rc_write_swash):
     mix_i = 0.45 (rollFactor_i roll + pitchFactor_i pitch) + collFactor_i coll_scaled (+0.5 on H1 servos 1, 2)
     pwm_i = 1500 + 500 (2 mix_i - 1) = 1000 + 1000 mix_i,  coll_scaled = coll (H_COL_MAX - H_COL_MIN)/1000
-            + (H_COL_MIN - 1000)/1000; tail servo 4: 1500 + 500 yaw; rotor speed servo 8 (RSC), 1000..2000,
-    and ArduPilot's own SITL (SIM_Helicopter.cpp) reads the motor interlock as servo 8 > 1400 us.
+            + (H_COL_MIN - 1000)/1000, then SRV_Channels::set_output_pwm_trimmed (SERVOn_TRIM, _REVERSED);
+    tail (SRV_Channel::pwm_from_angle): SERVOn_TRIM + yaw (SERVOn_MAX - TRIM) or (TRIM - SERVOn_MIN);
+    rotor speed (RSC, SRV_Channel::pwm_from_range): SERVOn_MIN + rsc (SERVOn_MAX - SERVOn_MIN); every output
+    constrained to SERVOn_MIN..MAX. Which output is which: SERVOn_FUNCTION (heli defaults 1-3, 4, 8).
 Both inverses solve the servo equations by least squares (exact for consistent outputs).
 """
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 
 from heli_sitl.basics import DEG, interpolate_n, invert_curve
+from heli_sitl.limits import clamp_counted
 from heli_sitl.resources import data_path, find
 
 N_CONTROLS = 16
@@ -41,7 +45,7 @@ SWASH_KINDS = ("H3_120", "H3_140", "H1")     # ArduPilot swashplate types ArduPi
 
 __all__ = ["DEG", "N_CONTROLS", "DEFAULT_PX4_PATH", "PX4_FORMAT", "SWASH_KINDS", "H_SW_TYPE", "MixerConfigError",
            "interpolate_n", "invert_curve", "MotorMap", "Px4Setpoint", "Px4HeliMixer", "px4_mixer_from_mapping",
-           "load_px4_mixer", "ArduPilotSwash"]
+           "load_px4_mixer", "ArduPilotSwash", "ArduPilotParams", "load_ardupilot_parm"]
 
 
 class MixerConfigError(ValueError):
@@ -336,17 +340,31 @@ H_SW_TYPE = {"H1": 1, "H3_140": 2, "H3_120": 3}   # ArduPilot's H_SW_TYPE values
 class ArduPilotSwash:
     """ArduPilot traditional-helicopter outputs (servo PWM us) <-> delta, throttle.
 
-    Servos 1-3 swashplate, 4 tail (1500 + 500 yaw), 8 rotor speed (RSC, 1000..2000; interlock above
-    interlock_us). col_min_us/col_max_us: H_COL_MIN/H_COL_MAX; col_ang_min_deg/max_deg: the blade pitch there
-    (H_COL_ANG_MIN/MAX, set for this airframe); rsc_setpoint: H_RSC_SETPOINT as a fraction (servo 8 output
-    that holds the nominal rotor speed). Non-finite PWM reads as the channel's neutral and is counted.
+    ``outputs``: the output index (0-based: SERVOn is n-1) of swashplate servos 1-3 (SERVOn_FUNCTION 33-35),
+    the tail servo (36) and the rotor speed output (RSC, 31); ArduPilot's heli defaults are 1-3, 4 and 8.
+    ``servo_min_us``/``servo_max_us``: SERVOn_MIN/MAX of those five, in that order; ``servo_trim_us``/
+    ``servo_reversed``: SERVOn_TRIM/REVERSED of the three swashplate servos; ``tail_trim_us``/``tail_reversed``,
+    ``rsc_reversed`` likewise. col_min_us/col_max_us: H_COL_MIN/H_COL_MAX; col_ang_min_deg/max_deg: the blade
+    pitch there (H_COL_ANG_MIN/MAX, set for this airframe); rsc_setpoint: H_RSC_SETPOINT as a fraction (the
+    RSC output that holds the nominal rotor speed); the rotor is off at or below ``interlock_us``.
+
+    Range policy (heli_sitl.limits): a pulse outside SERVOn_MIN..MAX is clamped to it and counted
+    (``clamped``), since ArduPilot's SRV_Channel constrains every output to that range; a missing or
+    non-finite value is counted (``rejected``) and the servo holds its last good position (trim before the
+    first). A pulse of 0 is ArduPilot's "no output" (a channel not yet driven at boot): the servo holds, the
+    rotor is off; counted in ``no_pulse``, not a reject. The defaults are the bridge's historic geometry
+    (all ranges 1000..2000 us); ``from_ardupilot_params`` / ``from_parm`` build it from ArduPilot's names.
     """
+
+    _ROLES = ("servo 1", "servo 2", "servo 3", "tail", "RSC")
 
     def __init__(self, kind: str = "H3_120", *, col_min_us: float = 1250.0, col_max_us: float = 1750.0,
                  col_ang_min_deg: float = -2.0, col_ang_max_deg: float = 10.0, col_reversed: bool = False,
                  cyclic_m_at_full: float = 0.008, tail_deg_at_full: float = 10.0, tail_zero_deg: float = 5.0,
                  rsc_setpoint: float = 0.7, interlock_us: float = 1400.0,
-                 servo_trim_us=(1500.0, 1500.0, 1500.0), servo_reversed=(False, False, False)):
+                 servo_trim_us=(1500.0, 1500.0, 1500.0), servo_reversed=(False, False, False),
+                 outputs=(0, 1, 2, 3, 7), servo_min_us=(1000.0,) * 5, servo_max_us=(2000.0,) * 5,
+                 tail_trim_us: float = 1500.0, tail_reversed: bool = False, rsc_reversed: bool = False):
         if kind not in _AP_FACTORS:
             raise ValueError(f"ArduPilotSwash: kind must be one of {', '.join(_AP_FACTORS)}, got {kind!r}")
         if not (1000.0 <= col_min_us < col_max_us <= 2000.0):
@@ -358,10 +376,28 @@ class ArduPilotSwash:
                 not all(1000.0 <= float(t) <= 2000.0 for t in servo_trim_us):
             raise ValueError(f"ArduPilotSwash: servo_trim_us (3 values in 1000..2000) and servo_reversed (3 "
                              f"booleans) required, got {servo_trim_us!r}, {servo_reversed!r}")
+        outputs = tuple(int(o) for o in outputs)
+        if len(outputs) != 5 or len(set(outputs)) != 5 or not all(0 <= o < 32 for o in outputs):
+            raise ValueError(f"ArduPilotSwash: outputs must be 5 distinct indices 0..31 (swash 1-3, tail, RSC), "
+                             f"got {outputs!r}")
+        lo = [float(v) for v in servo_min_us]
+        hi = [float(v) for v in servo_max_us]
+        if len(lo) != 5 or len(hi) != 5 or not all(a < b for a, b in zip(lo, hi)):
+            raise ValueError(f"ArduPilotSwash: servo_min_us < servo_max_us needed for each of 5 outputs, got "
+                             f"{servo_min_us!r}, {servo_max_us!r}")
+        trims = [float(t) for t in servo_trim_us] + [float(tail_trim_us)]
+        for k, t in enumerate(trims):
+            if not lo[k] <= t <= hi[k]:
+                raise ValueError(f"ArduPilotSwash: {self._ROLES[k]} trim {t} lies outside its range "
+                                 f"{lo[k]}..{hi[k]}")
         self.kind = kind
+        self.outputs = outputs
+        self.servo_min_us, self.servo_max_us = lo, hi
         # SRV_Channels::set_output_pwm_trimmed: out = trim + sign (pwm - 1500), sign -1 when SERVOn_REVERSED
-        self._trim = [float(t) for t in servo_trim_us]
+        self._trim = trims[:3]
         self._sign = [-1.0 if r else 1.0 for r in servo_reversed]
+        self.tail_trim_us, self.tail_sign = float(tail_trim_us), (-1.0 if tail_reversed else 1.0)
+        self.rsc_reversed = bool(rsc_reversed)
         self.col_min_us, self.col_max_us = float(col_min_us), float(col_max_us)
         self.col_ang_min_deg, self.col_ang_max_deg = float(col_ang_min_deg), float(col_ang_max_deg)
         self.col_reversed = bool(col_reversed)
@@ -375,47 +411,115 @@ class ArduPilotSwash:
         self.m_pinv = np.linalg.pinv(self.m)
         self._pinv_rows = self.m_pinv.tolist()
         self._offset = self.offset.tolist()
+        self._held = trims + [lo[4]]        # the last good pulse of each output (trim / rotor off at first)
         self.rejected = 0
+        self.clamped = 0
+        self.no_pulse = 0
+        self.last_clamped = 0               # outputs clamped in the last pwm_to_delta call
 
     @classmethod
     def from_ardupilot_params(cls, params: dict, source: str = "<params>", **physical) -> "ArduPilotSwash":
-        """Build from ArduPilot parameter names (as in a .param file): H_SW_TYPE (1 H1, 2 H3_140, 3 H3_120),
-        H_COL_MIN, H_COL_MAX, H_COL_ANG_MIN, H_COL_ANG_MAX, H_SW_COL_DIR, H_RSC_SETPOINT (%), SERVOn_TRIM,
-        SERVOn_REVERSED (n = 1..3). Missing names take ArduPilot's defaults; unknown H_SW_TYPE is an error
-        naming the source and key. `physical` passes cyclic_m_at_full, tail_deg_at_full, tail_zero_deg."""
+        """Build from ArduPilot parameter names (as in a .parm file): H_SW_TYPE (1 H1, 2 H3_140, 3 H3_120),
+        H_SW_COL_DIR, H_COL_MIN, H_COL_MAX, H_COL_ANG_MIN, H_COL_ANG_MAX, H_COL_ZERO_THRST, H_RSC_SETPOINT (%),
+        SERVOn_FUNCTION (33-35 swashplate, 36 tail, 31 RSC) and SERVOn_MIN/MAX/TRIM/REVERSED of those outputs.
+        A missing name takes ArduPilot's default (heli outputs 1-3, 4, 8; SERVOn 1100/1900/1500). A value
+        ArduPilot or this sim cannot use is a ValueError naming the source (``params.where(key)`` when the
+        mapping has it: file and line), the key and the value. ``physical`` passes cyclic_m_at_full,
+        tail_deg_at_full, tail_zero_deg."""
         kinds = {v: k for k, v in H_SW_TYPE.items()}
+        where = getattr(params, "where", None)
 
-        def num(key, default):
+        def at(key):
+            return where(key) if where is not None else source
+
+        def num(key, default, lo=-math.inf, hi=math.inf, integer=False):
             v = params.get(key, default)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-                raise ValueError(f"{source}: key '{key}' must be a finite number, got {v!r}")
-            return float(v)
-        sw = int(num("H_SW_TYPE", 3))
+                raise ValueError(f"{at(key)}: key '{key}' must be a finite number, got {v!r}")
+            v = float(v)
+            if not lo <= v <= hi or (integer and v != int(v)):
+                kind_txt = "a whole number " if integer else ""
+                raise ValueError(f"{at(key)}: key '{key}' = {v:g} must be {kind_txt}in {lo:g}..{hi:g}")
+            return v
+
+        sw = int(num("H_SW_TYPE", 3, 0, 5, True))
         if sw not in kinds:
-            raise ValueError(f"{source}: key 'H_SW_TYPE' = {sw} is not supported (1 H1, 2 H3_140, 3 H3_120)")
-        return cls(kinds[sw], col_min_us=num("H_COL_MIN", 1250), col_max_us=num("H_COL_MAX", 1750),
-                   col_ang_min_deg=num("H_COL_ANG_MIN", -10), col_ang_max_deg=num("H_COL_ANG_MAX", 10),
-                   col_reversed=num("H_SW_COL_DIR", 0) == 1, rsc_setpoint=num("H_RSC_SETPOINT", 70) / 100.0,
-                   servo_trim_us=tuple(num(f"SERVO{i}_TRIM", 1500) for i in (1, 2, 3)),
-                   servo_reversed=tuple(num(f"SERVO{i}_REVERSED", 0) == 1 for i in (1, 2, 3)), **physical)
+            raise ValueError(f"{at('H_SW_TYPE')}: key 'H_SW_TYPE' = {sw} is not supported (1 H1, 2 H3_140, "
+                             f"3 H3_120)")
+        col_min, col_max = num("H_COL_MIN", 1250, 1000, 2000), num("H_COL_MAX", 1750, 1000, 2000)
+        if col_min >= col_max:
+            raise ValueError(f"{at('H_COL_MAX')}: key 'H_COL_MAX' = {col_max:g} must exceed H_COL_MIN = "
+                             f"{col_min:g}")
+        ang_min, ang_max = num("H_COL_ANG_MIN", -10, -20, 0), num("H_COL_ANG_MAX", 10, 5, 20)
+        num("H_COL_ZERO_THRST", 0, ang_min, min(ang_max, 0.0))
+        # which output drives what: the first SERVOn with the function, else ArduPilot's heli default
+        functions = {}
+        for n in range(1, 33):
+            key = f"SERVO{n}_FUNCTION"
+            if key in params:
+                fn = int(num(key, 0, -1, 1000, True))
+                functions.setdefault(fn, n)
+        outputs = []
+        for fn, default_n in ((33, 1), (34, 2), (35, 3), (36, 4), (31, 8)):
+            n = functions.get(fn)
+            if n is None:
+                dkey = f"SERVO{default_n}_FUNCTION"
+                if dkey in params and int(params[dkey]) != fn:
+                    raise ValueError(f"{at(dkey)}: no output has function {fn} ({_AP_FUNCTION_NAMES[fn]}) and "
+                                     f"its default output SERVO{default_n} is set to {int(params[dkey])}")
+                n = default_n
+            outputs.append(n)
+        lo, hi, trim, rev = [], [], [], []
+        for n in outputs:
+            a, b = num(f"SERVO{n}_MIN", 1100, 500, 2200), num(f"SERVO{n}_MAX", 1900, 800, 2200)
+            if a >= b:
+                raise ValueError(f"{at(f'SERVO{n}_MAX')}: key 'SERVO{n}_MAX' = {b:g} must exceed "
+                                 f"SERVO{n}_MIN = {a:g}")
+            t = num(f"SERVO{n}_TRIM", 1500, a, b)
+            lo.append(a), hi.append(b), trim.append(t)
+            rev.append(num(f"SERVO{n}_REVERSED", 0, 0, 1, True) == 1)
+        for k in range(3):
+            if not 1000.0 <= trim[k] <= 2000.0:
+                n = outputs[k]
+                raise ValueError(f"{at(f'SERVO{n}_TRIM')}: key 'SERVO{n}_TRIM' = {trim[k]:g} must be in "
+                                 f"1000..2000 for a swashplate servo")
+        return cls(kinds[sw], col_min_us=col_min, col_max_us=col_max, col_ang_min_deg=ang_min,
+                   col_ang_max_deg=ang_max, col_reversed=num("H_SW_COL_DIR", 0, 0, 1, True) == 1,
+                   rsc_setpoint=num("H_RSC_SETPOINT", 70, 10, 100) / 100.0, interlock_us=lo[4],
+                   servo_trim_us=tuple(trim[:3]), servo_reversed=tuple(rev[:3]),
+                   outputs=tuple(n - 1 for n in outputs), servo_min_us=tuple(lo), servo_max_us=tuple(hi),
+                   tail_trim_us=trim[3], tail_reversed=rev[3], rsc_reversed=rev[4], **physical)
+
+    @classmethod
+    def from_parm(cls, path, **physical) -> "ArduPilotSwash":
+        """Read an ArduPilot parameter file (heli_sitl.swashplate.load_ardupilot_parm) and build from it."""
+        params = load_ardupilot_parm(path)
+        return cls.from_ardupilot_params(params, str(path), **physical)
 
     def _read(self, pwm_us) -> list[float]:
-        """Servos 1-4 and 8 as floats; a missing or non-finite one reads neutral (1500, RSC 1000), counted."""
+        """The five outputs (swash 1-3, tail, RSC) as pulses within their ranges, by the range policy."""
         try:
             raw = np.asarray(pwm_us, dtype=float).ravel().tolist()
         except (TypeError, ValueError):
             raw = []
-        out = []
-        for i, neutral in ((0, 1500.0), (1, 1500.0), (2, 1500.0), (3, 1500.0), (7, 1000.0)):
-            v = raw[i] if i < len(raw) else math.nan
-            if v - v != 0.0:                  # NaN, inf or missing
-                self.rejected += 1
-                v = neutral
-            out.append(v)
+        n = len(raw)
+        vals = [raw[i] if i < n else math.nan for i in self.outputs]
+        held = self._held
+        for k in range(5):
+            if vals[k] == 0.0:                       # ArduPilot's "no output"
+                self.no_pulse += 1
+                vals[k] = held[k] if k < 4 else self.servo_min_us[4]
+        out, clamped, bad = clamp_counted(vals, self.servo_min_us, self.servo_max_us)
+        if bad:
+            self.rejected += bad
+            out = [h if v != v else v for v, h in zip(out, held)]
+        self.clamped += clamped
+        self.last_clamped = clamped
+        self._held = out
         return out
 
     def pwm_to_delta(self, pwm_us) -> tuple[np.ndarray, float]:
-        """Servo PWM (16,) us -> (delta (4,), throttle)."""
+        """Servo PWM (16 or 32,) us -> (delta (4,), throttle)."""
         s1, s2, s3, tail_us, rsc_us = self._read(pwm_us)
         tr, sg = self._trim, self._sign
         s1, s2, s3 = (1500.0 + sg[0] * (s1 - tr[0]), 1500.0 + sg[1] * (s2 - tr[1]), 1500.0 + sg[2] * (s3 - tr[2]))
@@ -426,26 +530,104 @@ class ArduPilotSwash:
             cs = 1.0 - cs
         coll = (cs - (self.col_min_us - 1000.0) / 1000.0) / ((self.col_max_us - self.col_min_us) / 1000.0)
         d_o = (self.col_ang_min_deg + coll * (self.col_ang_max_deg - self.col_ang_min_deg)) * DEG
-        yaw = (tail_us - 1500.0) / 500.0
+        # tail: SRV_Channel::pwm_from_angle, trim +- the travel to SERVOn_MAX / SERVOn_MIN
+        t0, t_lo, t_hi = self.tail_trim_us, self.servo_min_us[3], self.servo_max_us[3]
+        yaw = (tail_us - t0) / (t_hi - t0) if tail_us >= t0 else (tail_us - t0) / (t0 - t_lo)
+        yaw *= self.tail_sign
         delta = np.array([d_o, roll * self.cyclic_m_at_full, pitch * self.cyclic_m_at_full,
                           (self.tail_zero_deg + yaw * self.tail_deg_at_full) * DEG])
-        rsc = (rsc_us - 1000.0) / 1000.0
-        throttle = 0.0 if rsc_us <= self.interlock_us else min(max(rsc / self.rsc_setpoint, 0.0), 1.0)
+        # rotor speed: SRV_Channel::pwm_from_range, SERVOn_MIN..MAX = 0..1 of the RSC output
+        r_lo, r_hi = self.servo_min_us[4], self.servo_max_us[4]
+        rsc = (rsc_us - r_lo) / (r_hi - r_lo)
+        if self.rsc_reversed:
+            rsc = 1.0 - rsc
+        off = (rsc_us >= self.interlock_us) if self.rsc_reversed else (rsc_us <= self.interlock_us)
+        throttle = 0.0 if off else min(max(rsc / self.rsc_setpoint, 0.0), 1.0)
         return delta, throttle
 
     def delta_to_pwm(self, delta, throttle: float = 1.0) -> np.ndarray:
-        """Inverse of pwm_to_delta -> (16,) PWM us (floats; ArduPilot itself truncates to whole us).
-        Exact for throttle 0 and for throttle whose RSC output lies above the interlock threshold."""
+        """Inverse of pwm_to_delta -> PWM us (floats; ArduPilot itself truncates to whole us), 16 outputs (32
+        when an output lies beyond 16), unused ones 1500. Exact within the servo ranges, for throttle 0 and for
+        throttle whose RSC output lies beyond the interlock."""
         d_o, d_phi, d_theta, d_psi = (float(v) for v in delta)
         coll = (d_o / DEG - self.col_ang_min_deg) / (self.col_ang_max_deg - self.col_ang_min_deg)
         cs = coll * (self.col_max_us - self.col_min_us) / 1000.0 + (self.col_min_us - 1000.0) / 1000.0
         if self.col_reversed:
             cs = 1.0 - cs
         mix = self.m @ np.array([d_phi / self.cyclic_m_at_full, d_theta / self.cyclic_m_at_full, cs]) + self.offset
-        out = np.full(N_CONTROLS, 1500.0)
+        out = np.full(N_CONTROLS if max(self.outputs) < N_CONTROLS else 32, 1500.0)
+        o = self.outputs
         # rc_write_swash: 1000 + 1000 mix, then set_output_pwm_trimmed: trim + sign (pwm - 1500)
-        out[:3] = [t + g * (1000.0 * v - 500.0) for t, g, v in zip(self._trim, self._sign, mix.tolist())]
-        out[3] = 1500.0 + 500.0 * (d_psi / DEG - self.tail_zero_deg) / self.tail_deg_at_full
+        for k, (t, g, v) in enumerate(zip(self._trim, self._sign, mix.tolist())):
+            out[o[k]] = t + g * (1000.0 * v - 500.0)
+        yaw = self.tail_sign * (d_psi / DEG - self.tail_zero_deg) / self.tail_deg_at_full
+        t0 = self.tail_trim_us
+        out[o[3]] = t0 + yaw * ((self.servo_max_us[3] - t0) if yaw >= 0 else (t0 - self.servo_min_us[3]))
         t = min(max(float(throttle), 0.0), 1.0)
-        out[7] = 1000.0 + 1000.0 * t * self.rsc_setpoint if t > 0 else 1000.0
+        rsc = t * self.rsc_setpoint
+        if self.rsc_reversed:
+            rsc = 1.0 - rsc
+        out[o[4]] = self.servo_min_us[4] + rsc * (self.servo_max_us[4] - self.servo_min_us[4])
         return out
+
+
+_AP_FUNCTION_NAMES = {31: "HeliRSC", 33: "Motor1", 34: "Motor2", 35: "Motor3", 36: "Motor4"}
+
+
+class ArduPilotParams(dict):
+    """An ArduPilot parameter file read by load_ardupilot_parm: name -> value, with ``where(name)`` ->
+    "FILE:LINE" for messages (the file alone for a name the file does not set)."""
+
+    def __init__(self, source: str):
+        super().__init__()
+        self.source = source
+        self.lines: dict[str, int] = {}
+
+    def where(self, name: str) -> str:
+        line = self.lines.get(name)
+        return f"{self.source}:{line}" if line is not None else self.source
+
+
+_PARM_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,15}")
+
+
+def load_ardupilot_parm(path) -> ArduPilotParams:
+    """Read an ArduPilot parameter file (.parm / .param: "NAME VALUE" or "NAME,VALUE" per line, '#' comments,
+    as MAVProxy and Mission Planner write them). Every name the file sets is kept. A line that is not a name
+    and a finite number, a name given twice, or a file that cannot be read is a ValueError of one line naming
+    the file, the line number and the text."""
+    path = find(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ArduPilot parameter file ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise ValueError(f"{path}:{line}: not a text parameter file (byte 0x{raw[exc.start]:02x} is not "
+                         f"UTF-8)") from None
+    params = ArduPilotParams(str(path))
+    for i, line in enumerate(text.splitlines(), start=1):
+        body = line.split("#", 1)[0].strip()
+        if not body:
+            continue
+        parts = [p for p in re.split(r"[,\s]+", body) if p]
+        shown = body if len(body) <= 60 else body[:57] + "..."
+        if len(parts) != 2 or not _PARM_NAME.fullmatch(parts[0]):
+            raise ValueError(f"{path}:{i}: expected NAME VALUE (NAME: capitals, digits, _; up to 16), got "
+                             f"{shown!r}")
+        name, value = parts
+        try:
+            v = float(value)
+        except ValueError:
+            v = math.nan
+        if not math.isfinite(v):
+            raise ValueError(f"{path}:{i}: {name} = {value!r} is not a finite number")
+        if name in params:
+            raise ValueError(f"{path}:{i}: {name} is set again (first on line {params.lines[name]})")
+        params[name] = int(v) if v == int(v) and abs(v) < 2 ** 53 else v
+        params.lines[name] = i
+    if not params:
+        raise ValueError(f"{path}: no parameters in the file")
+    return params

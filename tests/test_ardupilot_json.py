@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from autopilot_bridge.ardupilot_json import MAGIC_16, MAGIC_32, encode_state_json, parse_reply
-from autopilot_bridge.swashplate import ArduPilotSwash
+from autopilot_bridge.serve import DEFAULT_ARDUPILOT_PARAMS
+from autopilot_bridge.swashplate import H_SW_TYPE, ArduPilotSwash, load_ardupilot_parm
 from heli_sitl.sim import Simulator, hover_trim
 from heli_sitl.state import S
 from sitl_helpers import ClientThread, build
@@ -18,6 +19,14 @@ from sitl_helpers import ClientThread, build
 pytestmark = pytest.mark.network
 
 REQUIRED = ("timestamp", "imu", "position", "velocity", "quaternion")
+
+
+def shipped_swash(kind=None):
+    """A fresh servo map of the shipped params/ardupilot/heli.parm (what serve uses by default)."""
+    params = load_ardupilot_parm(DEFAULT_ARDUPILOT_PARAMS)
+    if kind is not None:
+        params["H_SW_TYPE"] = H_SW_TYPE[kind]
+    return ArduPilotSwash.from_ardupilot_params(params, str(DEFAULT_ARDUPILOT_PARAMS))
 
 
 def ap_served(*extra):
@@ -88,7 +97,9 @@ def test_replies_are_what_ardupilots_parser_accepts():
         docs.append(d)
     ts = np.array([d["timestamp"] for d in docs])
     assert np.all(np.diff(ts) > 0)
-    assert np.allclose(np.diff(ts[5:]), 0.004)          # one 4 ms frame per servo packet, in lockstep
+    assert np.allclose(np.diff(ts[5:]), 0.001)          # one 1 ms frame per servo packet, in lockstep
+    # the timestamp step is ArduPilot's gyro sample interval: its pre-arm check wants >= 1.8 x 400 Hz
+    assert 1.0 / np.diff(ts[5:]).max() >= 1.8 * 400
     last = docs[-1]
     assert last["imu"]["accel_body"][2] == pytest.approx(-s.sim.params.g_m_s2, abs=1e-6)   # at rest
     assert last["position"][2] == pytest.approx(z, abs=1e-9)
@@ -106,10 +117,8 @@ def test_resend_restart_and_bad_packets():
         def script():
             out = [ap.exchange(pwm) for _ in range(20)]
             out.append(ap.exchange(pwm, count=ap.count))        # a resend: same frame_count
-            bad = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            bad.sendto(b"\x00" * 40, ap.addr)                   # wrong magic
-            bad.sendto(b"\x1a\x48" * 7, ap.addr)                # wrong size
-            bad.close()
+            ap.sock.sendto(b"\x00" * 40, ap.addr)               # wrong magic
+            ap.sock.sendto(b"\x1a\x48" * 7, ap.addr)            # wrong size
             ap.count = 3                                        # ArduPilot restarted: frame_count drops
             out += [ap.exchange(pwm) for _ in range(10)]
             out += [ap.exchange(pwm, magic=MAGIC_32) for _ in range(5)]   # the 32-channel packet
@@ -130,11 +139,11 @@ def test_resend_restart_and_bad_packets():
 def test_servo_packets_fly_the_model_like_a_direct_run(kind):
     """ArduPilot's servo outputs for the hover trim, as whole microseconds through the socket, move the model
     exactly as the same commands stepped directly (cross-check of the two paths); and it stays near hover."""
-    s = ap_served("--swash", kind, "--flybar", "averaged")
+    s = ap_served("--swash", kind, "--flybar", "averaged", "--sensor-hz", "250")
     try:
         trim = hover_trim(s.sim.params, s.sim.options)
         s.sim.reset(trim.state)
-        swash = ArduPilotSwash(kind)
+        swash = shipped_swash(kind)
         pwm = np.round(swash.delta_to_pwm(trim.delta, 1.0))
         ap = FakeArduPilot(s.extra["ardupilot"].local_port)
         replies = run_client(s, lambda: [ap.exchange(pwm) for _ in range(125)])   # 0.5 s
@@ -145,7 +154,7 @@ def test_servo_packets_fly_the_model_like_a_direct_run(kind):
         s.close()
     direct = Simulator(s.sim.params, s.sim.options)
     direct.reset(trim.state)
-    delta, throttle = ArduPilotSwash(kind).pwm_to_delta(pwm)
+    delta, throttle = shipped_swash(kind).pwm_to_delta(pwm)
     for _ in range(frames_before_lock):  # frames run (real time) before the first packet: default command
         direct.step(np.zeros(4), n=substeps, throttle=0.0)
     for _ in range(125):
