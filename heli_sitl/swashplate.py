@@ -422,7 +422,8 @@ class ArduPilotSwash:
         """Build from ArduPilot parameter names (as in a .parm file): H_SW_TYPE (1 H1, 2 H3_140, 3 H3_120),
         H_SW_COL_DIR, H_COL_MIN, H_COL_MAX, H_COL_ANG_MIN, H_COL_ANG_MAX, H_COL_ZERO_THRST, H_RSC_SETPOINT (%),
         SERVOn_FUNCTION (33-35 swashplate, 36 tail, 31 RSC) and SERVOn_MIN/MAX/TRIM/REVERSED of those outputs.
-        A missing name takes ArduPilot's default (heli outputs 1-3, 4, 8; SERVOn 1100/1900/1500). A value
+        H_COL_ANG_MIN/MAX are required (ArduPilot's +-90 defaults are placeholders); any other missing name
+        takes ArduPilot's default (heli outputs 1-3, 4, 8; SERVOn 1100/1900/1500). A value
         ArduPilot or this sim cannot use is a ValueError naming the source (``params.where(key)`` when the
         mapping has it: file and line), the key and the value. ``physical`` passes cyclic_m_at_full,
         tail_deg_at_full, tail_zero_deg."""
@@ -450,6 +451,10 @@ class ArduPilotSwash:
         if col_min >= col_max:
             raise ValueError(f"{at('H_COL_MAX')}: key 'H_COL_MAX' = {col_max:g} must exceed H_COL_MIN = "
                              f"{col_min:g}")
+        for key in ("H_COL_ANG_MIN", "H_COL_ANG_MAX"):
+            if key not in params:   # ArduPilot's defaults (-90 / 90) are placeholders, not an airframe's pitch
+                raise ValueError(f"{source}: {key} is not set; the simulator needs the blade pitch (deg) at "
+                                 f"{'H_COL_MIN' if key.endswith('MIN') else 'H_COL_MAX'}")
         ang_min, ang_max = num("H_COL_ANG_MIN", -10, -20, 0), num("H_COL_ANG_MAX", 10, 5, 20)
         num("H_COL_ZERO_THRST", 0, ang_min, min(ang_max, 0.0))
         # which output drives what: the first SERVOn with the function, else ArduPilot's heli default

@@ -13,6 +13,7 @@ from autopilot_bridge.ardupilot_json import MAGIC_16, MAGIC_32, encode_state_jso
 from autopilot_bridge.serve import DEFAULT_ARDUPILOT_PARAMS
 from autopilot_bridge.swashplate import H_SW_TYPE, ArduPilotSwash, load_ardupilot_parm
 from heli_sitl.sim import Simulator, hover_trim
+from heli_sitl.swashplate import DEG
 from heli_sitl.state import S
 from sitl_helpers import ClientThread, build
 
@@ -190,5 +191,71 @@ def test_lost_ardupilot_releases_the_clock():
         s.loop.run(max_frames=3)
         assert not br.holds_clock() and br.counters.lost == 1
         ap.close()
+    finally:
+        s.close()
+
+
+def test_a_second_local_socket_is_refused_while_the_owner_flies():
+    """Issue 11 item 7: valid servo packets from another local socket neither step nor steer the model and get
+    no reply; they are counted. Once the owner is lost (a restarted ArduPilot sends from a new port) the next
+    valid sender takes the port over."""
+    t = [0.0]
+    s = ap_served()
+    br = s.extra["ardupilot"]
+    br.clock = lambda: t[0]
+    swash = shipped_swash()
+    rest = swash.delta_to_pwm(np.zeros(4), 0.0)
+    full = swash.delta_to_pwm(np.array([10 * DEG, 0.005, 0.005, 15 * DEG]), 1.0)
+    try:
+        owner = FakeArduPilot(br.local_port)
+        stranger = FakeArduPilot(br.local_port)
+        stranger.sock.settimeout(0.3)
+
+        def script():
+            first = [owner.exchange(rest) for _ in range(20)]
+            answered = 0
+            for _ in range(10):
+                try:
+                    stranger.exchange(full)
+                    answered += 1
+                except socket.timeout:
+                    pass
+            after = [owner.exchange(rest) for _ in range(10)]
+            return first, answered, after
+
+        first, answered, after = run_client(s, script)
+        cmd = br.command(0.0)
+        c = br.counters
+        assert answered == 0 and c.rx_refused_peer == 10 and c.peer_changes == 0
+        ts = [json.loads(r)["timestamp"] for r in first + after]
+        assert np.allclose(np.diff(ts[5:]), 0.001)              # only the owner's 30 packets stepped
+        np.testing.assert_allclose(cmd.delta, shipped_swash().pwm_to_delta(np.round(rest))[0], atol=1e-12)
+        assert cmd.throttle == 0.0
+        # the owner goes silent past lost_timeout_s: the port is free again
+        t[0] = 5.0
+        s.loop.run(max_frames=2)
+        assert not br.holds_clock() and c.lost == 1
+        stranger.sock.settimeout(5.0)
+        run_client(s, lambda: [stranger.exchange(rest) for _ in range(3)])
+        assert c.peer_changes == 1 and br.peer == stranger.sock.getsockname()
+        owner.close()
+        stranger.close()
+    finally:
+        s.close()
+
+
+def test_bind_beyond_loopback_names_the_cli_flag(capsys):
+    """Issue 11: the error named `allow_remote`, which is no CLI flag."""
+    from autopilot_bridge import serve
+    from sitl_helpers import serve_args
+    rc = serve.main(serve_args("--autopilot", "ardupilot", "--ardupilot-host", "0.0.0.0", "--ardupilot-port", "0",
+                               "--gcs", "none", "--duration", "0.01"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "--ardupilot-host 0.0.0.0" in err[0] and "--ardupilot-allow-remote" in err[0]
+    assert "allow_remote" not in err[0].replace("--ardupilot-allow-remote", "")
+    s = ap_served("--ardupilot-host", "0.0.0.0", "--ardupilot-allow-remote")
+    try:
+        assert s.extra["ardupilot"].local_port > 0
     finally:
         s.close()
