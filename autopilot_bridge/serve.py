@@ -177,7 +177,7 @@ LINK_COUNTERS = ("rx_msgs", "tx_msgs", "rx_rejects", "tx_dropped", "connects")
 BRIDGE_COUNTERS = {
     "px4": ("actuator_rejected", "actuator_unsolicited", "actuator_stale", "reconnects", "loss_holds"),
     "gcs": ("rc_override_msgs", "rc_wrong_sender", "rc_expired"),
-    "ardupilot": ("rx_packets", "rejects", "rx_resends", "rx_restarts", "lost"),
+    "ardupilot": ("rx_packets", "rejects", "rx_resends", "rx_restarts", "lost", "servo_clamped", "rx_refused_peer"),
 }
 
 
