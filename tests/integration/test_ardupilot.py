@@ -240,7 +240,8 @@ def test_ardupilot_flies_takeoff_hover_move_land(tmp_path):
                 p.wait()
         sim_log.close()
         ap_log.close()
-        print("serve: " + (tmp_path / "serve.log").read_text()[-1500:])
+        print(f"logs in {tmp_path}\nserve: " + (tmp_path / "serve.log").read_text()[-1500:])
+        print("ArduPilot: " + (tmp_path / "ardupilot.log").read_text(errors="replace")[-1500:])
     assert figures["hover_x_std_m"] < 0.1 and figures["hover_y_std_m"] < 0.1, figures
     assert figures["roll_rms_deg"] < 1.0 and figures["pitch_rms_deg"] < 1.0, figures
     assert abs(figures["hover_z_mean_m"] + 5.0) < 0.5, figures
