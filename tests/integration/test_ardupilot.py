@@ -149,9 +149,19 @@ class Vehicle:
                 raise AssertionError(f"{what}: not within {sim_s} s of sim time; ArduPilot said: "
                                      f"{self.texts[-8:]}")
 
-    def set_mode(self, mode):
-        self.m.mav.set_mode_send(self.sys, self.mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
-        self.wait(lambda: self.mode == mode, 10, f"mode {mode}")
+    def set_mode(self, mode, sim_s=10.0):
+        """Ask for the mode once a second of sim time until ArduPilot is in it (GUIDED needs a position)."""
+        t0, wall_end = self.t_boot_s, time.monotonic() + 60.0 + 10.0 * sim_s
+        while self.mode != mode:
+            assert time.monotonic() < wall_end, f"mode {mode}: no answer in wall time: {self.texts[-8:]}"
+            self.m.mav.set_mode_send(self.sys, self.mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+            t1 = self.t_boot_s
+            try:
+                self.wait(lambda: self.mode == mode or self.t_boot_s - t1 > 1.0, 2.0, f"mode {mode}")
+            except AssertionError:
+                pass
+            if self.t_boot_s - t0 > sim_s:
+                raise AssertionError(f"mode {mode} refused for {sim_s} s of sim time: {self.texts[-8:]}")
 
     def goto(self, x, y, z):
         self.m.mav.set_position_target_local_ned_send(0, self.sys, self.comp, 1, 0b0000111111111000,
@@ -181,7 +191,7 @@ def test_ardupilot_flies_takeoff_hover_move_land(tmp_path):
     try:
         v = Vehicle(base_port)
         # pre-arm checks pass once the EKF has GPS; then arm in GUIDED and turn the rotor on
-        v.set_mode(GUIDED)
+        v.set_mode(GUIDED, sim_s=120.0)
         end = v.t_boot_s + 120.0
         while not v.armed:
             assert v.t_boot_s < end, f"ArduPilot did not arm within 120 s of sim time: {v.texts[-8:]}"
