@@ -41,7 +41,6 @@ def test_px4_path_clamps_and_counts_by_the_shared_policy():
     s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none")
     try:
         px4 = s.extra["px4"]
-        px4.hil.n_sent = 1
         controls = [5.0, -7.0] + [0.25] * 14
         msg = mavlink2.MAVLink_hil_actuator_controls_message(0, controls, 0, 1)
         px4._on_actuators(msg)
@@ -70,7 +69,7 @@ def test_ardupilot_servo_pwm_is_clamped_to_the_servo_range_and_counted():
         br = s.extra["ardupilot"]
         th = ClientThread(lambda: _ardupilot_exchange(br.local_port, [65535] * 16))
         th.start()
-        s.loop.run(until=lambda f: br.counters.tx_replies >= 1 or f.t_s > 30.0)
+        s.loop.run(until=lambda f: not th.is_alive() or f.t_s > 60.0)
         th.join_checked(10)
         cmd = br.command(s.loop.t_us * 1e-6)
         assert br.counters.servo_clamped == 5          # swash 1-3, tail, RSC (the other 11 drive nothing)
