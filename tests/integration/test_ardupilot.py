@@ -12,6 +12,7 @@ Optional: HELI_ARDUPILOT_SPEEDUP (ArduPilot's --speedup, default 10). Without HE
 """
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import signal
@@ -28,7 +29,7 @@ REPO = Path(__file__).resolve().parents[2]
 PARM = REPO / "params" / "ardupilot" / "heli.parm"
 HOME = (47.397742, 8.545594, 488.0)
 GUIDED, LAND = 4, 9
-AUX_MOTOR_INTERLOCK, AUX_HIGH = 32, 2
+IGNORE = 65535          # RC_CHANNELS_OVERRIDE: leave this channel alone
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -44,9 +45,12 @@ def _binary() -> Path:
     return p
 
 
+_PORT_CALLS = itertools.count()
+
+
 def _free_port(kind=socket.SOCK_DGRAM, span=1) -> int:
     """A port p with p .. p + span - 1 free (TCP and UDP) on 127.0.0.1."""
-    rng = np.random.default_rng(os.getpid())
+    rng = np.random.default_rng([os.getpid(), kind, span, next(_PORT_CALLS)])
     for _ in range(200):
         p = int(rng.integers(20000, 60000))
         socks = []
@@ -93,6 +97,8 @@ class Vehicle:
         self.texts: list[str] = []
         self._log_pos: list = []
         self._log_att: list = []
+        self.rc8 = 1000         # motor interlock channel (RC8_OPTION 32): low = rotor off
+        self._rc_sent = 0.0
         for msg_id in (30, 32, 245):        # ATTITUDE, LOCAL_POSITION_NED, EXTENDED_SYS_STATE at 25 Hz
             self.command(511, msg_id, 40000, wait=False)
 
@@ -112,7 +118,14 @@ class Vehicle:
         """Read messages for up to timeout_s of wall time; keep the latest state; return the first `want`."""
         end = time.monotonic() + timeout_s
         while True:
-            msg = self.m.recv_match(blocking=True, timeout=max(0.0, end - time.monotonic()))
+            now = time.monotonic()
+            if now - self._rc_sent > 0.05:      # RC override: sticks centred, collective low, interlock rc8
+                self._rc_sent = now
+                self.m.mav.rc_channels_override_send(self.sys, self.comp, 1500, 1500, 1100, 1500, IGNORE, IGNORE,
+                                                     IGNORE, self.rc8)
+            msg = self.m.recv_match(blocking=True, timeout=max(0.0, min(0.05, end - now)))
+            if msg is None and time.monotonic() < end:
+                continue
             if msg is None:
                 return None
             t = msg.get_type()
@@ -124,8 +137,10 @@ class Vehicle:
             elif t == "ATTITUDE":
                 self.att = (msg.roll, msg.pitch)
                 self._log_att.append((msg.time_boot_ms * 1e-3, msg.roll, msg.pitch))
-            elif t == "HEARTBEAT" and msg.get_srcComponent() == self.comp and msg.type != 6:
+            elif t == "HEARTBEAT" and msg.type != self.mavutil.mavlink.MAV_TYPE_GCS:
                 self.armed = bool(msg.base_mode & self.mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                if msg.custom_mode != self.mode:
+                    print(f"[{self.t_boot_s:7.1f} s] mode {msg.custom_mode} armed {self.armed}", flush=True)
                 self.mode = msg.custom_mode
             elif t == "EXTENDED_SYS_STATE":
                 self.landed_state = msg.landed_state
@@ -154,7 +169,7 @@ class Vehicle:
         t0, wall_end = self.t_boot_s, time.monotonic() + 60.0 + 10.0 * sim_s
         while self.mode != mode:
             assert time.monotonic() < wall_end, f"mode {mode}: no answer in wall time: {self.texts[-8:]}"
-            self.m.mav.set_mode_send(self.sys, self.mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+            self.command(176, self.mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode, wait=False)
             t1 = self.t_boot_s
             try:
                 self.wait(lambda: self.mode == mode or self.t_boot_s - t1 > 1.0, 2.0, f"mode {mode}")
@@ -191,17 +206,19 @@ def test_ardupilot_flies_takeoff_hover_move_land(tmp_path):
     try:
         v = Vehicle(base_port)
         # pre-arm checks pass once the EKF has GPS; then arm in GUIDED and turn the rotor on
-        v.set_mode(GUIDED, sim_s=120.0)
+        v.set_mode(GUIDED, sim_s=300.0)
         end = v.t_boot_s + 120.0
         while not v.armed:
             assert v.t_boot_s < end, f"ArduPilot did not arm within 120 s of sim time: {v.texts[-8:]}"
             v.command(400, 1)                                   # MAV_CMD_COMPONENT_ARM_DISARM
             v.pump(1.0)
-        assert v.command(218, AUX_MOTOR_INTERLOCK, AUX_HIGH) == 0   # MAV_CMD_DO_AUX_FUNCTION: interlock on
+        v.rc8 = 2000                                            # motor interlock on: the rotor spools up
         # take off: ArduPilot refuses NAV_TAKEOFF until the rotor is at speed (H_RSC_RUNUP_TIME)
-        end = v.t_boot_s + 30.0
+        end = v.t_boot_s + 120.0
         while v.command(22, 0, 0, 0, 0, 0, 0, 5.0) != 0:        # MAV_CMD_NAV_TAKEOFF to 5 m
-            assert v.t_boot_s < end, f"takeoff refused for 30 s: {v.texts[-8:]}"
+            assert v.t_boot_s < end, f"takeoff refused for 120 s: {v.texts[-8:]}"
+            if v.mode != GUIDED:
+                v.set_mode(GUIDED, sim_s=20.0)
             v.pump(1.0)
         v.wait(lambda: v.pos is not None and v.pos[2] < -4.7, 40, "climb to 5 m")
         t_settle = v.t_boot_s
