@@ -240,13 +240,18 @@ def test_ardupilot_flies_takeoff_hover_move_land(tmp_path):
         figures["pitch_mean_deg"] = float(np.degrees(np.mean(att[:, 2])))
         figures["hover_samples"] = len(pos)
         figures["realtime_factor"] = rtf
-        # move 5 m north, hold, measure the error after it has settled
+        # move 5 m north; once within 1 m, 5 s to settle, then the largest error over a 5 s hold
         target = (x0 + 5.0, y0, -5.0)
         v.goto(*target)
         v.wait(lambda: math.dist(v.pos, target) < 1.0, 30, "reach the 5 m move")
         t_reach = v.t_boot_s
-        v.wait(lambda: v.t_boot_s - t_reach > 5.0, 10, "hold at the target")
-        figures["move_error_m"] = float(math.dist(v.pos, target))
+        v.wait(lambda: v.t_boot_s - t_reach > 5.0, 10, "settle at the target")
+        v.start_logs()
+        t_hold = v.t_boot_s
+        v.wait(lambda: v.t_boot_s - t_hold > 5.0, 10, "hold at the target")
+        held = np.array(v._log_pos)[:, 1:]
+        figures["move_error_m"] = float(np.max(np.linalg.norm(held - np.array(target), axis=1)))
+        figures["move_error_ned_m"] = tuple(round(float(e), 3) for e in held[-1] - np.array(target))
         # land and disarm
         v.set_mode(LAND)
         v.wait(lambda: not v.armed, 60, "land and disarm")
