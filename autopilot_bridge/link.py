@@ -4,31 +4,35 @@ URIs (cflib style: the transport is picked by the scheme):
 
 | URI                    | meaning                                                              |
 |------------------------|----------------------------------------------------------------------|
-| ``udpin:HOST:PORT``    | bind HOST:PORT, answer the last sender (a GCS that sends first)      |
+| ``udpin:HOST:PORT``    | bind HOST:PORT, answer the first sender that speaks MAVLink          |
 | ``udpout:HOST:PORT``   | send to HOST:PORT from an ephemeral port, accept the replies          |
-| ``tcpin:HOST:PORT``    | listen on HOST:PORT; one client at a time, a new client replaces it   |
+| ``tcpin:HOST:PORT``    | listen on HOST:PORT; the first client keeps it while connected        |
 | ``tcp:HOST:PORT``      | connect to HOST:PORT, reconnect when it goes away                     |
 
 Port 0 binds a free port (tests); ``.local_port`` tells which.
 
 Safety: a listener (udpin, tcpin) that binds anything but a loopback address needs a signing key
 (``signing_key=``): every incoming message must then carry a valid MAVLink 2 signature and every
-outgoing one is signed. Garbage, truncated frames, bad CRC, bad signatures and unknown message ids are
-counted in ``.counters`` and never raise. Reads are bounded per poll (``max_rx_bytes``) so a flood
-cannot stall the caller.
+outgoing one is signed (:class:`SigningState`: replay protection per stream for as long as the key).
+Garbage, truncated frames, bad CRC, bad signatures and unknown message ids are counted in ``.counters`` and
+never raise. Reads are bounded per poll (``max_rx_bytes``) so a flood cannot stall the caller; the framing
+costs the same per byte whatever the bytes are.
 
 Recording: ``link.tap = fn(frame_bytes, outgoing)`` is called with every raw frame the link accepted (as
 received, signature included) and every frame it wrote successfully (after the write; a dropped send is not
 tapped). Rejected bytes are counted, not tapped. ``heli-sitl serve --tlog`` puts a .tlog writer there.
 
-pymavlink is the codec (the transport is ours: mavutil's udpin cannot send before it has received and
-its tcpin does not notice a disconnect). The MAVLink 2 dialect module is imported directly, so no MAVLINK20
-variable is needed (mavutil, which reads it, is not used).
+pymavlink encodes and decodes; the transport, the framing and the signature check are ours (mavutil's udpin
+cannot send before it has received, its tcpin does not notice a disconnect, its parser's resync costs up to
+~40x more on some bytes, and pymavlink 2.4.50 stores a stream's timestamp before it checks the signature). The
+MAVLink 2 dialect module is imported directly, so no MAVLINK20 variable is needed (mavutil, which reads it, is
+not used).
 """
 from __future__ import annotations
 
 import hashlib
 import ipaddress
+import re
 import select
 import socket
 import struct
@@ -36,10 +40,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numpy as np
+
 from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = ["LinkError", "Endpoint", "parse_uri", "load_signing_key", "MavLink", "LinkCounters", "Packer", "Unpacker",
-           "mavlink2", "is_loopback", "signing_timestamp"]
+           "mavlink2", "is_loopback", "signing_timestamp", "SigningState", "classify_starts", "count_rejected_starts"]
 
 SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamp origin
 SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
@@ -217,20 +223,175 @@ class Unpacker:
         return m
 
 
+# ------------------------------------------------------------------------------------------- framing
+# Every message of the dialect: id -> (crc_extra, longest payload). A frame start is *plausible* when its
+# header names a known message, a payload length 1..longest and (MAVLink 2) no unknown incompat flag; only a
+# plausible start costs a CRC. The classification is vectorised (numpy) for long reads, so the cost per byte
+# does not depend on the bytes: a run of 0xFD or 0xFE (every byte a frame start) costs what random bytes do.
+_MSG_INFO = {int(mid): (int(cls.crc_extra), int(cls.unpacker.size)) for mid, cls in mavlink2.mavlink_map.items()}
+_MAXLEN = np.zeros(1 << 16, np.int16)          # longest payload per id (0 = unknown); every id is < 2^16
+for _mid, (_x, _size) in _MSG_INFO.items():
+    _MAXLEN[_mid] = _size
+_EXTRA = bytes(_MSG_INFO.get(i, (0, 0))[0] for i in range(max(_MSG_INFO) + 1))
+_START = re.compile(rb"[\xfd\xfe]")
+_NUMPY_FROM = 512                               # shorter reads are classified in Python (no array set-up)
+C_OK, C_SHORT, C_UNKNOWN, C_LENGTH, C_INCOMPAT = 0, 1, 2, 3, 4   # codes of a frame start
+
+
+def _classify_py(buf: bytes):
+    n = len(buf)
+    pos, codes, bad, bad_codes = [], [], [], []
+    maxlen = _MAXLEN
+    for m in _START.finditer(buf):
+        s = m.start()
+        if buf[s] == 0xFD:
+            if n - s < 10:
+                code = C_SHORT
+            elif buf[s + 2] & 0xFE:
+                code = C_INCOMPAT
+            else:
+                mid = buf[s + 7] | (buf[s + 8] << 8) | (buf[s + 9] << 16)
+                ml = int(maxlen[mid]) if mid < 65536 else 0
+                code = C_UNKNOWN if ml == 0 else (C_OK if 1 <= buf[s + 1] <= ml else C_LENGTH)
+        elif n - s < 6:
+            code = C_SHORT
+        else:
+            ml = int(maxlen[buf[s + 5]])
+            code = C_UNKNOWN if ml == 0 else (C_OK if 1 <= buf[s + 1] <= ml else C_LENGTH)
+        if code <= C_SHORT:
+            pos.append(s)
+            codes.append(code)
+        else:
+            bad.append(s)
+            bad_codes.append(code)
+    return pos, codes, bad, bad_codes
+
+
+def _classify_np(buf: bytes):
+    n = len(buf)
+    a = np.frombuffer(buf, np.uint8)
+    st = np.flatnonzero((a == 0xFD) | (a == 0xFE))
+    codes = np.full(st.size, C_SHORT, np.int8)
+    v2 = a[st] == 0xFD
+    pad = np.concatenate((a, np.zeros(10, np.uint8))).astype(np.int64)   # header bytes past the end read 0
+    full = np.where(v2, st + 10 <= n, st + 6 <= n)
+    ln = pad[st + 1]
+    mid = np.where(v2, pad[st + 7] | (pad[st + 8] << 8) | (pad[st + 9] << 16), pad[st + 5])
+    ml = np.where(mid < 65536, _MAXLEN[np.minimum(mid, 65535)], 0)
+    c = np.where(ml == 0, C_UNKNOWN, np.where((ln >= 1) & (ln <= ml), C_OK, C_LENGTH))
+    c = np.where(v2 & ((pad[st + 2] & 0xFE) != 0), C_INCOMPAT, c)
+    codes[full] = c[full]
+    good = codes <= C_SHORT
+    return st[good].tolist(), codes[good].tolist(), st[~good], codes[~good]
+
+
+def classify_starts(buf: bytes):
+    """The bytes 0xFD / 0xFE of buf, classified as frame starts: (positions, codes) of those worth a look,
+    C_OK (plausible: known message, payload length 1..its longest, no unknown incompat flag) or C_SHORT (the
+    header is not complete yet), and (positions, codes) of the rejected ones: C_UNKNOWN (unknown message id),
+    C_LENGTH (payload length 0 or longer than the message), C_INCOMPAT (unknown MAVLink 2 incompat flags).
+    Pure Python below ``_NUMPY_FROM`` bytes, numpy above (the same answer; test)."""
+    return _classify_py(buf) if len(buf) < _NUMPY_FROM else _classify_np(buf)
+
+
+def count_rejected_starts(bad, bad_codes, spans: list, keep: int) -> np.ndarray:
+    """Counts per code of the rejected frame starts before ``keep`` that are not inside a frame taken
+    (``spans``: sorted (start, end))."""
+    p = np.asarray(bad, dtype=np.int64)
+    c = np.asarray(bad_codes, dtype=np.int64)
+    m = p < keep
+    if spans:
+        sp = np.asarray(spans, dtype=np.int64)
+        i = np.searchsorted(sp[:, 0], p, "right") - 1
+        m &= ~((i >= 0) & (p < sp[np.maximum(i, 0), 1]))
+    return np.bincount(c[m], minlength=5)
+
+
+def frame_length(buf, s: int) -> int:
+    """Bytes of the frame that starts at s (its header complete)."""
+    if buf[s] == 0xFD:
+        return 12 + buf[s + 1] + (13 if buf[s + 2] & 1 else 0)
+    return 8 + buf[s + 1]
+
+
+def crc_ok(buf, s: int, total: int) -> bool:
+    """CRC-16/MCRF4XX of the frame buf[s:s+total] with its message's crc_extra."""
+    if buf[s] == 0xFD:
+        mid = buf[s + 7] | (buf[s + 8] << 8) | (buf[s + 9] << 16)
+        end = s + 10 + buf[s + 1]
+    else:
+        mid = buf[s + 5]
+        end = s + 6 + buf[s + 1]
+    return _crc16(buf[s + 1:end] + _EXTRA[mid:mid + 1]) == (buf[end] | (buf[end + 1] << 8))
+
+
+SIGNING_FUTURE_LIMIT = 6_000_000   # 1 minute in signing-timestamp units (10 us)
+
+
+class SigningState:
+    """MAVLink 2 signing state of one key (the signing spec's rules), kept as long as the key, whatever happens
+    to the connection (bad frames, reconnects, new UDP peers):
+
+    - the signature (first 6 bytes of SHA-256(key + frame up to the signature)) is checked *first*: a frame
+      that does not carry it changes nothing (a keyless sender cannot move a stream's timestamp);
+    - per stream (system id, component id, link id): a timestamp not after the stream's last one is a replay;
+    - a new stream's timestamp may be at most 1 minute behind the local timestamp, and any timestamp at most 1
+      minute ahead of it;
+    - the local timestamp is the largest of the wall clock, what was sent and what was accepted.
+    ``check`` returns None (accepted, state updated) or the reason."""
+
+    def __init__(self, key: bytes, wall_clock: Callable[[], float]):
+        self.key = key
+        self.wall_clock = wall_clock
+        self.streams: dict[tuple[int, int, int], int] = {}
+        self.timestamp = signing_timestamp(wall_clock())
+
+    def local_timestamp(self) -> int:
+        ts = signing_timestamp(self.wall_clock())
+        if ts > self.timestamp:
+            self.timestamp = ts
+        return self.timestamp
+
+    def check(self, frame: bytes, sysid: int, compid: int) -> str | None:
+        if hashlib.sha256(self.key + frame[:-6]).digest()[:6] != frame[-6:]:
+            return "signature"
+        link_id = frame[-13]
+        ts = int.from_bytes(frame[-12:-6], "little")
+        now = self.local_timestamp()
+        if ts > now + SIGNING_FUTURE_LIMIT:
+            return "future"
+        key = (sysid, compid, link_id)
+        last = self.streams.get(key)
+        if last is None:
+            if ts + SIGNING_FUTURE_LIMIT < now:
+                return "old"
+        elif ts <= last:
+            return "replay"
+        self.streams[key] = ts
+        if ts > self.timestamp:
+            self.timestamp = ts
+        return None
+
+
 @dataclass
 class LinkCounters:
     """What came in and what was thrown away. Every reject has its own counter."""
     rx_bytes: int = 0
     rx_msgs: int = 0          # valid, accepted messages
-    rx_garbage: int = 0       # runs of bytes that were not a frame start ("bad prefix")
+    rx_garbage: int = 0       # runs of bytes skipped between frames (not a frame, or a false frame start)
     rx_bad_crc: int = 0
     rx_bad_length: int = 0
     rx_bad_signature: int = 0  # unsigned or wrongly signed while signing is required
+    rx_bad_timestamp: int = 0  # correctly signed, but a replayed, too old or too far future timestamp
     rx_bad_other: int = 0     # any other decode failure
     rx_unknown_id: int = 0
     rx_rejected: int = 0      # valid frames that a consumer refused (wrong sender, wrong type, bad value)
-    rx_truncated_polls: int = 0  # polls that hit max_rx_bytes (a flood): the rest waits for the next poll
-    rx_stale_partial: int = 0  # incomplete frames dropped (datagram end, or no more bytes for stale_partial_s)
+    rx_truncated_polls: int = 0  # polls that hit max_rx_bytes (a flood): TCP waits, UDP drops the rest
+    rx_flood_dropped: int = 0  # UDP datagrams from the peer dropped unread in a flood (over max_rx_bytes a poll)
+    rx_stale_partial: int = 0  # incomplete frames dropped (a datagram's end, or a false start: a valid frame
+    #                            was found inside the bytes it claims)
+    rx_foreign: int = 0       # UDP datagrams from another address than the peer (not parsed)
+    refused_peers: int = 0    # TCP clients refused while the first one is connected
     tx_msgs: int = 0
     tx_bytes: int = 0
     tx_dropped: int = 0       # sends with nobody to send to, or a failed write
@@ -240,7 +401,8 @@ class LinkCounters:
     @property
     def rx_rejects(self) -> int:
         return (self.rx_garbage + self.rx_bad_crc + self.rx_bad_length + self.rx_bad_signature
-                + self.rx_bad_other + self.rx_unknown_id + self.rx_rejected + self.rx_stale_partial)
+                + self.rx_bad_timestamp + self.rx_bad_other + self.rx_unknown_id + self.rx_rejected
+                + self.rx_stale_partial + self.rx_foreign + self.refused_peers + self.rx_flood_dropped)
 
     def as_dict(self) -> dict[str, int]:
         d = {k: v for k, v in self.__dict__.items()}
@@ -270,13 +432,22 @@ class MavLink:
     """One MAVLink 2 connection (see module docstring for URIs and policy).
 
     poll() -> list of valid pymavlink messages, never raises on bad input; send(msg) -> bool.
-    ``clock`` is the monotonic clock used for reconnect back-off; ``wall_clock`` (Unix seconds) seeds the
-    signing timestamp. Both are injected for reproducible tests.
+    ``clock`` is the monotonic clock used for reconnect back-off and the UDP peer timeout; ``wall_clock``
+    (Unix seconds) gives the signing timestamp. Both are injected for reproducible tests.
+
+    Peers: udpin keeps the first sender of a valid MAVLink frame (from one of ``peer_sysids`` when given):
+    garbage does not make a peer, and datagrams from other addresses are counted (``rx_foreign``) and not
+    parsed, until the peer has been silent ``peer_timeout_s``. tcpin keeps its first client: a second one is
+    closed and counted (``refused_peers``) while the first is connected, unless ``takeover`` is set and it comes
+    from the same host (a restarted autopilot whose old process still holds the connection).
+    Floods: one poll parses at most ``max_rx_bytes``; over UDP the rest of the queue is read and dropped
+    (``rx_flood_dropped``, at most ``max_drain`` datagrams a poll), so the caller's loop never falls behind.
     """
 
     def __init__(self, uri: str | Endpoint, *, system_id: int = 1, component_id: int = 1,
                  signing_key: bytes | None = None, allow_unsigned: Callable[[int], bool] | None = None,
-                 max_rx_bytes: int = 65536, send_timeout_s: float = 1.0, stale_partial_s: float = 0.02,
+                 max_rx_bytes: int = 65536, max_drain: int = 1024, send_timeout_s: float = 1.0,
+                 peer_sysids=None, peer_timeout_s: float = 5.0, takeover: bool = False,
                  clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time,
                  name: str = ""):
         self.endpoint = uri if isinstance(uri, Endpoint) else parse_uri(uri)
@@ -292,9 +463,13 @@ class MavLink:
         self.signing_key = signing_key
         self._allow_unsigned = allow_unsigned
         self.max_rx_bytes = int(max_rx_bytes)
+        self.max_drain = int(max_drain)
         self.send_timeout_s = float(send_timeout_s)
-        self.stale_partial_s = float(stale_partial_s)
-        self._partial_since: float | None = None
+        self.peer_sysids = None if peer_sysids is None else frozenset(int(s) for s in peer_sysids)
+        self.peer_timeout_s = float(peer_timeout_s)
+        self.takeover = bool(takeover)
+        self._peer_t = -1e300           # last time the udpin peer sent a valid frame (clock)
+        self._pending = b""              # TCP: the bytes of an incomplete frame, waiting for the rest
         self._batch: list | None = None
         self._next_accept_t = -1e300
         self.clock = clock
@@ -309,29 +484,27 @@ class MavLink:
         self.tap: Callable[[bytes, bool], None] | None = None
         self.tap_errors = 0
         self._fast_rx: dict[int, Unpacker] = {}
-        self.mav = self._new_codec()
+        self.signing = SigningState(signing_key, wall_clock) if signing_key is not None else None
+        self.mav = self._new_codec()         # the encoder (sequence numbers, outgoing signature): one per link
+        self._decoder = mavlink2.MAVLink(None)   # decodes frames the link has checked (keyless, stateless)
         self._open()
 
     # ------------------------------------------------------------------ codec
     def _new_codec(self):
         mav = mavlink2.MAVLink(_Sink(self), srcSystem=self.system_id, srcComponent=self.component_id)
         mav.robust_parsing = True
-        if self.signing_key is not None:
+        if self.signing is not None:
             mav.signing.secret_key = self.signing_key
             mav.signing.sign_outgoing = True
             mav.signing.link_id = 0
-            mav.signing.timestamp = signing_timestamp(self.wall_clock())
-            if self._allow_unsigned is not None:
-                cb = self._allow_unsigned
-                mav.signing.allow_unsigned_callback = lambda _mav, msg_id: bool(cb(msg_id))
+            mav.signing.timestamp = self.signing.timestamp
         return mav
 
-    def _reset_codec(self) -> None:
-        seq = self.mav.seq
-        ts = self.mav.signing.timestamp
-        self.mav = self._new_codec()
-        self.mav.seq = seq
-        self.mav.signing.timestamp = max(ts, self.mav.signing.timestamp)
+    def _sync_sign_timestamp(self) -> None:
+        """Outgoing timestamps: after what this link sent and accepted, and not behind the wall clock (a peer
+        that starts a new stream refuses one more than a minute old)."""
+        s = self.mav.signing
+        s.timestamp = max(s.timestamp, self.signing.local_timestamp())
 
     # ------------------------------------------------------------- transport
     def _open(self) -> None:
@@ -393,7 +566,7 @@ class MavLink:
         self._peer = _Peer(addr=addr, sock=s)
         self.generation += 1
         self.counters.connects += 1
-        self._reset_codec()
+        self._pending = b""
 
     def _drop_peer(self) -> None:
         if self._peer.sock is not None:
@@ -403,7 +576,19 @@ class MavLink:
                 pass
             self.counters.disconnects += 1
         self._peer = _Peer()
-        self._reset_codec()
+        self._pending = b""
+
+    def _peer_alive(self) -> bool:
+        """The TCP peer has not closed its end (a closed one shows EOF to a non-blocking peek)."""
+        s = self._peer.sock
+        if s is None:
+            return False
+        try:
+            return s.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) != b""
+        except (BlockingIOError, InterruptedError):
+            return True
+        except OSError:
+            return False
 
     def _accept(self) -> None:
         while True:
@@ -413,7 +598,16 @@ class MavLink:
                 return
             except OSError:
                 return
-            self._attach(s, addr)  # a new client replaces the old one (a restarted PX4)
+            if self._peer.sock is not None and self._peer_alive():
+                same_host = self._peer.addr is not None and addr[0] == self._peer.addr[0]
+                if not (self.takeover and same_host):
+                    self.counters.refused_peers += 1   # the flying autopilot keeps the port
+                    try:
+                        s.close()
+                    except OSError:
+                        pass
+                    continue
+            self._attach(s, addr)  # the first client, the next after a disconnect, or a takeover
 
     def fileno_list(self) -> list[socket.socket]:
         socks = [s for s in (self._listen, self._udp, self._peer.sock) if s is not None]
@@ -432,9 +626,85 @@ class MavLink:
             self._next_accept_t = -1e300           # a client is knocking: accept at the next poll
         return bool(r)
 
-    def _recv_chunks(self) -> list[bytes]:
-        chunks: list[bytes] = []
+    # ----------------------------------------------------------------- public
+    def poll(self) -> list:
+        """Read what is there (bounded), frame, check, decode, count rejects; return the valid messages in order.
+
+        Framing is ours (pymavlink only decodes checked frames): a frame start is taken when its header is
+        plausible and its CRC holds, else the scan goes on at the next 0xFD/0xFE byte, so a valid frame behind
+        a false start (a lockstep answer behind garbage) is found, at a cost linear in the bytes. TCP is a stream:
+        an incomplete frame waits for its bytes however long they take (no timer), unless a complete valid
+        frame starts inside the bytes it claims (then it was a false start). UDP: a frame never spans
+        datagrams; what is left at a datagram's end is counted and dropped.
+        """
+        if self._closed:
+            return []
+        out: list = []
+        if self._udp is not None:
+            self._poll_udp(out)
+        else:
+            self._poll_stream(out)
+        return out
+
+    def _poll_udp(self, out: list) -> None:
+        c = self.counters
         budget = self.max_rx_bytes
+        drained = 0
+        udpin = self.endpoint.scheme == "udpin"
+        while True:
+            try:
+                data, addr = self._udp.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break  # e.g. ICMP port unreachable reported on a udpout socket
+            c.rx_bytes += len(data)
+            if addr != self._peer.addr and (not udpin or (self._peer.addr is not None and
+                                                           self.clock() - self._peer_t <= self.peer_timeout_s)):
+                c.rx_foreign += 1        # a stranger (udpout: anyone but the target; udpin: while the peer lives)
+                continue
+            if budget <= 0:
+                c.rx_flood_dropped += 1
+                drained += 1
+                if drained >= self.max_drain:
+                    break
+                continue
+            budget -= len(data)
+            if addr == self._peer.addr:
+                k = len(out)
+                self._parse(data, out, True)
+                if udpin and self._speaks(out, k):
+                    self._peer_t = self.clock()
+                continue
+            tmp: list = []           # udpin, no live peer: this sender becomes the peer if it speaks MAVLink
+            tap, self.tap = self.tap, None
+            try:
+                self._parse(data, tmp, True)
+            finally:
+                self.tap = tap
+            if self._speaks(tmp, 0):
+                self._peer.addr = addr
+                self._peer_t = self.clock()
+                self.generation += 1
+                c.connects += 1
+                out += tmp
+                if tap is not None:
+                    for m in tmp:
+                        self._tap(m.get_msgbuf(), False)
+            else:
+                c.rx_foreign += 1
+                c.rx_msgs -= len(tmp)
+        if budget <= 0:
+            c.rx_truncated_polls += 1
+
+    def _speaks(self, msgs: list, k: int) -> bool:
+        ids = self.peer_sysids
+        for m in msgs[k:]:
+            if ids is None or m.get_srcSystem() in ids:
+                return True
+        return False
+
+    def _poll_stream(self, out: list) -> None:
         ep = self.endpoint
         if ep.scheme == "tcpin":
             now = self.clock()
@@ -443,91 +713,37 @@ class MavLink:
                 self._accept()
         elif ep.scheme == "tcp" and self._peer.sock is None:
             self._try_connect()
-        if self._udp is not None:
-            while budget > 0:
-                try:
-                    data, addr = self._udp.recvfrom(65536)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    break  # e.g. ICMP port unreachable reported on a udpout socket
-                if ep.scheme == "udpin" and addr != self._peer.addr:
-                    self._peer.addr = addr
-                    self.generation += 1
-                    self.counters.connects += 1
-                    self._reset_codec()
-                elif ep.scheme == "udpout" and addr != self._peer.addr:
-                    self.counters.rx_rejected += 1  # datagram from a stranger
-                    continue
-                chunks.append(data)
-                budget -= len(data)
-            else:
-                self.counters.rx_truncated_polls += 1
-        elif self._peer.sock is not None:
-            s = self._peer.sock
-            while budget > 0:
-                want = min(65536, budget)
-                try:
-                    data = s.recv(want, socket.MSG_DONTWAIT)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    self._drop_peer()
-                    break
-                if not data:
-                    self._drop_peer()
-                    break
-                chunks.append(data)
-                budget -= len(data)
-                if len(data) < want:   # the receive queue is empty now: spare the recv that would say so
-                    break              # (a syscall and an exception per poll); an EOF shows at the next poll
-            else:
-                self.counters.rx_truncated_polls += 1
-        return chunks
-
-    # ----------------------------------------------------------------- public
-    def poll(self) -> list:
-        """Read what is there (bounded), decode, count rejects; return the valid messages in order.
-
-        Resynchronisation: a false frame start (a 0xFD/0xFE byte inside garbage) makes a plain MAVLink parser
-        swallow up to 280 following bytes, valid frames included, and report one bad CRC. Here the bytes of a
-        rejected frame (bad CRC, bad length, unknown id) after its first byte are parsed again, so a valid
-        frame hidden in them (a lockstep answer behind garbage) is still found.
-        """
-        if self._closed:
-            return []
-        out: list = []
-        chunks = self._recv_chunks()
-        udp = self._udp is not None
-        for data in chunks:
-            self.counters.rx_bytes += len(data)
-            self._parse(data, out)
-            if udp:
-                self._flush_partial(out)   # a MAVLink frame never spans datagrams: what is left is garbage
-        if self.mav.buf_len() > 0:
-            now = self.clock()
-            if chunks or self._partial_since is None:
-                self._partial_since = now
-            elif now - self._partial_since > self.stale_partial_s:
-                self._flush_partial(out)
-        else:
-            self._partial_since = None
-        return out
-
-    def _flush_partial(self, out: list) -> None:
-        """An incomplete frame that waits for bytes that are not coming (a false frame start near the end of
-        the stream): drop its first byte and parse the rest again."""
-        mav = self.mav
-        while mav.buf_len() > 0:
-            rest = bytes(mav.buf[mav.buf_index + 1:])
-            self.counters.rx_stale_partial += 1
-            self._reset_codec()
-            mav = self.mav
-            if not rest:
+        s = self._peer.sock
+        if s is None:
+            return
+        chunks: list[bytes] = []
+        budget = self.max_rx_bytes
+        while budget > 0:
+            want = min(65536, budget)
+            try:
+                data = s.recv(want, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
                 break
-            self._parse(rest, out)
-            mav = self.mav
-        self._partial_since = None
+            except OSError:
+                data = b""
+            if not data:
+                self._parse_chunks(chunks, out)     # the peer's last bytes count (its last answer)
+                self._drop_peer()
+                return
+            chunks.append(data)
+            budget -= len(data)
+            if len(data) < want:   # the receive queue is empty now: spare the recv that would say so
+                break              # (a syscall and an exception per poll); an EOF shows at the next poll
+        else:
+            self.counters.rx_truncated_polls += 1
+        self._parse_chunks(chunks, out)
+
+    def _parse_chunks(self, chunks: list, out: list) -> None:
+        if not chunks:
+            return
+        data = chunks[0] if len(chunks) == 1 else b"".join(chunks)
+        self.counters.rx_bytes += len(data)
+        self._parse(data, out)
 
     def fast_decode(self, *msg_classes) -> None:
         """Decode these message types with :class:`Unpacker` when a read starts with their plain frames (an
@@ -555,59 +771,122 @@ class MavLink:
                 self._tap(m._msgbuf, False)
             i = end
             k += 1
-        if k:
-            mav = self.mav
-            mav.total_bytes_received += i
-            mav.total_packets_received += k
         return i
 
-    def _parse(self, data: bytes, out: list) -> None:
-        if self._fast_rx and self.signing_key is None and self.mav.buf_len() == 0:
+    def _parse(self, data: bytes, out: list, final: bool = False) -> None:
+        """Frame data (after the pending bytes of an incomplete frame, TCP) into out. ``final``: no more bytes
+        will follow (a datagram): an incomplete frame at the end is dropped."""
+        if self._fast_rx and self.signing is None and not self._pending:
             i = self._parse_fast(data, out)
             if i:
                 if i == len(data):
                     return
                 data = data[i:]
-        c = self.counters
-        mav = self.mav
+        buf = self._pending + data if self._pending else data
+        self._pending = b""
         try:
-            m = mav.parse_char(data)
-            while m is not None:
-                t = m.get_type()
-                rescue = None
-                if t == "BAD_DATA":
-                    reason = getattr(m, "reason", "") or ""
-                    if "prefix" in reason:
-                        c.rx_garbage += 1
-                    elif "CRC" in reason:
-                        c.rx_bad_crc += 1
-                        rescue = m.data
-                    elif "length" in reason or "Bad message" in reason or "incompat" in reason:
-                        c.rx_bad_length += 1
-                        rescue = m.data
-                    elif "signature" in reason:
+            keep = self._scan(buf, final, out)
+        except Exception:  # noqa: BLE001 - framing must never kill the loop; count and drop the read
+            self.counters.rx_bad_other += 1
+            keep = len(buf)
+        if keep < len(buf):
+            self._pending = bytes(buf[keep:])
+
+    def _scan(self, buf: bytes, final: bool, out: list) -> int:
+        """Take the valid frames of buf; returns where the bytes to keep (an incomplete frame) start."""
+        c = self.counters
+        n = len(buf)
+        pos, codes, bad, bad_codes = classify_starts(buf)
+        done = 0                                   # end of the last frame taken
+        keep = n
+        spans: list = []
+        j, m = 0, len(pos)
+        while j < m:
+            s, code = pos[j], codes[j]
+            j += 1
+            if s < done:
+                continue                           # inside a frame already taken
+            if code == C_SHORT:
+                if final:
+                    c.rx_stale_partial += 1
+                    continue
+                keep = s
+                break
+            total = frame_length(buf, s)
+            if s + total > n:
+                if final or self._valid_inside(buf, pos, codes, j, s + total):
+                    c.rx_stale_partial += 1            # a false start (or cut by the datagram's end)
+                    continue
+                keep = s
+                break
+            if not crc_ok(buf, s, total):
+                c.rx_bad_crc += 1
+                continue
+            if s > done:
+                c.rx_garbage += 1
+            self._take(buf[s:s + total], out)
+            done = s + total
+            spans.append((s, done))
+        if min(keep, n) > done:
+            c.rx_garbage += 1
+        if len(bad):
+            k = count_rejected_starts(bad, bad_codes, spans, keep)
+            c.rx_unknown_id += int(k[C_UNKNOWN])
+            c.rx_bad_length += int(k[C_LENGTH])
+            c.rx_bad_other += int(k[C_INCOMPAT])
+        return keep
+
+    @staticmethod
+    def _valid_inside(buf: bytes, pos: list, codes: list, j: int, end: int) -> bool:
+        """A complete frame with a valid CRC starts among pos[j:] before end (the claimed end of an incomplete
+        frame): then that frame start was false."""
+        n = len(buf)
+        for k in range(j, len(pos)):
+            s = pos[k]
+            if s >= end:
+                return False
+            if codes[k] == C_OK:
+                total = frame_length(buf, s)
+                if s + total <= n and crc_ok(buf, s, total):
+                    return True
+        return False
+
+    def _take(self, frame: bytes, out: list) -> None:
+        """One framed, CRC-checked frame: signature policy, then decode."""
+        c = self.counters
+        v2 = frame[0] == 0xFD
+        signed = v2 and bool(frame[2] & 1)
+        if v2:
+            sysid, compid, mid = frame[5], frame[6], frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        else:
+            sysid, compid, mid = frame[3], frame[4], frame[5]
+        if self.signing is not None:
+            if signed:
+                reason = self.signing.check(frame, sysid, compid)
+                if reason is not None:
+                    if reason == "signature":
                         c.rx_bad_signature += 1
                     else:
-                        c.rx_bad_other += 1
-                        rescue = m.data
-                elif t.startswith("UNKNOWN"):
-                    c.rx_unknown_id += 1
-                    rescue = m.data
-                else:
-                    c.rx_msgs += 1
-                    out.append(m)
-                    if self.tap is not None:
-                        self._tap(m.get_msgbuf(), False)
-                if rescue is not None and len(rescue) > 1:
-                    rest = bytes(rescue[1:]) + bytes(mav.buf[mav.buf_index:])
-                    self._reset_codec()
-                    mav = self.mav
-                    m = mav.parse_char(rest)
-                else:
-                    m = mav.parse_char(b"")
-        except Exception:  # noqa: BLE001 - robust parsing should not raise; never let it kill the loop
+                        c.rx_bad_timestamp += 1
+                    return
+            elif self._allow_unsigned is None or not self._allow_unsigned(mid):
+                c.rx_bad_signature += 1
+                return
+        u = None if signed else self._fast_rx.get(mid)
+        try:
+            msg = u.decode(frame, 0, len(frame)) if u is not None and v2 else None
+            if msg is None:
+                msg = self._decoder.decode(bytearray(frame))
+        except Exception:  # noqa: BLE001 - pymavlink's MAVError or a bad field
             c.rx_bad_other += 1
-            self._reset_codec()
+            return
+        if signed and self.signing is not None:
+            msg._signed = True
+            msg._link_id = frame[-13]
+        c.rx_msgs += 1
+        out.append(msg)
+        if self.tap is not None:
+            self._tap(frame, False)
 
     def begin_batch(self) -> None:
         """Collect the following sends and write them with one system call at end_batch() (one frame's
@@ -693,6 +972,8 @@ class MavLink:
             if not self.connected:
                 self.counters.tx_dropped += 1
                 return False
+        if self.signing is not None:
+            self._sync_sign_timestamp()
         return True
 
     def send_values(self, packer: Packer, values) -> bool:

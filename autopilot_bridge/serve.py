@@ -51,6 +51,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rc-sysid", type=int, action="append", default=None,
                    help="system id(s) accepted for RC_CHANNELS_OVERRIDE (default 255)")
     p.add_argument("--px4", default="tcpin:127.0.0.1:4560", help="PX4 HIL link URI (PX4 connects to it)")
+    p.add_argument("--px4-takeover", action="store_true",
+                   help="let a new PX4 connection from the same host replace the connected one (a restart whose "
+                        "old process still holds the port); default: the first client keeps the port")
+    p.add_argument("--gcs-peer-sysid", type=int, action="append", default=None,
+                   help="udpin ground-station link: only a sender of MAVLink from this system id (repeatable) "
+                        "becomes the peer (default: the first sender of valid MAVLink)")
     p.add_argument("--px4-mixer", default=str(DEFAULT_MIXER), help="PX4 helicopter mixer params (TOML)")
     p.add_argument("--px4-loss-hold", type=float, default=1.0, metavar="S",
                    help="PX4 lost mid-run: hold its last command this many s of sim time, then the default "
@@ -377,7 +383,7 @@ def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clo
     gcs = None
     if args.gcs and args.gcs != "none":
         gl = _open_link("--gcs", args.gcs, system_id=args.gcs_sysid, component_id=1, signing_key=key,
-                        wall_clock=wall_clock, name="gcs")
+                        wall_clock=wall_clock, name="gcs", peer_sysids=getattr(args, "gcs_peer_sysid", None))
         links.append(gl)
         rc_input = RcInput(rc_map, timeout_s=args.rc_timeout, failsafe=args.rc_failsafe) \
             if args.autopilot == "none" else None
@@ -392,7 +398,7 @@ def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clo
             raise ServeError(f"--px4-loss-hold {hold}: expected 0 to 60 s")
         pl = _open_link("--px4", args.px4, system_id=getattr(args, "instance", 0) + 1,
                         component_id=51, signing_key=key, wall_clock=wall_clock,
-                        name="px4")
+                        name="px4", takeover=getattr(args, "px4_takeover", False))
         links.append(pl)
         mixer = load_px4_mixer(args.px4_mixer)
         px4 = Px4HilBridge(pl, mixer, home=home, rc_source=(gcs.rc_pwm if gcs is not None else None),
@@ -435,6 +441,14 @@ def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clo
     return served
 
 
+def jitter_text(loop) -> str:
+    """'jitter p50 .. p99 .. max .. ms' of the real-time frames' step period ('' before there are any)."""
+    j = loop.stats.jitter()
+    if j["n"] == 0:
+        return ""
+    return (f"jitter p50 {j['p50_s'] * 1e3:.3f} p99 {j['p99_s'] * 1e3:.3f} max {j['max_s'] * 1e3:.3f} ms")
+
+
 class StatusLine:
     """sim time, real-time factor, per-link state, messages/s in/out, rejects; refreshed at ``hz`` wall."""
 
@@ -461,10 +475,15 @@ class StatusLine:
             tx_s = (st["tx"] - prev["tx"]) / dt_wall if dt_wall > 0 else 0.0
             parts.append(f"{p.name}: {st['link']} in {rx_s:6.0f}/s out {tx_s:6.0f}/s rej {st['rejects']}")
             self._prev[p.name] = st
+        j = jitter_text(loop)
+        if j:
+            parts.append(j)
         self._t_wall, self._t_sim = now, t_sim
         return " | ".join(parts)
 
-    def maybe_print(self, frame) -> None:
+    def maybe_print(self, frame=None) -> None:
+        """After a frame, and every wait slice of a lockstep wait (the line keeps its rate while the loop
+        waits for an answer)."""
         now = self.clock.now()
         if self._t_wall is None:
             self.line()
@@ -490,6 +509,7 @@ def main(args) -> int:
     status = StatusLine(served, args.status_hz) if args.status_hz > 0 else None
     if status is not None:
         loop.on_frame = status.maybe_print
+        loop.on_wait = status.maybe_print
 
     def _stop(signum, _frame):
         loop.stop()
@@ -510,6 +530,10 @@ def main(args) -> int:
         st = loop.stats
         print(f"\nheli-sitl serve: stopped at t = {loop.t_us * 1e-6:.3f} s after {st.frames} frames "
               f"({st.lockstep_frames} lockstep)", file=sys.stderr)
+        j = jitter_text(loop)
+        if j:
+            print(f"  step period {j} over {st.period_err.n} periods; behind real time "
+                  f"{loop.realtime_lag_s() * 1e3:.3f} ms, overruns {st.overruns}", file=sys.stderr)
         for p in served.participants:
             c = getattr(p, "counters", None)
             lk = getattr(p, "link", None)

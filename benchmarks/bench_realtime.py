@@ -13,7 +13,6 @@ import argparse
 import os
 import sys
 
-import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -40,8 +39,7 @@ def main(argv=None) -> int:
     s = build("--gcs", "udpout:127.0.0.1:9", "--pacing", "realtime", "--sensor-hz", str(a.sensor_hz),
               clock=clock)
     s.loop.run(0.2)                                   # warm-up: compiled code, caches
-    s.loop.stats.period_err_s.clear()
-    s.loop.stats.lateness_s.clear()
+    s.loop.stats.clear_pacing()
     s.loop._anchor = None
     k0 = s.loop.k
     s.loop.run(a.duration)
@@ -51,11 +49,11 @@ def main(argv=None) -> int:
     s.close()
     st = s.loop.stats
     j = st.jitter()
-    late = np.array(st.lateness_s)
+    late = st.lateness
     sim = (s.loop.k - k0) * s.loop.frame_us * 1e-6
     print(f"real-time pacing {a.sensor_hz:.0f} Hz for {a.duration:.0f} s ({j['n']} periods, spin {a.spin_us:.0f} us): "
           f"period error p50 {j['p50_s'] * 1e6:.1f} us, p99 {j['p99_s'] * 1e6:.1f} us, max {j['max_s'] * 1e6:.0f} us")
-    print(f"  wake-up lateness p50 {np.percentile(late, 50) * 1e6:.1f} us, p99 {np.percentile(late, 99) * 1e6:.1f} us;"
+    print(f"  wake-up lateness p50 {late.percentile(50) * 1e6:.1f} us, p99 {late.percentile(99) * 1e6:.1f} us;"
           f" overruns {st.overruns}; wall clock behind the schedule after {sim:.1f} s: {drift_s * 1e6:+.1f} us")
     sched = "SCHED_FIFO 10" if a.fifo and os.sched_getscheduler(0) == os.SCHED_FIFO else "default scheduler"
     print(f"  {sched}; load average: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")

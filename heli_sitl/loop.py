@@ -135,6 +135,69 @@ class Participant(Protocol):
     def status(self) -> dict: ...
 
 
+class StreamingHistogram:
+    """Percentiles of a stream of non-negative values (seconds) in constant memory: exact count, sum, min and
+    max, and counts in log-spaced bins (``per_decade`` a decade from ``lo`` to ``hi``; exact zeros and values
+    below ``lo`` in bin 0, above ``hi`` in the last). A percentile is the geometric middle of its bin, clamped
+    to [min, max]: within half a bin (0.6 % at 200 a decade) of the exact order statistic. 2,400 bins for
+    1 ns .. 1000 s, whether it has seen ten values or ten billion (a real-time run of days)."""
+
+    __slots__ = ("lo", "per_decade", "nbins", "counts", "n", "total", "vmin", "vmax", "_log_lo")
+
+    def __init__(self, lo: float = 1e-9, hi: float = 1e3, per_decade: int = 200):
+        self.lo = float(lo)
+        self.per_decade = int(per_decade)
+        self.nbins = int(math.ceil(math.log10(hi / lo) * per_decade)) + 2
+        self.counts = np.zeros(self.nbins, np.int64)
+        self._log_lo = math.log10(self.lo)
+        self.clear()
+
+    def clear(self) -> None:
+        self.counts[:] = 0
+        self.n = 0
+        self.total = 0.0
+        self.vmin = math.inf
+        self.vmax = -math.inf
+
+    def add(self, v: float) -> None:
+        if not v >= 0.0:          # negative or NaN: a clock error, counted as zero
+            v = 0.0
+        self.n += 1
+        self.total += v
+        if v < self.vmin:
+            self.vmin = v
+        if v > self.vmax:
+            self.vmax = v
+        if v < self.lo:
+            i = 0
+        else:
+            i = min(self.nbins - 1, 1 + int((math.log10(v) - self._log_lo) * self.per_decade))
+        self.counts[i] += 1
+
+    def percentile(self, q: float) -> float:
+        if self.n == 0:
+            return float("nan")
+        rank = max(1, int(math.ceil(q / 100.0 * self.n)))
+        i = int(np.searchsorted(np.cumsum(self.counts), rank))
+        if i == 0:
+            v = 0.0 if self.vmin < self.lo else self.lo
+        else:
+            v = 10 ** (self._log_lo + (i - 0.5) / self.per_decade)
+        return float(min(max(v, self.vmin), self.vmax))
+
+    @property
+    def mean(self) -> float:
+        return self.total / self.n if self.n else float("nan")
+
+    def summary(self) -> dict[str, float]:
+        """p50 / p99 / max / mean in seconds and the count n (nan without data)."""
+        if self.n == 0:
+            return {"p50_s": float("nan"), "p99_s": float("nan"), "max_s": float("nan"),
+                    "mean_s": float("nan"), "n": 0}
+        return {"p50_s": self.percentile(50), "p99_s": self.percentile(99), "max_s": float(self.vmax),
+                "mean_s": self.mean, "n": int(self.n)}
+
+
 @dataclass
 class LoopStats:
     frames: int = 0
@@ -144,20 +207,23 @@ class LoopStats:
     wait_s: float = 0.0            # wall time spent waiting for lockstep answers
     max_wait_s: float = 0.0
     overruns: int = 0              # real-time frames more than ``max_lag_s`` late (deadline re-anchored)
-    period_err_s: list = field(default_factory=list)  # |actual - nominal| step period, real-time frames
-    lateness_s: list = field(default_factory=list)    # wake time - deadline, real-time frames
+    period_err: StreamingHistogram = field(default_factory=StreamingHistogram)  # |actual - nominal| period
+    lateness: StreamingHistogram = field(default_factory=StreamingHistogram)    # wake time - deadline
+    lost_s: float = 0.0            # wall time the real-time schedule lost to re-anchoring (overruns)
 
     @property
     def real_time_factor(self) -> float:
         return self.sim_t_s / self.wall_s if self.wall_s > 0 else float("nan")
 
     def jitter(self) -> dict[str, float]:
-        """Step-period jitter: p50 / p99 / max of |period - nominal| in seconds (nan if no data)."""
-        a = np.asarray(self.period_err_s, dtype=float)
-        if a.size == 0:
-            return {"p50_s": float("nan"), "p99_s": float("nan"), "max_s": float("nan"), "n": 0}
-        return {"p50_s": float(np.percentile(a, 50)), "p99_s": float(np.percentile(a, 99)),
-                "max_s": float(a.max()), "n": int(a.size)}
+        """Step-period jitter of the real-time frames: p50 / p99 / max (and mean) of |period - nominal| in
+        seconds, n periods (nan if none). Constant memory (:class:`StreamingHistogram`)."""
+        return self.period_err.summary()
+
+    def clear_pacing(self) -> None:
+        """Forget the jitter and lateness figures (a benchmark's warm-up)."""
+        self.period_err.clear()
+        self.lateness.clear()
 
 
 def model_step_s(options) -> float:
@@ -180,7 +246,8 @@ class SitlLoop:
 
     ``speed``: wall seconds per sim second is 1/speed in real-time pacing (and in lockstep if given);
     ``max_lag_s``: in real time, a frame later than this re-anchors the schedule (counted as overrun)
-    instead of bursting to catch up. ``keep_stats``: keep per-frame jitter samples (bounded list).
+    instead of bursting to catch up (the wall time lost is ``stats.lost_s``). Jitter and lateness statistics
+    are streaming histograms (constant memory; ``keep_stats`` is accepted for compatibility and unused).
     ``on_frame(frame)`` (one callback, e.g. the status line) and ``frame_hooks`` (a list, e.g. the .rrd
     recorder of ``serve``) are called after every published frame.
     """
@@ -207,6 +274,7 @@ class SitlLoop:
         self.wait_slice_s = float(wait_slice_s)
         self.keep_stats = int(keep_stats)
         self.on_frame = on_frame
+        self.on_wait: Callable[[], None] | None = None   # called every wait slice of a lockstep wait (status)
         self.frame_hooks: list[Callable[[Frame], None]] = []   # recorders: called after on_frame, every frame
 
         # integer microsecond timeline: no float drift in schedules
@@ -233,6 +301,7 @@ class SitlLoop:
         self._stop = False
         self._anchor: tuple[float, int] | None = None  # (wall time, frame index) of the real-time schedule
         self._last_wake: float | None = None
+        self._last_late = 0.0
         self.last_command: Command = default_command()
         self.last_frame: Frame | None = None
 
@@ -272,6 +341,8 @@ class SitlLoop:
                 w0 = self.clock.now()
             pending.wait(self.wait_slice_s)
             self._poll()
+            if self.on_wait is not None:
+                self.on_wait()
         if w0 is not None:
             w = self.clock.now() - w0
             self.stats.wait_s += w
@@ -305,16 +376,17 @@ class SitlLoop:
         now = clock.now()
         if now - deadline > self.max_lag_s:
             self.stats.overruns += 1
+            self.stats.lost_s += now - deadline
             self._anchor = (now, self.k)
             self._last_wake = None
             return
         clock.sleep_until(deadline)
         wake = clock.now()
         st = self.stats
-        if len(st.lateness_s) < self.keep_stats:
-            st.lateness_s.append(wake - deadline)
-            if self._last_wake is not None:
-                st.period_err_s.append(abs((wake - self._last_wake) - self.frame_us * 1e-6 / speed))
+        st.lateness.add(wake - deadline)
+        self._last_late = wake - deadline
+        if self._last_wake is not None:
+            st.period_err.add(abs((wake - self._last_wake) - self.frame_us * 1e-6 / speed))
         self._last_wake = wake
 
     def step_frame(self) -> Frame | None:
@@ -384,6 +456,11 @@ class SitlLoop:
         finally:
             self.stats.wall_s = wall0 + (self.clock.now() - w0)
         return self.stats
+
+    def realtime_lag_s(self) -> float:
+        """Wall time the run is behind its real-time schedule: what re-anchoring after overruns lost, plus how
+        late the last frame woke. Stays near 0 in a run that keeps up, whatever the input."""
+        return self.stats.lost_s + self._last_late
 
     def status(self) -> dict:
         st = self.stats

@@ -97,8 +97,8 @@ def test_realtime_late_wakeups_do_not_accumulate():
     ideal = 1999 * 0.004
     assert 0.0 <= wall - ideal <= 0.0005 + 0.0005          # first-frame lateness + last
     j = loop.stats.jitter()
-    late = np.array(loop.stats.lateness_s)
-    assert late.max() <= 0.0005 and late.mean() == pytest.approx(0.00025, rel=0.1)
+    late = loop.stats.lateness.summary()
+    assert late["max_s"] <= 0.0005 and late["mean_s"] == pytest.approx(0.00025, rel=0.1)
     assert j["p99_s"] <= 0.0005 and j["p50_s"] > 0.0
 
 

@@ -143,7 +143,7 @@ def test_garbage_into_every_port_during_a_lockstep_flight():
     # every answer got through the garbage (resync), and the rejects are counted
     assert px4.counters.actuator_msgs == lg.answers
     assert pc.rx_garbage > 1000 and pc.rx_bad_crc > 500 and pc.rx_unknown_id > 500 and pc.rx_rejects > 10_000
-    assert gc.rx_rejects > 10_000 and gc.rx_rejected >= 1       # the stranger's datagrams are refused
+    assert gc.rx_rejects > 10_000 and gc.rx_foreign >= 1        # the stranger's datagrams are refused
     assert ac.rx_bad_magic > 1000 and ac.rx_bad_size > 1000 and ac.rx_packets == 0
     assert s.extra["gcs"].counters.rc_override_msgs == 0         # no malformed override got through
 
@@ -203,7 +203,7 @@ def test_signed_link_accepts_signed_and_counts_unsigned_and_wrong_key():
     wrong = MavLink(f"udpout:127.0.0.1:{srv.local_port}", signing_key=bytes(32), system_id=255,
                     wall_clock=lambda: clock[0])
     try:
-        for link in (good, plain, wrong, good):
+        for link in (plain, wrong, good, good):     # strangers first: once good is the peer they are not read
             link.heartbeat(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID)
             time.sleep(0.01)
         got = []
@@ -213,6 +213,7 @@ def test_signed_link_accepts_signed_and_counts_unsigned_and_wrong_key():
         assert [m.get_type() for m in got] == ["HEARTBEAT", "HEARTBEAT"]
         assert all(m._signed for m in got)
         assert srv.counters.rx_bad_signature == 2 and srv.counters.rx_msgs == 2
+        assert srv.counters.rx_foreign == 2 and srv.counters.connects == 1   # no valid frame, no peer
         # and what the signed server sends is signed: the plain client drops nothing, sees the signature flag
         srv.heartbeat(mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_GENERIC)
         time.sleep(0.02)
