@@ -3,14 +3,25 @@
 Out (sim time; ``telemetry_hz`` frames of the loop carry the fast group):
 - fast group, every telemetry frame: ATTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD
 - GPS_RAW_INT on every GPS frame of the loop (the GPS rate)
-- 1 Hz: HEARTBEAT (MAV_TYPE_HELICOPTER, component 1), SYS_STATUS, HOME_POSITION, EXTENDED_SYS_STATE
+- 1 Hz: HEARTBEAT (MAV_TYPE_HELICOPTER, component 1), SYS_STATUS, HOME_POSITION, EXTENDED_SYS_STATE.
+  SYS_STATUS: present/enabled = the simulated sensors and the RC receiver; health = every subsystem healthy
+  except the RC receiver while no RC is live (a health bit 0 means an error: a GCS reads a missing geofence
+  health bit as "fence breach").
+- PARAM_VALUE: the sim's own airframe parameters (heli_sitl.params, REAL32, read-only), all of them after
+  PARAM_REQUEST_LIST (``params_per_frame`` a frame), one after PARAM_REQUEST_READ (by name or index), the
+  unchanged value after PARAM_SET (the parameter protocol's refusal).
+- FILE_TRANSFER_PROTOCOL: no files are served; every request gets the FTP protocol's NAK (sequence + 1,
+  the request's session and opcode, size 1, the error: FileNotFound for reads of a path, FileProtected for
+  writes, InvalidSession for a session that was never opened, UnknownCommand otherwise); TerminateSession
+  and ResetSessions are ACKed (there is nothing to end).
 
 In: RC_CHANNELS_OVERRIDE (70) and RC_CHANNELS (65) as RC input, accepted only from ``rc_sysids``
 (default {255}, the GCS system id ArduPilot accepts) and, for overrides, addressed to our system id (or 0).
 Overrides follow the MAVLink rules: channels 1-8 UINT16_MAX = ignore, 0 = release; channels 9-18 0 or
 UINT16_MAX = ignore, UINT16_MAX-1 = release (released channels go back to neutral). Channels expire
 ``rc_timeout_s`` (default 3 s, like ArduPilot) after the last accepted frame, so a sender repeats them.
-Everything else is counted and ignored; nothing here raises on what arrives.
+Requests (parameters, FTP) are answered when addressed to our system id (or 0). Everything else is counted
+and ignored; nothing here raises on what arrives.
 """
 from __future__ import annotations
 
@@ -32,6 +43,47 @@ N_RC = 18
 SENSORS_PRESENT = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
                    | mavlink2.MAV_SYS_STATUS_SENSOR_GPS)
+ALL_SUBSYSTEMS = 0
+for _bit in mavlink2.enums["MAV_SYS_STATUS_SENSOR"]:
+    if _bit < (1 << 32) and _bit & (_bit - 1) == 0:      # the single-bit values (not ENUM_END)
+        ALL_SUBSYSTEMS |= _bit
+
+# MAVLink parameter ids are at most 16 characters: the airframe field name in capitals, these four shortened
+PARAM_ID_SHORT = {"k_g_n_m_s_per_rad": "K_G_NMS_PER_RAD", "m_delta_psi_n_m_per_deg": "M_DPSI_NM_PER_DG",
+                  "droop_rad_s_per_n_m": "DROOP_RADS_PERNM", "pitch_relief_rad_per_n": "PITCH_RELIEF_RPN"}
+
+# MAVLink FTP (FILE_TRANSFER_PROTOCOL payload): opcodes and error codes of the protocol
+FTP_TERMINATE, FTP_RESET, FTP_LIST, FTP_OPEN_RO, FTP_READ = 1, 2, 3, 4, 5
+FTP_CREATE, FTP_WRITE, FTP_REMOVE, FTP_MKDIR, FTP_RMDIR, FTP_OPEN_WO, FTP_TRUNCATE, FTP_RENAME = range(6, 14)
+FTP_CRC32, FTP_BURST_READ = 14, 15
+FTP_ACK, FTP_NAK = 128, 129
+FTP_ERR_INVALID_SESSION, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_PROTECTED, FTP_ERR_FILE_NOT_FOUND = 4, 7, 9, 10
+FTP_NAK_ERROR = {FTP_LIST: FTP_ERR_FILE_NOT_FOUND, FTP_OPEN_RO: FTP_ERR_FILE_NOT_FOUND,
+                 FTP_CRC32: FTP_ERR_FILE_NOT_FOUND, FTP_READ: FTP_ERR_INVALID_SESSION,
+                 FTP_BURST_READ: FTP_ERR_INVALID_SESSION, FTP_WRITE: FTP_ERR_INVALID_SESSION,
+                 **{op: FTP_ERR_FILE_PROTECTED for op in (FTP_CREATE, FTP_REMOVE, FTP_MKDIR, FTP_RMDIR,
+                                                         FTP_OPEN_WO, FTP_TRUNCATE, FTP_RENAME)}}
+
+
+def param_table(params) -> list[tuple[str, float]]:
+    """(MAVLink param id, value) of every airframe parameter, in the schema's order."""
+    from heli_sitl.params import FIELDS
+    if params is None:
+        return []
+    return [(PARAM_ID_SHORT.get(f, f.upper()), float(getattr(params, f))) for f in FIELDS]
+
+
+def ftp_reply(m) -> tuple[list[int], int]:
+    """The FTP reply payload (251 bytes as ints) to one FILE_TRANSFER_PROTOCOL request, and its opcode."""
+    req = bytes(m.payload)
+    seq = req[0] | (req[1] << 8)
+    session, opcode = req[2], req[3]
+    if opcode in (FTP_TERMINATE, FTP_RESET):
+        op, size, data = FTP_ACK, 0, b""
+    else:
+        op, size, data = FTP_NAK, 1, bytes((FTP_NAK_ERROR.get(opcode, FTP_ERR_UNKNOWN_COMMAND),))
+    head = bytes(((seq + 1) & 0xFF, ((seq + 1) >> 8) & 0xFF, session, op, size, opcode, 0, 0, 0, 0, 0, 0))
+    return list((head + data).ljust(251, b"\0")), op
 
 
 
@@ -43,6 +95,10 @@ class GcsCounters:
     rc_wrong_target: int = 0     # override addressed to another system
     rc_expired: int = 0          # times the RC input expired
     telemetry_sent: int = 0
+    param_requests: int = 0      # PARAM_REQUEST_LIST / _READ / PARAM_SET answered
+    params_sent: int = 0
+    param_unknown: int = 0       # a PARAM_REQUEST_READ / PARAM_SET of a name or index we do not have
+    ftp_requests: int = 0        # FILE_TRANSFER_PROTOCOL requests answered (NAK, or ACK of a session reset)
     ignored_msgs: int = 0
 
     def as_dict(self) -> dict:
@@ -61,7 +117,8 @@ class GcsBridge:
     name = "gcs"
 
     def __init__(self, link: MavLink, *, rc_map=None, rc_input=None, home=DEFAULT_HOME,
-                 rc_sysids=(255,), rc_timeout_s: float = 3.0, autopilot: int = mavlink2.MAV_AUTOPILOT_GENERIC):
+                 rc_sysids=(255,), rc_timeout_s: float = 3.0, autopilot: int = mavlink2.MAV_AUTOPILOT_GENERIC,
+                 params=None, params_per_frame: int = 4):
         self.link = link
         self.rc_map = rc_map
         self.rc_input = rc_input
@@ -80,6 +137,10 @@ class GcsBridge:
         self._last_gps = None
         self._armed = False
         self._throttle = 0.0
+        self.params = param_table(params)
+        self._param_index = {name: i for i, (name, _) in enumerate(self.params)}
+        self._param_queue: list[int] = []
+        self.params_per_frame = int(params_per_frame)
 
     # --------------------------------------------------------------------------------- incoming
     def poll(self, t_s: float) -> None:
@@ -89,11 +150,48 @@ class GcsBridge:
                 self._on_override(m, t_s)
             elif t == "RC_CHANNELS":
                 self._on_rc_channels(m, t_s)
+            elif t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "FILE_TRANSFER_PROTOCOL") \
+                    and self._for_us(m):
+                self._on_request(t, m)
             else:
                 self.counters.ignored_msgs += 1
         if self._rc_live and not self._fresh(t_s):
             self._rc_live = False
             self.counters.rc_expired += 1
+
+    def _for_us(self, m) -> bool:
+        if int(m.target_system) in (0, self.link.system_id):
+            return True
+        self.counters.ignored_msgs += 1
+        return False
+
+    def _on_request(self, t: str, m) -> None:
+        c = self.counters
+        if t == "FILE_TRANSFER_PROTOCOL":
+            payload, _ = ftp_reply(m)
+            c.ftp_requests += 1
+            self.link.send(self.link.mav.file_transfer_protocol_encode(0, m.get_srcSystem(), m.get_srcComponent(),
+                                                                       payload))
+            return
+        c.param_requests += 1
+        if t == "PARAM_REQUEST_LIST":
+            self._param_queue = list(range(len(self.params)))     # a new request restarts the list
+            return
+        if t == "PARAM_REQUEST_READ" and int(m.param_index) >= 0:
+            i = int(m.param_index) if int(m.param_index) < len(self.params) else None
+        else:
+            name = m.param_id.decode("ascii", "replace") if isinstance(m.param_id, bytes) else str(m.param_id)
+            i = self._param_index.get(name.rstrip("\0"))
+        if i is None:
+            c.param_unknown += 1
+            return
+        self._send_param(i)                # PARAM_SET: the unchanged value says "refused" (read-only)
+
+    def _send_param(self, i: int) -> None:
+        name, value = self.params[i]
+        if self.link.send(self.link.mav.param_value_encode(name.encode("ascii"), value,
+                                                           mavlink2.MAV_PARAM_TYPE_REAL32, len(self.params), i)):
+            self.counters.params_sent += 1
 
     def _sender_ok(self, m) -> bool:
         if m.get_srcSystem() not in self.rc_sysids:
@@ -202,7 +300,7 @@ class GcsBridge:
                                                                 if self._armed else 0)
             msgs.append(mav.heartbeat_encode(mavlink2.MAV_TYPE_HELICOPTER, self.autopilot, base, 0,
                                              mavlink2.MAV_STATE_ACTIVE if self._armed else mavlink2.MAV_STATE_STANDBY))
-            health = SENSORS_PRESENT | (mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER if self._rc_live else 0)
+            health = ALL_SUBSYSTEMS & ~(0 if self._rc_live else mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER)
             lc = self.link.counters
             msgs.append(mav.sys_status_encode(SENSORS_PRESENT | mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER,
                                               SENSORS_PRESENT | mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER,
@@ -233,6 +331,8 @@ class GcsBridge:
         if not self.link.connected:
             return
         msgs = self.telemetry_messages(frame)
+        for _ in range(min(self.params_per_frame, len(self._param_queue))):
+            self._send_param(self._param_queue.pop(0))
         if not msgs:
             return
         self.link.begin_batch()          # one datagram per frame (MAVLink parsers read several per datagram)

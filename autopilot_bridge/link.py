@@ -30,6 +30,7 @@ not used).
 """
 from __future__ import annotations
 
+import bisect
 import hashlib
 import ipaddress
 import re
@@ -45,7 +46,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = ["LinkError", "Endpoint", "parse_uri", "load_signing_key", "MavLink", "LinkCounters", "Packer", "Unpacker",
-           "mavlink2", "is_loopback", "signing_timestamp", "SigningState", "classify_starts", "count_rejected_starts"]
+           "mavlink2", "is_loopback", "signing_timestamp", "SigningState", "classify_starts"]
 
 SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamp origin
 SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
@@ -249,6 +250,8 @@ def _classify_py(buf: bytes):
                 code = C_SHORT
             elif buf[s + 2] & 0xFE:
                 code = C_INCOMPAT
+            elif buf[s + 1] == 0:
+                code = C_LENGTH
             else:
                 mid = buf[s + 7] | (buf[s + 8] << 8) | (buf[s + 9] << 16)
                 ml = int(maxlen[mid]) if mid < 65536 else 0
@@ -264,47 +267,128 @@ def _classify_py(buf: bytes):
         else:
             bad.append(s)
             bad_codes.append(code)
-    return pos, codes, bad, bad_codes
+    return pos, codes, _Rejects(None, bad, bad_codes)
+
+
+_ML1 = _MAXLEN[:256].astype(np.uint8)           # MAVLink 1: ids 0..255, payloads <= 255
 
 
 def _classify_np(buf: bytes):
+    """The same classification with whole-array operations on shifted views (no per-start indexing unless a
+    start passes the cheap tests), so its cost per byte is the same for any bytes."""
     n = len(buf)
+    nb = n - 9                                    # starts with a complete MAVLink 2 header (and MAVLink 1)
     a = np.frombuffer(buf, np.uint8)
-    st = np.flatnonzero((a == 0xFD) | (a == 0xFE))
-    codes = np.full(st.size, C_SHORT, np.int8)
-    v2 = a[st] == 0xFD
-    pad = np.concatenate((a, np.zeros(10, np.uint8))).astype(np.int64)   # header bytes past the end read 0
-    full = np.where(v2, st + 10 <= n, st + 6 <= n)
-    ln = pad[st + 1]
-    mid = np.where(v2, pad[st + 7] | (pad[st + 8] << 8) | (pad[st + 9] << 16), pad[st + 5])
-    ml = np.where(mid < 65536, _MAXLEN[np.minimum(mid, 65535)], 0)
-    c = np.where(ml == 0, C_UNKNOWN, np.where((ln >= 1) & (ln <= ml), C_OK, C_LENGTH))
-    c = np.where(v2 & ((pad[st + 2] & 0xFE) != 0), C_INCOMPAT, c)
-    codes[full] = c[full]
-    good = codes <= C_SHORT
-    return st[good].tolist(), codes[good].tolist(), st[~good], codes[~good]
+    h0, ln = a[:nb], a[1:nb + 1]
+    masks = []
+    good = []
+    rej_pos, rej_codes = [], []
+    fd = h0 == 0xFD
+    if fd.any():
+        # MAVLink 2: incompat flags and length 0 on the whole read, then the message id of the starts left
+        bad_inc = fd & ((a[2:nb + 2] & 0xFE) != 0)
+        fd &= ~bad_inc
+        len0 = ln == 0
+        masks += [(C_INCOMPAT, bad_inc), (C_LENGTH, fd & len0)]
+        p2 = np.flatnonzero(fd & ~len0)
+        if p2.size:
+            mid = (a[p2 + 7].astype(np.int64) | (a[p2 + 8].astype(np.int64) << 8)
+                   | (a[p2 + 9].astype(np.int64) << 16))
+            ml2 = np.where(mid < 65536, _MAXLEN[np.minimum(mid, 65535)], 0)
+            ok2 = (ml2 > 0) & (a[p2 + 1] <= ml2)
+            good.append(p2[ok2])
+            rej_pos.append(p2[~ok2])
+            rej_codes.append(np.where(ml2[~ok2] == 0, C_UNKNOWN, C_LENGTH))
+    fe = h0 == 0xFE
+    if fe.any():
+        # MAVLink 1: id in byte 5, longest payload from a 256-entry table
+        ml1 = _ML1[a[5:nb + 5]]
+        unk1 = fe & (ml1 == 0)
+        ok1 = fe & (ln != 0) & (ln <= ml1)
+        masks += [(C_UNKNOWN, unk1), (C_LENGTH, fe & ~unk1 & ~ok1)]
+        good.append(np.flatnonzero(ok1))
+    if len(good) == 1:
+        pos = good[0].tolist()
+    elif good:
+        g = np.concatenate(good)
+        g.sort()
+        pos = g.tolist()
+    else:
+        pos = []
+    codes = [C_OK] * len(pos)
+    # the last 9 bytes (a header there may be incomplete) in Python: a start there sees the same bytes
+    t_pos, t_codes, t_rej = _classify_py(buf[nb:])
+    pos += [nb + p for p in t_pos]
+    codes += t_codes
+    if t_rej.pos:
+        rej_pos.append(np.asarray(t_rej.pos, np.int64) + nb)
+        rej_codes.append(np.asarray(t_rej.codes, np.int64))
+    if len(rej_pos) > 1:
+        rp, rc = np.concatenate(rej_pos), np.concatenate(rej_codes)
+    elif rej_pos:
+        rp, rc = rej_pos[0], rej_codes[0]
+    else:
+        rp, rc = (), ()
+    return pos, codes, _Rejects(masks, rp, rc, nb)
+
+
+class _Rejects:
+    """The rejected frame starts of one read: boolean masks over the read (numpy path) and explicit positions
+    with their codes. ``counts`` gives the number per code of those before ``keep`` and not inside a frame
+    taken (a 0xFD inside a valid frame's payload is no reject)."""
+
+    __slots__ = ("masks", "pos", "codes", "nb")
+
+    def __init__(self, masks, pos, codes, nb: int = 0):
+        self.masks, self.pos, self.codes, self.nb = masks, pos, codes, nb
+
+    def counts(self, spans: list, keep: int) -> list:
+        k = [0] * 5
+        free = None
+        if self.masks:
+            nb = self.nb
+            if spans or keep < nb:
+                cover = np.zeros(nb + 1, np.int32)
+                for s, e in spans:
+                    if s < nb:
+                        cover[s] += 1
+                        cover[min(e, nb)] -= 1
+                free = np.cumsum(cover[:nb]) == 0
+                free[keep:] = False
+            for code, mask in self.masks:
+                k[code] += int(np.count_nonzero(mask if free is None else mask & free))
+        if len(self.pos):
+            if len(self.pos) < 64:
+                for p, code in zip(self.pos, self.codes):
+                    p = int(p)
+                    if p < keep and not _inside(spans, p):
+                        k[int(code)] += 1
+            else:
+                p = np.asarray(self.pos, np.int64)
+                m = p < keep
+                if spans:
+                    sp = np.asarray(spans, np.int64)
+                    i = np.searchsorted(sp[:, 0], p, "right") - 1
+                    m &= ~((i >= 0) & (p < sp[np.maximum(i, 0), 1]))
+                for code, cnt in enumerate(np.bincount(np.asarray(self.codes, np.int64)[m], minlength=5)):
+                    k[code] += int(cnt)
+        return k
+
+
+def _inside(spans: list, p: int) -> bool:
+    i = bisect.bisect_right(spans, (p, 1 << 62)) - 1
+    return i >= 0 and p < spans[i][1]
 
 
 def classify_starts(buf: bytes):
     """The bytes 0xFD / 0xFE of buf, classified as frame starts: (positions, codes) of those worth a look,
     C_OK (plausible: known message, payload length 1..its longest, no unknown incompat flag) or C_SHORT (the
-    header is not complete yet), and (positions, codes) of the rejected ones: C_UNKNOWN (unknown message id),
+    header is not complete yet), and the rejected ones (:class:`_Rejects`): C_UNKNOWN (unknown message id),
     C_LENGTH (payload length 0 or longer than the message), C_INCOMPAT (unknown MAVLink 2 incompat flags).
-    Pure Python below ``_NUMPY_FROM`` bytes, numpy above (the same answer; test)."""
-    return _classify_py(buf) if len(buf) < _NUMPY_FROM else _classify_np(buf)
-
-
-def count_rejected_starts(bad, bad_codes, spans: list, keep: int) -> np.ndarray:
-    """Counts per code of the rejected frame starts before ``keep`` that are not inside a frame taken
-    (``spans``: sorted (start, end))."""
-    p = np.asarray(bad, dtype=np.int64)
-    c = np.asarray(bad_codes, dtype=np.int64)
-    m = p < keep
-    if spans:
-        sp = np.asarray(spans, dtype=np.int64)
-        i = np.searchsorted(sp[:, 0], p, "right") - 1
-        m &= ~((i >= 0) & (p < sp[np.maximum(i, 0), 1]))
-    return np.bincount(c[m], minlength=5)
+    Python for a short read with few starts, numpy otherwise (the same answer; test)."""
+    if len(buf) < 32 or (len(buf) < _NUMPY_FROM and buf.count(b"\xfd") + buf.count(b"\xfe") <= 16):
+        return _classify_py(buf)
+    return _classify_np(buf)
 
 
 def frame_length(buf, s: int) -> int:
@@ -440,13 +524,17 @@ class MavLink:
     parsed, until the peer has been silent ``peer_timeout_s``. tcpin keeps its first client: a second one is
     closed and counted (``refused_peers``) while the first is connected, unless ``takeover`` is set and it comes
     from the same host (a restarted autopilot whose old process still holds the connection).
-    Floods: one poll parses at most ``max_rx_bytes``; over UDP the rest of the queue is read and dropped
-    (``rx_flood_dropped``, at most ``max_drain`` datagrams a poll), so the caller's loop never falls behind.
+    Floods: one poll parses at most ``max_rx_bytes``; over UDP also at most ``max_rx_msgs`` valid frames (a
+    datagram full of valid frames costs ~10 us a frame to decode), and the rest of the queue is read and
+    dropped (``rx_flood_dropped``, at most ``max_drain`` datagrams a poll), so the caller's loop never falls
+    behind. TCP is never dropped (the lockstep answers): what is over the budget waits in the kernel.
+    With ``peer_sysids``, frames of other system ids are also refused before they are decoded (``rx_rejected``).
     """
 
     def __init__(self, uri: str | Endpoint, *, system_id: int = 1, component_id: int = 1,
                  signing_key: bytes | None = None, allow_unsigned: Callable[[int], bool] | None = None,
-                 max_rx_bytes: int = 65536, max_drain: int = 1024, send_timeout_s: float = 1.0,
+                 max_rx_bytes: int = 65536, max_rx_msgs: int = 256, max_drain: int = 1024,
+                 send_timeout_s: float = 1.0,
                  peer_sysids=None, peer_timeout_s: float = 5.0, takeover: bool = False,
                  clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time,
                  name: str = ""):
@@ -464,6 +552,8 @@ class MavLink:
         self._allow_unsigned = allow_unsigned
         self.max_rx_bytes = int(max_rx_bytes)
         self.max_drain = int(max_drain)
+        self.max_rx_msgs = int(max_rx_msgs)
+        self._msg_budget = self.max_rx_msgs
         self.send_timeout_s = float(send_timeout_s)
         self.peer_sysids = None if peer_sysids is None else frozenset(int(s) for s in peer_sysids)
         self.peer_timeout_s = float(peer_timeout_s)
@@ -649,6 +739,7 @@ class MavLink:
     def _poll_udp(self, out: list) -> None:
         c = self.counters
         budget = self.max_rx_bytes
+        self._msg_budget = self.max_rx_msgs
         drained = 0
         udpin = self.endpoint.scheme == "udpin"
         while True:
@@ -663,7 +754,7 @@ class MavLink:
                                                            self.clock() - self._peer_t <= self.peer_timeout_s)):
                 c.rx_foreign += 1        # a stranger (udpout: anyone but the target; udpin: while the peer lives)
                 continue
-            if budget <= 0:
+            if budget <= 0 or self._msg_budget <= 0:
                 c.rx_flood_dropped += 1
                 drained += 1
                 if drained >= self.max_drain:
@@ -796,9 +887,9 @@ class MavLink:
         """Take the valid frames of buf; returns where the bytes to keep (an incomplete frame) start."""
         c = self.counters
         n = len(buf)
-        pos, codes, bad, bad_codes = classify_starts(buf)
+        pos, codes, rejects = classify_starts(buf)
         done = 0                                   # end of the last frame taken
-        keep = n
+        keep = cut = n                            # cut: where a UDP frame budget ran out (the rest dropped)
         spans: list = []
         j, m = 0, len(pos)
         while j < m:
@@ -822,18 +913,23 @@ class MavLink:
             if not crc_ok(buf, s, total):
                 c.rx_bad_crc += 1
                 continue
+            if final:                              # UDP: a budget of frames a poll (see the class doc)
+                if self._msg_budget <= 0:
+                    c.rx_flood_dropped += 1
+                    cut = s
+                    break
+                self._msg_budget -= 1
             if s > done:
                 c.rx_garbage += 1
             self._take(buf[s:s + total], out)
             done = s + total
             spans.append((s, done))
-        if min(keep, n) > done:
+        if min(keep, cut) > done:
             c.rx_garbage += 1
-        if len(bad):
-            k = count_rejected_starts(bad, bad_codes, spans, keep)
-            c.rx_unknown_id += int(k[C_UNKNOWN])
-            c.rx_bad_length += int(k[C_LENGTH])
-            c.rx_bad_other += int(k[C_INCOMPAT])
+        k = rejects.counts(spans, min(keep, cut))
+        c.rx_unknown_id += k[C_UNKNOWN]
+        c.rx_bad_length += k[C_LENGTH]
+        c.rx_bad_other += k[C_INCOMPAT]
         return keep
 
     @staticmethod
@@ -860,6 +956,9 @@ class MavLink:
             sysid, compid, mid = frame[5], frame[6], frame[7] | (frame[8] << 8) | (frame[9] << 16)
         else:
             sysid, compid, mid = frame[3], frame[4], frame[5]
+        if self.peer_sysids is not None and sysid not in self.peer_sysids:
+            c.rx_rejected += 1
+            return
         if self.signing is not None:
             if signed:
                 reason = self.signing.check(frame, sysid, compid)

@@ -388,7 +388,7 @@ def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clo
         rc_input = RcInput(rc_map, timeout_s=args.rc_timeout, failsafe=args.rc_failsafe) \
             if args.autopilot == "none" else None
         gcs = GcsBridge(gl, rc_map=rc_map, rc_input=rc_input, home=home,
-                        rc_sysids=tuple(args.rc_sysid or (255,)))
+                        rc_sysids=tuple(args.rc_sysid or (255,)), params=params)
         extra["gcs"] = gcs
     if args.autopilot == "px4":
         from autopilot_bridge.px4_hil import Px4HilBridge

@@ -481,3 +481,28 @@ def test_px4_takeover_lets_the_same_host_restart():
     finally:
         a.close()
         s.close()
+
+
+def test_classify_python_and_numpy_agree():
+    """The two implementations of the frame-start classification give the same starts, codes and reject
+    counts, on random bytes, runs, valid frames and their mixtures, with and without taken spans."""
+    from autopilot_bridge.link import _classify_np, _classify_py
+    rng = np.random.default_rng(11)
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = [mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav), mav.hil_actuator_controls_encode(
+        1, [0.5] * 16, 128, 1).pack(mav), b"\xfe\x09\x00\x01\x01\x00" + bytes(11)]
+    for trial in range(300):
+        parts = []
+        for _ in range(int(rng.integers(1, 12))):
+            r = rng.random()
+            parts.append(frames[int(rng.integers(3))] if r < 0.4 else
+                         rng.bytes(int(rng.integers(0, 60))) if r < 0.7 else
+                         bytes(rng.choice([0xFD, 0xFE, 0x00, 0x01, 0x09], int(rng.integers(1, 30)))))
+        buf = b"".join(parts)
+        if len(buf) < 10:
+            continue
+        a, b = _classify_py(buf), _classify_np(buf)
+        assert (a[0], a[1]) == (b[0], b[1]), trial
+        spans = [(p, p + 10) for p, c in zip(a[0], a[1]) if c == 0][:2]
+        keep = len(buf) - int(rng.integers(0, 5))
+        assert a[2].counts(spans, keep) == b[2].counts(spans, keep), trial
