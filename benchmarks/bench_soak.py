@@ -28,8 +28,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2
 
 REPO = Path(__file__).resolve().parent.parent
 

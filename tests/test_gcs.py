@@ -162,6 +162,21 @@ def test_rc_sender_check_target_check_and_expiry():
         c.close()
 
 
+def run_until_peer_speaks(s, link, after_s: float, limit_s: float = 30.0) -> None:
+    """Run the loop until the link has taken a first message from its peer, then ``after_s`` more (at most
+    ``limit_s`` in all): MAVProxy's start-up alone takes seconds on a loaded machine."""
+    t0 = time.monotonic()
+    t_up = None
+
+    def done(_frame) -> bool:
+        nonlocal t_up
+        now = time.monotonic()
+        if t_up is None and link.counters.rx_msgs:
+            t_up = now
+        return (t_up is not None and now - t_up > after_s) or now - t0 > limit_s
+    s.loop.run(until=done)
+
+
 def _mavproxy() -> Path | None:
     p = Path(sys.executable).parent / "mavproxy.py"
     return p if p.exists() else None
@@ -186,8 +201,7 @@ def test_mavproxy_headless_detects_a_helicopter(tmp_path):
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             cwd=tmp_path, text=True)
     try:
-        t0 = time.monotonic()
-        s.loop.run(until=lambda f: time.monotonic() - t0 > 4.0)
+        run_until_peer_speaks(s, s.links[0], 4.0)
         proc.stdin.write("status HEARTBEAT\n")
         proc.stdin.flush()
         t0 = time.monotonic()

@@ -3,19 +3,17 @@ own parameters over the MAVLink parameter protocol, FTP refused with the protoco
 ground station's codec on real UDP sockets, and MAVProxy headless."""
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
 
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2
 
 from heli_sitl.params import FIELDS, load_params  # noqa: E402
 from sitl_helpers import build  # noqa: E402
-from test_gcs import GcsClient, _mavproxy, gcs_served  # noqa: E402
+from test_gcs import GcsClient, _mavproxy, gcs_served, run_until_peer_speaks  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -139,8 +137,7 @@ def test_mavproxy_gets_parameters_after_ftp_refusal_and_sees_no_fence_breach(tmp
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             cwd=tmp_path, text=True)
     try:
-        t0 = time.monotonic()
-        s.loop.run(until=lambda f: time.monotonic() - t0 > 12.0)
+        run_until_peer_speaks(s, s.links[0], 10.0, 40.0)
         proc.stdin.write("exit\n")
         proc.stdin.flush()
         t0 = time.monotonic()

@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import io
-import os
 import socket
 import threading
 import time
@@ -21,8 +20,7 @@ import time
 import numpy as np
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2
 
 from autopilot_bridge.link import MavLink, signing_timestamp  # noqa: E402
 from autopilot_bridge.serve import StatusLine  # noqa: E402
