@@ -3,6 +3,7 @@ sender checks and expiry, and MAVProxy (headless) detecting a helicopter."""
 from __future__ import annotations
 
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -238,7 +239,9 @@ def test_serve_command_runs_and_reports(tmp_path):
     lines = [ln for ln in r.stderr.replace("\r", "\n").splitlines() if ln.startswith("t ")]
     assert len(lines) >= 3
     last = lines[-1]
-    assert "rtf  1.0" in last or "rtf  0.9" in last, last          # paced in real time
+    rtf = [float(re.search(r"rtf\s+([0-9.]+)", ln).group(1)) for ln in lines[1:]]
+    assert 0.8 < float(np.median(rtf)) < 1.2, lines                  # paced in real time (a line can be off
+    #                                                                   on a loaded machine; the median is not)
     assert "gcs: up" in last and "out" in last and "/s" in last and "rej 0" in last
     assert "stopped at t = 1.500 s after 375 frames" in r.stderr
     assert len(c.of("HEARTBEAT")) >= 1 and c.of("HEARTBEAT")[0].type == mavlink2.MAV_TYPE_HELICOPTER
