@@ -375,13 +375,14 @@ def test_replay_from_another_source_port_is_refused():
 
 
 def test_future_timestamp_limit_is_one_minute():
+    """A correctly signed frame 61 s ahead of the local clock is refused (main: taken), 50 s ahead is taken."""
     srv = _signed_server()
+    far = UdpPeer(255, KEY, signing_timestamp(WALL + 61.0))
+    near = UdpPeer(254, KEY, signing_timestamp(WALL + 50.0))
     try:
         addr = ("127.0.0.1", srv.local_port)
-        far = UdpPeer(255, KEY, signing_timestamp(WALL + 61.0))
         far.sock.sendto(far.heartbeat(), addr)
         assert _poll_all(srv) == [] and srv.counters.rx_bad_timestamp == 1
-        near = UdpPeer(254, KEY, signing_timestamp(WALL + 50.0))
         near.sock.sendto(near.heartbeat(), addr)
         assert len(_poll_all(srv)) == 1
     finally:
