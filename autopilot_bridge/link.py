@@ -525,16 +525,18 @@ class MavLink:
     closed and counted (``refused_peers``) while the first is connected, unless ``takeover`` is set and it comes
     from the same host (a restarted autopilot whose old process still holds the connection).
     Floods: one poll parses at most ``max_rx_bytes``; over UDP also at most ``max_rx_msgs`` valid frames (a
-    datagram full of valid frames costs ~10 us a frame to decode), and the rest of the queue is read and
-    dropped (``rx_flood_dropped``, at most ``max_drain`` datagrams a poll), so the caller's loop never falls
-    behind. TCP is never dropped (the lockstep answers): what is over the budget waits in the kernel.
+    datagram full of valid frames costs ~10 us a frame to decode; 32 a poll is 8,000/s at 250 Hz, far more
+    than a ground station sends), and the rest of the queue is read and
+    dropped (``rx_flood_dropped``, at most ``max_drain`` datagrams a poll); a UDP poll ends after
+    ``max_poll_s`` of the link's clock whatever is left (the kernel drops what overflows its buffer), so the
+    caller's loop never falls behind. TCP is never dropped (the lockstep answers): what is over the budget waits in the kernel.
     With ``peer_sysids``, frames of other system ids are also refused before they are decoded (``rx_rejected``).
     """
 
     def __init__(self, uri: str | Endpoint, *, system_id: int = 1, component_id: int = 1,
                  signing_key: bytes | None = None, allow_unsigned: Callable[[int], bool] | None = None,
-                 max_rx_bytes: int = 65536, max_rx_msgs: int = 256, max_drain: int = 1024,
-                 send_timeout_s: float = 1.0,
+                 max_rx_bytes: int = 65536, max_rx_msgs: int = 32, max_drain: int = 1024,
+                 max_poll_s: float = 0.001, send_timeout_s: float = 1.0,
                  peer_sysids=None, peer_timeout_s: float = 5.0, takeover: bool = False,
                  clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time,
                  name: str = ""):
@@ -553,6 +555,8 @@ class MavLink:
         self.max_rx_bytes = int(max_rx_bytes)
         self.max_drain = int(max_drain)
         self.max_rx_msgs = int(max_rx_msgs)
+        self.max_poll_s = float(max_poll_s)
+        self._poll_deadline = float("inf")
         self._msg_budget = self.max_rx_msgs
         self.send_timeout_s = float(send_timeout_s)
         self.peer_sysids = None if peer_sysids is None else frozenset(int(s) for s in peer_sysids)
@@ -742,7 +746,14 @@ class MavLink:
         self._msg_budget = self.max_rx_msgs
         drained = 0
         udpin = self.endpoint.scheme == "udpin"
+        clock = self.clock
+        deadline = self._poll_deadline = clock() + self.max_poll_s
+        first = True
         while True:
+            if not first and clock() > deadline:
+                c.rx_truncated_polls += 1
+                break
+            first = False
             try:
                 data, addr = self._udp.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -787,6 +798,7 @@ class MavLink:
                 c.rx_msgs -= len(tmp)
         if budget <= 0:
             c.rx_truncated_polls += 1
+        self._poll_deadline = float("inf")      # a direct _parse (tests, benchmarks) has no deadline
 
     def _speaks(self, msgs: list, k: int) -> bool:
         ids = self.peer_sysids
@@ -914,7 +926,7 @@ class MavLink:
                 c.rx_bad_crc += 1
                 continue
             if final:                              # UDP: a budget of frames a poll (see the class doc)
-                if self._msg_budget <= 0:
+                if self._msg_budget <= 0 or self.clock() > self._poll_deadline:
                     c.rx_flood_dropped += 1
                     cut = s
                     break

@@ -5,7 +5,8 @@
 1. CPU per MB parsed, per port (PX4 HIL = TCP stream reads of 64 kB, GCS = UDP datagrams), per pattern: random
    bytes, runs of 0xFD, runs of 0xFE, oversized datagrams (65,507 bytes, random and 0xFE), a flood of valid
    HEARTBEATs from other system ids, frames split at random points. The link's own parser, CPU time (best
-   of 3). Target: no pattern above 3x random.
+   of 3). Target: no pattern above 3x random. Valid frames are decoded (~10 us a frame): their line is a
+   reference, not a resync figure; with accepted system ids, frames of others are refused before decoding.
 2. Real-time lag after a flood: `serve --gcs udpin --pacing realtime` with a ground station that spoke first,
    then ``--flood-s`` seconds of all the patterns at once from another process (from the ground station's own
    address, and from a stranger). Prints how far the loop ended behind its real-time schedule (target
@@ -54,10 +55,10 @@ def patterns(mb: float, rng) -> dict[str, bytes]:
             "valid answers (reference)": (answers * (n // len(answers) + 1))[:n]}
 
 
-def parse_cpu_s(data: bytes, chunks: list[int], stream: bool, reps: int = 3) -> float:
+def parse_cpu_s(data: bytes, chunks: list[int], stream: bool, reps: int = 3, **kw) -> float:
     best = float("inf")
     for _ in range(reps):
-        link = MavLink("tcpin:127.0.0.1:0" if stream else "udpin:127.0.0.1:0")
+        link = MavLink("tcpin:127.0.0.1:0" if stream else "udpin:127.0.0.1:0", **kw)
         link._msg_budget = 1 << 62          # the parser's whole cost here (no per-poll frame budget)
         try:
             parts, i = [], 0
@@ -91,6 +92,10 @@ def cpu_table(mb: float, rng) -> None:
                 if name == "random":
                     base = t
                 print(f"   {port:8s} {how:30s} {name:32s} {t * 1e3:8.2f} ms/MB  {t / base:5.2f}x random")
+            data = pats["valid HEARTBEATs, other sysids"]
+            t = parse_cpu_s(data, chunks, stream, peer_sysids=(255,)) / (len(data) / 1e6)
+            print(f"   {port:8s} {how:30s} {'  the same, --gcs-peer-sysid 255':32s} {t * 1e3:8.2f} ms/MB  "
+                  f"{t / base:5.2f}x random (refused before decode)")
 
 
 # ------------------------------------------------------------------------------------------ 2. flood lag
