@@ -38,6 +38,8 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--sensor-hz", type=float, default=250.0)
     ap.add_argument("--sample-s", type=float, default=5.0)
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="pass serve --rt-priority N (SCHED_FIFO; root or CAP_SYS_NICE): the scheduler's share")
     a = ap.parse_args(argv)
     duration = a.minutes * 60.0
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -47,6 +49,8 @@ def main(argv=None) -> int:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     cmd = [sys.executable, "-m", "heli_sitl.cli", "serve", "--autopilot", "none", "--gcs", f"udpout:127.0.0.1:{port}",
            "--pacing", "realtime", "--sensor-hz", str(a.sensor_hz), "--duration", str(duration), "--status-hz", "1"]
+    if a.rt_priority > 0:
+        cmd += ["--rt-priority", str(a.rt_priority)]
     child = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, env=env, cwd=REPO)
     status: list[tuple[float, float]] = []       # (wall at arrival, sim time) of each status line
     tail: list[str] = []
@@ -102,7 +106,8 @@ def main(argv=None) -> int:
             t_rss = now + a.sample_s
     rd.join(10)
     gcs.close()
-    print(f"bench_soak: {a.minutes:g} min of `serve --autopilot none --pacing realtime` at {a.sensor_hz:g} Hz "
+    prio = f", --rt-priority {a.rt_priority}" if a.rt_priority > 0 else ""
+    print(f"bench_soak: {a.minutes:g} min of `serve --autopilot none --pacing realtime{prio}` at {a.sensor_hz:g} Hz "
           f"(exit {child.returncode}); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     exit_lines = [ln for ln in tail if "step period" in ln or "stopped at" in ln]
     for ln in exit_lines:
