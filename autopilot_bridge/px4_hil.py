@@ -124,6 +124,12 @@ def _pose(phi: float, theta: float, psi: float, n: float, e: float, d: float, o,
     return qw, qx, qy, qz, lat, lon, alt
 
 
+def warm_up() -> None:
+    """Compile (or load from the cache) this module's kernels before the loop runs."""
+    g = HomeGeodetic(0.0, 0.0, 0.0)
+    _pose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g.o, g.r)
+
+
 class HomeGeodetic:
     """heli_sitl.frames.ned_to_geodetic around one fixed home, in scalar floats: the home's ECEF point and
     NED->ECEF rotation computed once (the same expressions, so the same numbers as frames' version, test);

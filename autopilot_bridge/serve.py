@@ -84,7 +84,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gps-hz", type=float, default=10.0)
     p.add_argument("--telemetry-hz", type=float, default=20.0)
     p.add_argument("--flybar", choices=CHOICES["flybar"], default=SimOptions.flybar)
-    p.add_argument("--inflow", choices=CHOICES["inflow"], default=SimOptions.inflow)
+    p.add_argument("--inflow", choices=CHOICES["inflow"], default=None,
+                   help="main rotor inflow (default: 'descent' for hand flying with --autopilot none, the "
+                        "paper's 'none' with an autopilot; docs/bridge.md)")
     p.add_argument("--sensor-profile", default="jmavsim")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--home", default=",".join(map(str, DEFAULT_HOME)), help="lat_deg,lon_deg,alt_m of the NED origin")
@@ -126,6 +128,16 @@ def ardupilot_swash(args):
         params["H_SW_TYPE"] = H_SW_TYPE[args.swash]
         params.lines.pop("H_SW_TYPE", None)
     return ArduPilotSwash.from_ardupilot_params(params, str(path))
+
+
+def serve_inflow(args) -> str:
+    """--inflow, or its default: hand flying (no autopilot) gets "descent" (lambda = -nu: the climb and descent
+    rate changes the blade's inflow, the heave damping a real rotor has; the hover trims stay the paper's, so
+    the RC map's centre is still the hover), an autopilot the paper's "none" (lambda = 0), on which the shipped
+    PX4 and ArduPilot setups were tuned and tested. With "none", 10 % stick above hover climbs at 19 m/s."""
+    if args.inflow is not None:
+        return args.inflow
+    return "descent" if args.autopilot == "none" else "none"
 
 
 def _home(text: str) -> tuple[float, float, float]:
@@ -329,6 +341,7 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
     from heli_sitl.model import SimOptions
     from heli_sitl.params import load_params
     from heli_sitl.rc import load_rc_map
+    from heli_sitl.compile_notice import compiling
     from heli_sitl.sensors import SensorSuite
     from heli_sitl.sim import Simulator
 
@@ -344,7 +357,16 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
         raise ServeError(f"--tlog and --rrd name the same file {tlog_path}")
     epoch_s = wall_clock()   # sim time 0 in wall time: HIL_GPS time_usec and the .tlog timestamps
     params = load_params(args.params) if args.params else load_params()
-    sim = Simulator(params, SimOptions(flybar=args.flybar, inflow=args.inflow, rotor="governor"))
+    options = SimOptions(flybar=args.flybar, inflow=serve_inflow(args), rotor="governor")
+    with compiling("the helicopter model"):       # the first start of a fresh checkout compiles here
+        warm = Simulator(params, options)
+        warm.reset()
+        out = warm.step(np.zeros(4), n=1, throttle=0.0)
+        SensorSuite("ideal", rng=np.random.default_rng(0), home=_home(args.home)).imu(0.0, out.state, out)
+        if args.autopilot == "px4":
+            from autopilot_bridge.px4_hil import warm_up
+            warm_up()
+    sim = Simulator(params, options)
     sim.reset()
     sensor_hz = sensor_rate_hz(args)
     rates = LoopRates(sensor_hz=sensor_hz, gps_hz=args.gps_hz, telemetry_hz=args.telemetry_hz)
