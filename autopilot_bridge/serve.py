@@ -358,14 +358,6 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
     epoch_s = wall_clock()   # sim time 0 in wall time: HIL_GPS time_usec and the .tlog timestamps
     params = load_params(args.params) if args.params else load_params()
     options = SimOptions(flybar=args.flybar, inflow=serve_inflow(args), rotor="governor")
-    with compiling("the helicopter model"):       # the first start of a fresh checkout compiles here
-        warm = Simulator(params, options)
-        warm.reset()
-        out = warm.step(np.zeros(4), n=1, throttle=0.0)
-        SensorSuite("ideal", rng=np.random.default_rng(0), home=_home(args.home)).imu(0.0, out.state, out)
-        if args.autopilot == "px4":
-            from autopilot_bridge.px4_hil import warm_up
-            warm_up()
     sim = Simulator(params, options)
     sim.reset()
     sensor_hz = sensor_rate_hz(args)
@@ -376,8 +368,8 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
     participants, links = [], []
     extra: dict = {}
     try:
-        return _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clock, clock, params,
-                            participants, links, extra, tlog_path, rrd_path)
+        served = _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clock, clock, params,
+                              participants, links, extra, tlog_path, rrd_path)
     except BaseException:
         for p in participants:
             c = getattr(p, "close", None)
@@ -386,6 +378,19 @@ def build(args, *, clock=None, wall_clock=time.time) -> Served:
         for link in links:
             link.close()
         raise
+    try:    # the first start of a fresh checkout compiles here (after every argument check), on throwaway objects
+        with compiling("the helicopter model"):
+            warm = Simulator(params, options)
+            warm.reset()
+            out = warm.step(np.zeros(4), n=1, throttle=0.0)
+            SensorSuite("ideal", rng=np.random.default_rng(0), home=home).imu(0.0, out.state, out)
+            if args.autopilot == "px4":
+                from autopilot_bridge.px4_hil import warm_up
+                warm_up()
+    except BaseException:
+        served.close()
+        raise
+    return served
 
 
 def _open_link(flag: str, uri: str, **kw):

@@ -14,7 +14,7 @@ from contextlib import contextmanager
 
 
 @contextmanager
-def compiling(what: str, out=None, first_after_s: float = 1.0, every_s: float = 5.0, clock=time.monotonic):
+def compiling(what: str, out=None, first_after_s: float = 2.0, every_s: float = 5.0, clock=time.monotonic):
     out = out if out is not None else sys.stderr
     done = threading.Event()
     t0 = clock()

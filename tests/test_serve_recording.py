@@ -212,6 +212,8 @@ def test_serve_stops_on_sigint_and_sigterm_with_closed_recordings(tmp_path):
             procs[sig] = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
         for sig, p in procs.items():
             line = p.stderr.readline()                      # printed when the loop starts
+            while line.startswith("heli-sitl: "):           # the compile notice of a slow (first) start
+                line = p.stderr.readline()
             assert line.startswith("heli-sitl serve: autopilot=none"), line
         t_end = time.monotonic() + 20.0                     # running: the .tlog is flushed every 0.25 s of wall
         while time.monotonic() < t_end and any((tmp_path / f"{sig.name.lower()}.tlog").stat().st_size < 1000
