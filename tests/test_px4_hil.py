@@ -257,8 +257,9 @@ def test_px4_restart_reconnects_without_restarting_the_sim():
     first, second = logs
     assert first.sensors == 300 and second.sensors == 300
     for lg in logs:          # both booted, then were served (one answer per sensor, or per batch read together)
-        assert lg.boot_unanswered == 45 and lg.answers + lg.unanswered == 300 and lg.answers >= 245
-    assert lockstep >= 2 * 240             # one step per answer to the newest sensor
+        assert lg.boot_unanswered == 45 and lg.answers + lg.unanswered == 300
+        assert set(lg.per_answer[-200:]) == {1}   # in lockstep: one sensor per answer (before it, real time)
+    assert lockstep >= 2 * 200             # one step per answer to the newest sensor
     assert second.first_time_usec > first.last_time_usec      # time kept increasing across the restart
     assert px4.counters.reconnects == 1 and s.links[0].counters.connects == 2
     assert t_end >= second.last_time_usec
