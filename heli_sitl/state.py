@@ -32,6 +32,8 @@ import numpy as np
 COMMANDS = ("delta_o", "delta_phi", "delta_theta", "delta_psi")
 COMMAND_UNITS = {"delta_o": "rad", "delta_phi": "m", "delta_theta": "m", "delta_psi": "rad"}
 N_COMMANDS = len(COMMANDS)
+# the three command groups (a servo effect acts on a group): collective pitch, the two cyclic servos, tail pitch
+COMMAND_GROUPS = {"collective": ("delta_o",), "cyclic": ("delta_phi", "delta_theta"), "tail": ("delta_psi",)}
 # flight log v1 columns of the commands, and of the measured outputs (column -> state field)
 DELTA_COLS = tuple(f"{c}_{COMMAND_UNITS[c]}" for c in COMMANDS)
 OUTPUT_TO_STATE = {"x_m": "x", "y_m": "y", "z_m": "z", "phi_rad": "phi", "theta_rad": "theta", "psi_rad": "psi",

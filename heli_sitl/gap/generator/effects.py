@@ -11,7 +11,7 @@ allows, in other functional forms (issue 6, point 6):
 | inflow_dynamics     | v_i state (not lambda), hover momentum theory, external force | model dynamic uniform inflow    |
 | cross_coupling      | cyclic rotated before the model (phase error)              | model swash_phase / I_xz           |
 | fuselage_drag       | extra quadratic drag force from the body airspeed          | model Cd*A values                  |
-| sensor_latency      | measurements interpolated tau back in a state buffer       | fractional shift of predictions     |
+| sensor_latency      | measurements interpolated tau back in the state (per step) | fractional shift of predictions     |
 | input_offset        | constant added to the applied command                     | constant offsets                   |
 | sensor_bias         | constant added to logged angles and rates                  | constant biases                    |
 | wind                | steady wind plus first-order gusts                         | steady wind                        |
@@ -24,15 +24,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import signal
 
+from heli_sitl.effects import Chain, LinearFilter, Offset as OffsetEffect, RateLimit
+from heli_sitl.effects.arrays import servo_second_order
+from heli_sitl.effects.sources import state_bias, state_latency
 from heli_sitl.state import O, S
 
 
 class TruthEffect:
     label = "none"
     stands = ("roll", "pitch", "yaw", "heave", "free")
-    latency_s = 0.0
 
     def __init__(self, rng):
         self.rng = rng
@@ -54,28 +55,17 @@ class TruthEffect:
     def wind(self, t):
         return None
 
-    def sense(self, name, v):
-        return v
+    def sensors(self, h) -> list:
+        """Streaming effects (heli_sitl.effects) on the state a sensor reports, pushed once per RK4 step of h."""
+        return []
 
     def describe(self) -> dict:
         return {}
 
 
-class _LinearFilter:
-    """A discrete state-space filter applied per step to the four channels."""
-
-    def __init__(self, num, den, h, u0):
-        A, B, C, D, _ = signal.cont2discrete(signal.tf2ss(num, den), h, method="zoh")
-        self.A, self.B, self.C, self.D = A, B.ravel(), C.ravel(), float(np.ravel(D)[0])
-        n = A.shape[0]
-        # steady state for a constant u0: x = (I - A)^-1 B u0
-        xs = np.linalg.solve(np.eye(n) - A, self.B)
-        self.x = np.outer(xs, u0)   # (n, 4)
-
-    def __call__(self, u):
-        y = self.C @ self.x + self.D * u
-        self.x = self.A @ self.x + np.outer(self.B, u)
-        return y
+def _pade2(tau: float) -> tuple[list, list]:
+    """Second-order Pade approximant of exp(-s tau): (num, den)."""
+    return [tau * tau / 12.0, -tau / 2.0, 1.0], [tau * tau / 12.0, tau / 2.0, 1.0]
 
 
 class PadeDelay(TruthEffect):
@@ -88,11 +78,11 @@ class PadeDelay(TruthEffect):
 
     def reset(self, p, h, delta0, y0):
         super().reset(p, h, delta0, y0)
-        t = self.tau
-        self.f = _LinearFilter([t * t / 12.0, -t / 2.0, 1.0], [t * t / 12.0, t / 2.0, 1.0], h, delta0)
+        self.f = LinearFilter(*_pade2(self.tau), h)
+        self.f.reset(delta0)
 
     def command(self, d):
-        return self.f(d)
+        return self.f.push(d)
 
     def describe(self):
         return {"delay_s": self.tau, "form": "pade2"}
@@ -109,15 +99,11 @@ class SlewServo(TruthEffect):
 
     def reset(self, p, h, delta0, y0):
         super().reset(p, h, delta0, y0)
-        w = self.wc
-        self.f = _LinearFilter([w * w], [1.0, math.sqrt(2.0) * w, w * w], h, delta0)
-        self.last = np.array(delta0, dtype=float)
+        self.f = Chain([servo_second_order(self.wc, 1.0 / math.sqrt(2.0), h), RateLimit(self.slew, h)])
+        self.f.reset(delta0)
 
     def command(self, d):
-        y = self.f(d)
-        step = np.clip(y - self.last, -self.slew * self.h, self.slew * self.h)
-        self.last = self.last + step
-        return self.last.copy()
+        return self.f.push(d)
 
     def describe(self):
         return {"cutoff_rad_s": self.wc, "form": "butterworth2+slew"}
@@ -271,6 +257,9 @@ class Latency(TruthEffect):
         super().__init__(rng)
         self.latency_s = float(rng.uniform(0.04, 0.08))
 
+    def sensors(self, h):
+        return [state_latency(self.latency_s, h)]
+
     def describe(self):
         return {"latency_s": self.latency_s}
 
@@ -285,8 +274,12 @@ class Offset(TruthEffect):
         self.off = np.array([0.0, sgn() * rng.uniform(3e-4, 6e-4), sgn() * rng.uniform(3e-4, 6e-4),
                              sgn() * rng.uniform(0.01, 0.02)])
 
+    def reset(self, p, h, delta0, y0):
+        super().reset(p, h, delta0, y0)
+        self.f = OffsetEffect(self.off)
+
     def command(self, d):
-        return d + self.off
+        return self.f.push(d)
 
     def describe(self):
         return {"offset": self.off.tolist()}
@@ -305,8 +298,8 @@ class Bias(TruthEffect):
                      "p": sgn() * rng.uniform(0.02, 0.04), "q": sgn() * rng.uniform(0.02, 0.04),
                      "r": sgn() * rng.uniform(0.02, 0.04)}
 
-    def sense(self, name, v):
-        return v + self.bias.get(name, 0.0)
+    def sensors(self, h):
+        return [state_bias(self.bias)]
 
     def describe(self):
         return {"bias": self.bias}

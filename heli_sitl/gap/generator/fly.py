@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from heli_sitl.effects import Chain
 from heli_sitl.gap.generator.effects import make_effect
 from heli_sitl.model import SimOptions
 from heli_sitl.params import load_params
@@ -92,7 +93,8 @@ def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float =
     _, y = derivative(p_true, opt, x, trim.delta)
     for e in effs:
         e.reset(p_true, h, trim.delta.copy(), y)
-    latency = sum(e.latency_s for e in effs)
+    sensed = Chain([f for e in effs for f in e.sensors(h)])     # latency, bias: on the state, every step
+    xm = sensed.push(x)
     gains = design_gains(p_nom, opt)
     pilot = None
     if stand == "free":
@@ -103,28 +105,16 @@ def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float =
                        "free": [0.004, 2e-4, 2e-4, 0.005]}[stand])
     slope = thrust_slope(p_nom)
     n_rows = int(round((duration_s + WARMUP_S) / dt_row))
-    buf_t, buf_x = [0.0], [x.copy()]
     t_log, d_log, m_log = [], [], []
     i_heave = 0.0
     z_ref, t_wp = z0, 0.0
     chans = STAND_MEAS[stand]
     for k in range(n_rows):
         t = k * dt_row
-        # measurement at t: state of t - latency (interpolated in the step buffer), bias, noise
-        tm = t - latency
-        if tm <= buf_t[0]:
-            xm = buf_x[0].copy()
-        else:
-            j = int(np.searchsorted(buf_t, tm))
-            j = min(max(j, 1), len(buf_t) - 1)
-            f = (tm - buf_t[j - 1]) / (buf_t[j] - buf_t[j - 1])
-            xm = (1 - f) * buf_x[j - 1] + f * buf_x[j]
+        # measurement at t: the sensed state (latency, bias) of the last step, and noise
         meas_full = xm.copy()
         for c in STAND_MEAS["free"]:
-            v = xm[S[c]]
-            for e in effs:
-                v = e.sense(c, v)
-            meas_full[S[c]] = v + noise_scale * NOISE[c] * rng.standard_normal()
+            meas_full[S[c]] += noise_scale * NOISE[c] * rng.standard_normal()
         # the loop: pilot or stand operator
         if stand == "free":
             if t >= t_wp:
@@ -176,10 +166,7 @@ def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float =
             x, y = out.state, out.out
             if not np.all(np.isfinite(x)):
                 raise RuntimeError(f"generator: the simulation diverged at t = {out.t:.2f} s ({effects}, {stand})")
-            buf_t.append(out.t)
-            buf_x.append(x.copy())
-        if len(buf_t) > 4000:
-            buf_t, buf_x = buf_t[-2000:], buf_x[-2000:]
+            xm = sensed.push(x)
     m = np.array(m_log)
     truth = {e.label: e.describe() for e in effs}
     return GeneratedLog(t_s=np.array(t_log), delta=np.array(d_log), meas={c: m[:, i] for i, c in enumerate(chans)},
