@@ -7,7 +7,8 @@ import pytest
 
 from heli_sitl.model import SimOptions
 from heli_sitl.params import load_params
-from heli_sitl.runner import Diverged, fly, zoh_index
+from heli_sitl.loop import ManualClock
+from heli_sitl.runner import Diverged, Schedule, StepDisturbances, fly, zoh_index
 from heli_sitl.sim import Simulator, hover_trim, simulate
 
 P = load_params()
@@ -32,7 +33,7 @@ def test_fly_equals_the_held_array_bit_for_bit():
     sim = Simulator(P, OPT)
     sim.reset(TRIM.state)
     src = Doublet()
-    delta = fly(sim, src, 40, 5)
+    delta = fly(sim, src, 40, 5).delta
     x, _ = simulate(P, OPT, TRIM.state, np.repeat(delta, 5, axis=0))
     assert np.array_equal(sim.state, x[-1])
     # the source saw the state at each frame start, at the frame's time
@@ -59,3 +60,93 @@ def test_zoh_index_takes_the_row_in_force_at_each_step_start():
     idx = zoh_index(t_rows, t_steps, dt)
     assert idx.tolist() == [0] * 5 + [1] * 5 + [2] * 6
     assert zoh_index(t_rows, np.array([-1.0, 9.0]), dt).tolist() == [0, 2]   # clamped outside
+
+
+class AsSource:
+    """A Schedule's rows through the generic (frame by frame) path."""
+
+    def __init__(self, sched):
+        self.sched = sched
+
+    def command(self, k, t_s, x):
+        return self.sched.delta[k]
+
+
+def _doublet_rows(n):
+    d = np.tile(TRIM.delta, (n, 1))
+    d[:, 1] += np.where((np.arange(n) // 25) % 2 == 0, 5e-4, -5e-4)
+    return d
+
+
+def test_an_open_loop_schedule_in_blocks_equals_frame_by_frame_and_simulate():
+    rows = _doublet_rows(130)
+    runs = []
+    for src, kw in ((Schedule(rows), {}), (Schedule(rows), {"block_steps": 7}), (AsSource(Schedule(rows)), {})):
+        sim = Simulator(P, OPT)
+        sim.reset(TRIM.state)
+        runs.append(fly(sim, src, n_steps=128 * 3 - 2, steps_per_frame=3, record=True, **kw))
+    steps = np.repeat(rows, 3, axis=0)[:382]
+    x, y = simulate(P, OPT, TRIM.state, steps)
+    # y[i] is the outputs at state i under the command of the step that starts there, except at the end of a
+    # block or frame (the command of the step that ended there): the rows where the command changes
+    change = np.r_[False, np.any(steps[1:] != steps[:-1], axis=1), False]
+    assert change.sum() == 5
+    for f in runs:
+        assert np.array_equal(f.x, x) and np.array_equal(f.y[~change], y[~change])
+        assert f.delta.shape == (128, 4) and len(f.t) == 383
+        assert np.array_equal(f.step_delta()[:-1], np.repeat(rows, 3, axis=0)[:382])
+
+
+def test_per_step_disturbances_and_a_feedback_disturbance():
+    n = 60
+    rng = np.random.default_rng(3)
+    force = rng.normal(0.0, 0.5, (n, 3))
+    wind = rng.normal(0.0, 1.0, (n, 3))
+    sim = Simulator(P, OPT)
+    sim.reset(TRIM.state)
+    f = fly(sim, Schedule(np.tile(TRIM.delta, (12, 1))), 12, 5, disturbance=StepDisturbances(force, None, wind),
+            record=True)
+    x, _ = simulate(P, OPT, TRIM.state, np.tile(TRIM.delta, (n, 1)), force_b=force, wind_ned=wind)
+    assert np.array_equal(f.x, x)
+
+    seen = []
+
+    def damper(k, step0, m, x, last):          # a force from the last step's output, one step late
+        seen.append(last is None)
+        return (None if last is None else -0.1 * last.force_b), None, None
+
+    sim.reset(TRIM.state)
+    fly(sim, AsSource(Schedule(np.tile(TRIM.delta, (n, 1)))), n, 1, disturbance=damper)
+    ref = Simulator(P, OPT)
+    ref.reset(TRIM.state)
+    out = None
+    for _ in range(n):
+        out = ref.step(TRIM.delta, 1, force_b=None if out is None else -0.1 * out.force_b)
+    assert np.array_equal(sim.state, out.state) and seen[0] and not any(seen[1:])
+
+
+def test_divergence_names_the_first_bad_step():
+    rows = np.tile(TRIM.delta, (20, 1))
+    rows[9:, 0] = 1e300
+    sim = Simulator(P, OPT)
+    sim.reset(TRIM.state)
+    with pytest.raises(Diverged) as info:
+        fly(sim, Schedule(rows), 20, 4, record=True)
+    assert info.value.k == 9 and info.value.step == 36 and not np.all(np.isfinite(info.value.state))
+
+
+def test_pacing_on_the_clock():
+    clock = ManualClock(100.0)
+    sleeps = []
+    orig = clock.sleep_until
+
+    def sleep_until(t):
+        sleeps.append(t)
+        orig(t)
+
+    clock.sleep_until = sleep_until
+    sim = Simulator(P, OPT)
+    sim.reset(TRIM.state)
+    f = fly(sim, Schedule(np.tile(TRIM.delta, (50, 1))), 50, 5, clock=clock, speed=2.0, block_steps=25)
+    assert sleeps == pytest.approx([100.0 + 25 * (i + 1) * OPT.step_s / 2.0 for i in range(10)], rel=0, abs=1e-12)
+    assert f.wall_s == pytest.approx(250 * OPT.step_s / 2.0)

@@ -199,7 +199,7 @@ def stand_session(p: HeliParams, axis: str, duration_s: float, rng: np.random.Ge
     n = int(round(duration_s * FS_HZ))
     src = _StandSource(axis, trim.delta, iu, pilot, _polhemus(rng), n)
     try:
-        delta = fly(sim, src, n, steps)
+        delta = fly(sim, src, n, steps).delta
     except Diverged as exc:
         raise RuntimeError(f"{axis} stand session diverged at t = {exc.k / FS_HZ:.2f} s") from None
     y_true, pose, col = src.y_true, src.pose, src.col
