@@ -30,6 +30,16 @@ counted (``rx_refused_peer``), never parsed into the model, never answered. When
 (``lost_timeout_s`` without a packet: a restarted ArduPilot sends from a new port) the next valid sender
 takes the port over (``peer_changes``).
 
+Floods: the owner gets a socket of its own, bound to the same address and ``connect``-ed to the owner, so the
+kernel queues the owner's packets apart from everyone else's: a flood from other local sockets cannot push
+the owner's packets out of a full receive buffer (a lost packet stalls ArduPilot 1 s, then it resends). The
+listening socket keeps the strangers: while the owner flies, it is read at most every ``stranger_period_s`` for
+at most ``max_poll_s`` (20 ms and 0.1 ms: 0.5 % of the time at most, whatever comes; reading them only counts
+them), the datagrams read are counted, and the kernel drops what overflows its buffer (counted from the socket's SO_MEMINFO where Linux has
+it, ``rx_refused_dropped``). SO_REUSEADDR is set on the two sockets only while the owner's socket binds, so no
+other process can bind the port. Where the second bind fails, one socket serves all (the owner's packets
+then compete with a flood for the buffer).
+
 Servos (heli_sitl.swashplate.ArduPilotSwash, built from an ArduPilot .parm by ``serve --ardupilot-params``):
 swashplate servos 1-3, tail, rotor speed (RSC) on the outputs SERVOn_FUNCTION names. Pulses outside
 SERVOn_MIN..MAX are clamped and counted (``servo_clamped``), the policy of heli_sitl.limits.
@@ -38,9 +48,11 @@ from __future__ import annotations
 
 import json
 import math
+import platform
 import select
 import socket
 import struct
+import sys
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -67,6 +79,7 @@ class JsonCounters:
     rx_bad_magic: int = 0
     rx_bad_pwm: int = 0        # a packet whose servo values the swashplate refused
     rx_refused_peer: int = 0   # a packet from another address than the owner of the port
+    rx_refused_dropped: int = 0  # strangers' packets the kernel dropped (listening socket full, SO_MEMINFO)
     peer_changes: int = 0      # a new owner after the old one was lost
     servo_clamped: int = 0     # servo pulses outside SERVOn_MIN..MAX, clamped (heli_sitl.limits)
     rx_resends: int = 0
@@ -84,6 +97,26 @@ class JsonCounters:
         d = dict(self.__dict__)
         d["rejects"] = self.rejects
         return d
+
+
+# SO_MEMINFO (Linux >= 4.6, asm-generic value; not in Python's socket module): the socket's memory counters,
+# the 9th of which (SK_MEMINFO_DROPS) is how many datagrams the kernel dropped from its full queue
+_SO_MEMINFO = 55
+_MEMINFO_DROPS = 8
+
+
+def _kernel_drops(sock: socket.socket) -> int | None:
+    """Datagrams the kernel dropped from ``sock``'s full receive queue, None where it cannot say."""
+    if not (sys.platform.startswith("linux") and platform.machine() in
+            ("x86_64", "aarch64", "arm64", "i686", "armv7l", "riscv64", "ppc64le")):
+        return None
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * (_MEMINFO_DROPS + 1))
+    except OSError:
+        return None
+    if len(raw) < 4 * (_MEMINFO_DROPS + 1):
+        return None
+    return struct.unpack_from("I", raw, 4 * _MEMINFO_DROPS)[0]
 
 
 def parse_servo_packet(data: bytes):
@@ -136,18 +169,31 @@ class ArduPilotJsonBridge:
     name = "ardupilot"
 
     def __init__(self, swash, *, host: str = "127.0.0.1", port: int = DEFAULT_PORT, allow_remote: bool = False,
-                 lost_timeout_s: float = 1.0, max_packets_per_poll: int = 4096,
-                 clock: Callable[[], float] = time.monotonic):
+                 lost_timeout_s: float = 1.0, max_packets_per_poll: int = 4096, max_poll_s: float = 0.0001,
+                 stranger_period_s: float = 0.02, clock: Callable[[], float] = time.monotonic,
+                 budget_clock: Callable[[], float] = time.monotonic):
         if not is_loopback(host) and not allow_remote:
             raise LinkError(f"ArduPilot JSON on {host}:{port}: binding beyond loopback needs allow_remote "
                             "(the JSON interface has no signing)")
         self.swash = swash
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # the owner's socket binds beside it
+            self.sock.bind((host, port))
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)   # ... and nobody else
+        except OSError:
+            self.sock.close()
+            raise
         self.sock.setblocking(False)
+        self._drops0 = _kernel_drops(self.sock)     # None: the platform does not say (no rx_refused_dropped)
+        self._owner_sock: socket.socket | None = None    # connected to the owner (its own kernel queue)
         self.lost_timeout_s = float(lost_timeout_s)
         self.max_packets = int(max_packets_per_poll)
-        self.clock = clock
+        self.max_poll_s = float(max_poll_s)
+        self.stranger_period_s = float(stranger_period_s)
+        self._next_strangers = -math.inf
+        self.clock = clock                  # the lost-owner timeout
+        self.budget_clock = budget_clock    # the strangers' share of the CPU (wall time whatever the tests inject)
         self.counters = JsonCounters()
         self.peer = None
         self.frame_rate = 0
@@ -172,9 +218,102 @@ class ArduPilotJsonBridge:
         return self._pwm
 
     # --------------------------------------------------------------------------------- incoming
+    def _own(self, addr) -> None:
+        """Give the owner ``addr`` a socket of its own: bound beside the listening one, connected to it."""
+        self._close_owner()
+        own = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            own.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            own.bind(self.sock.getsockname())
+            own.connect(addr)
+            own.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+            own.setblocking(False)
+            self._owner_sock = own
+        except OSError:
+            own.close()                 # one socket serves all (the owner competes with floods for the buffer)
+        finally:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+            except OSError:
+                pass
+
+    def _close_owner(self) -> None:
+        if self._owner_sock is not None:
+            try:
+                self._owner_sock.close()
+            except OSError:
+                pass
+            self._owner_sock = None
+
+    def _take(self, data: bytes, addr) -> None:
+        """One datagram that may step the model: the owner's, or anyone's while the port has no live owner."""
+        c = self.counters
+        r = parse_servo_packet(data)
+        if isinstance(r, str):
+            if r == "size":
+                c.rx_bad_size += 1
+            else:
+                c.rx_bad_magic += 1
+            return
+        rate, count, pwm = r
+        try:
+            delta, throttle = self.swash.pwm_to_delta(pwm[:16])
+            delta = np.asarray(delta, dtype=float)
+            throttle = float(throttle)
+            if delta.shape != (4,) or not np.all(np.isfinite(delta)) or not math.isfinite(throttle):
+                raise ValueError("non-finite")
+        except Exception:  # noqa: BLE001 - a packet the swashplate cannot map is a counted reject
+            c.rx_bad_pwm += 1
+            return
+        c.servo_clamped += int(getattr(self.swash, "last_clamped", 0))
+        c.rx_packets += 1
+        if addr != self.peer:
+            if self.peer is not None:
+                c.peer_changes += 1             # the owner was lost; a restarted ArduPilot takes over
+                self._last_count = None
+            self.peer = addr
+            self._own(addr)
+        self.frame_rate = int(rate)
+        self._last_rx_wall = self.clock()
+        if self._last_count is not None and count == self._last_count:
+            c.rx_resends += 1
+            self._resend = True
+            return
+        if self._last_count is not None and count < self._last_count:
+            c.rx_restarts += 1
+        self._last_count = count
+        self._pwm = pwm
+        self._delta, self._throttle = delta, min(max(throttle, 0.0), 1.0)
+        self._pending = True
+        self._lockstep = True
+
     def poll(self, t_s: float) -> None:
         c = self.counters
-        for _ in range(self.max_packets):
+        own = self._owner_sock
+        if own is not None:                     # the owner's queue first, whole (ArduPilot sends one at a time)
+            for _ in range(self.max_packets):
+                try:
+                    data, addr = own.recvfrom(2048)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break                       # e.g. ICMP port unreachable: the owner went away
+                c.rx_bytes += len(data)
+                if addr != self.peer:           # queued in the instant between its bind and connect
+                    c.rx_refused_peer += 1
+                    continue
+                self._take(data, addr)
+        now = self.budget_clock()
+        if own is not None and self._lockstep and now < self._next_strangers:
+            self._after_poll()
+            return                              # strangers wait their turn (the kernel drops the overflow)
+        self._next_strangers = now + self.stranger_period_s
+        deadline = now + self.max_poll_s
+        for i in range(self.max_packets):       # the listening socket: strangers, or a first / new owner
+            if i and self.budget_clock() > deadline:
+                c.rx_truncated_polls += 1
+                break
             try:
                 data, addr = self.sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
@@ -185,44 +324,17 @@ class ArduPilotJsonBridge:
             if self.peer is not None and addr != self.peer and self._lockstep:
                 c.rx_refused_peer += 1          # the port has an owner that is still talking
                 continue
-            r = parse_servo_packet(data)
-            if isinstance(r, str):
-                if r == "size":
-                    c.rx_bad_size += 1
-                else:
-                    c.rx_bad_magic += 1
-                continue
-            rate, count, pwm = r
-            try:
-                delta, throttle = self.swash.pwm_to_delta(pwm[:16])
-                delta = np.asarray(delta, dtype=float)
-                throttle = float(throttle)
-                if delta.shape != (4,) or not np.all(np.isfinite(delta)) or not math.isfinite(throttle):
-                    raise ValueError("non-finite")
-            except Exception:  # noqa: BLE001 - a packet the swashplate cannot map is a counted reject
-                c.rx_bad_pwm += 1
-                continue
-            c.servo_clamped += int(getattr(self.swash, "last_clamped", 0))
-            c.rx_packets += 1
-            if self.peer is not None and addr != self.peer:
-                c.peer_changes += 1             # the owner was lost; a restarted ArduPilot takes over
-                self._last_count = None
-            self.peer = addr
-            self.frame_rate = int(rate)
-            self._last_rx_wall = self.clock()
-            if self._last_count is not None and count == self._last_count:
-                c.rx_resends += 1
-                self._resend = True
-                continue
-            if self._last_count is not None and count < self._last_count:
-                c.rx_restarts += 1
-            self._last_count = count
-            self._pwm = pwm
-            self._delta, self._throttle = delta, min(max(throttle, 0.0), 1.0)
-            self._pending = True
-            self._lockstep = True
+            self._take(data, addr)
         else:
             c.rx_truncated_polls += 1
+        if self._drops0 is not None:
+            d = _kernel_drops(self.sock)
+            if d is not None:
+                c.rx_refused_dropped = d - self._drops0
+        self._after_poll()
+
+    def _after_poll(self) -> None:
+        c = self.counters
         if self._resend and self._last_reply is not None and self.peer is not None:
             self._send(self._last_reply)
         self._resend = False
@@ -239,8 +351,11 @@ class ArduPilotJsonBridge:
         return self._pending
 
     def wait(self, timeout_s: float) -> None:
+        """Until the owner's next packet (in lockstep: strangers wait in their queue), or any, or timeout_s."""
+        socks = [self._owner_sock] if (self._owner_sock is not None and self._lockstep) else \
+            [s for s in (self._owner_sock, self.sock) if s is not None]
         try:
-            select.select([self.sock], [], [], max(0.0, timeout_s))
+            select.select(socks, [], [], max(0.0, timeout_s))
         except (OSError, ValueError):
             pass
 
@@ -257,7 +372,10 @@ class ArduPilotJsonBridge:
     # -------------------------------------------------------------------------------- outgoing
     def _send(self, data: bytes) -> None:
         try:
-            self.sock.sendto(data, self.peer)
+            if self._owner_sock is not None:
+                self._owner_sock.send(data)
+            else:
+                self.sock.sendto(data, self.peer)
             self.counters.tx_replies += 1
         except OSError:
             self.counters.tx_errors += 1
@@ -271,6 +389,7 @@ class ArduPilotJsonBridge:
         self._send(self._last_reply)
 
     def close(self) -> None:
+        self._close_owner()
         try:
             self.sock.close()
         except OSError:

@@ -45,13 +45,16 @@ class FakeArduPilot:
         self.addr = ("127.0.0.1", port)
         self.count = 0
 
-    def exchange(self, pwm, count=None, rate=250, magic=MAGIC_16):
+    def send(self, pwm, count=None, rate=250, magic=MAGIC_16):
         if count is None:
             self.count += 1
             count = self.count
         n = 16 if magic == MAGIC_16 else 32
         p = [int(round(v)) for v in list(pwm)[:n]] + [1500] * (n - len(list(pwm)[:n]))
         self.sock.sendto(struct.pack(f"<HHI{n}H", magic, rate, count, *p), self.addr)
+
+    def exchange(self, pwm, count=None, rate=250, magic=MAGIC_16):
+        self.send(pwm, count, rate, magic)
         data, _ = self.sock.recvfrom(65536)
         return data
 
@@ -240,6 +243,40 @@ def test_a_second_local_socket_is_refused_while_the_owner_flies():
         assert c.peer_changes == 1 and br.peer == stranger.sock.getsockname()
         owner.close()
         stranger.close()
+    finally:
+        s.close()
+
+
+def test_a_full_queue_of_strangers_does_not_drop_the_owners_packets():
+    """A flood from other local sockets fills the port's receive buffer; the owner's next packet is still
+    answered (its packets queue on a socket of their own), and the kernel's drops are counted. With one socket
+    for all, the owner's packet was dropped with the flood's (ArduPilot then stalls 1 s and resends)."""
+    s = ap_served()
+    br = s.extra["ardupilot"]
+    rest = shipped_swash().delta_to_pwm(np.zeros(4), 0.0)
+    try:
+        owner = FakeArduPilot(br.local_port)
+        owner.sock.settimeout(2.0)
+        first = run_client(s, lambda: [owner.exchange(rest) for _ in range(5)])
+        br.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)      # room for a few datagrams
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for _ in range(200):            # the loop is not polling: the queue fills (datagrams of the owner's size,
+            stranger.sendto(b"\xfe" * 40, ("127.0.0.1", br.local_port))   # so that the owner's cannot squeeze in)
+        owner.send(rest)                                                    # into the full queue, or its own
+        s.loop.run(max_frames=1)            # lockstep: waits for the packet (1 s, then the owner is lost)
+        try:
+            after = [owner.sock.recvfrom(65536)[0]] + run_client(s, lambda: [owner.exchange(rest) for _ in range(2)])
+        except socket.timeout:
+            after = None
+        c = br.counters
+        assert after is not None, "the owner's packet was lost behind the strangers' flood"
+        ts = [json.loads(r)["timestamp"] for r in first + after]
+        assert np.allclose(np.diff(ts), 0.001)                              # stepped once per packet, in order
+        assert c.rx_refused_peer >= 1 and c.peer_changes == 0 and c.lost == 0
+        if br._drops0 is not None:                                          # Linux: the kernel's drops counted
+            assert c.rx_refused_peer + c.rx_refused_dropped == 200
+        stranger.close()
+        owner.close()
     finally:
         s.close()
 
