@@ -5,6 +5,7 @@ import json
 import math
 import socket
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -268,8 +269,10 @@ def test_a_full_queue_of_strangers_does_not_drop_the_owners_packets():
             after = [owner.sock.recvfrom(65536)[0]] + run_client(s, lambda: [owner.exchange(rest) for _ in range(2)])
         except socket.timeout:
             after = None
-        c = br.counters
         assert after is not None, "the owner's packet was lost behind the strangers' flood"
+        time.sleep(br.stranger_period_s * 1.5)      # the strangers' turn (read at most every stranger_period_s)
+        br.poll(0.0)
+        c = br.counters
         ts = [json.loads(r)["timestamp"] for r in first + after]
         assert np.allclose(np.diff(ts), 0.001)                              # stepped once per packet, in order
         assert c.rx_refused_peer >= 1 and c.peer_changes == 0 and c.lost == 0
