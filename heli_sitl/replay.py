@@ -42,7 +42,7 @@ import numpy as np
 from heli_sitl.logs.flightlog import (DELTA_COLS, OUTPUT_COLS, OUTPUT_TO_STATE, RC_COLS, THROTTLE_COL,
                                       FlightLogError, read_flight_log, write_flight_log)
 from heli_sitl.logs.streams import InputStream, LogFormatError
-from heli_sitl.runner import zoh_index
+from heli_sitl.runner import Diverged, Schedule, fly, zoh_index
 from heli_sitl.state import N_STATE, O, S
 from heli_sitl.swashplate import SWASH_KINDS, ArduPilotSwash, MixerConfigError, Px4HeliMixer, load_px4_mixer
 
@@ -366,9 +366,10 @@ def initial_state(sched: InputSchedule, params, options, how: str = "auto") -> n
 def replay(sched: InputSchedule, params, options, x0=None, *, pacing: str = "afap", speed: float = 1.0,
            clock=None, block_s: float = 0.1, rrd=None, csv_out=None, progress: Callable | None = None,
            duration_s: float | None = None) -> ReplayResult:
-    """Run the schedule through ``heli_sitl.sim.Simulator``. pacing "afap" (one compiled call per block) or
-    "realtime" (sim time follows ``clock`` x speed; clock: an object with now() and sleep_until(t), default
-    heli_sitl.loop.MonotonicClock). rrd: a .rrd path or a Recorder; csv_out: a flight-log path to write.
+    """Fly the schedule through ``heli_sitl.runner.fly`` (open loop: one compiled call per block). pacing "afap"
+    or "realtime" (sim time follows ``clock`` x speed: fly sleeps on it after each block; clock: an object with
+    now() and sleep_until(t), default heli_sitl.loop.MonotonicClock). rrd: a .rrd path or a Recorder; csv_out: a
+    flight-log path to write.
     progress(done_s, total_s) is called after each block."""
     from heli_sitl.sim import Simulator
     if pacing not in PACINGS:
@@ -394,7 +395,6 @@ def replay(sched: InputSchedule, params, options, x0=None, *, pacing: str = "afa
     if pacing == "realtime" and clock is None:
         from heli_sitl.loop import MonotonicClock
         clock = MonotonicClock()
-    wall0 = clock.now() if clock is not None else None
     recorder, own_rec = None, False
     if rrd is not None:
         if hasattr(rrd, "log_block"):
@@ -402,51 +402,42 @@ def replay(sched: InputSchedule, params, options, x0=None, *, pacing: str = "afa
         else:
             from heli_sitl.recording import Recorder
             recorder, own_rec = Recorder(rrd, params=params), True
-    X = np.empty((n + 1, N_STATE))
-    Y = np.empty((n + 1, len(O)))
-    X[0] = x0
     # afap without a recorder or progress: few long compiled calls, each at most AFAP_BLOCK steps (its own
     # trajectory is a second copy of the block: unbounded it doubled a long replay's memory)
     per_block = min(n, AFAP_BLOCK) if pacing == "afap" and recorder is None and progress is None else \
         max(1, int(round(block_s / dt)))
-    k = 0
+
+    def on_block(sl, flight):
+        if recorder is not None:
+            extra = {"commands/throttle": thr[sl]}
+            if sched.rc_us is not None:
+                rows = zoh_index(sched.t_s, t_steps[sl], dt)
+                for ch in range(16):
+                    col = sched.rc_us[rows, ch]
+                    if np.any(np.isfinite(col)):
+                        extra[f"rc/ch{ch + 1}_us"] = col
+            recorder.log_block(t_steps[sl] - t_steps[0], flight.x[sl], flight.y[sl], dseq[sl], extra)
+        if progress is not None:
+            progress(sl.stop * dt, n * dt)
+
     try:
-        while k < n:
-            m = min(per_block, n - k)
-            traj = sim.run(dseq[k:k + m], throttle=thr[k:k + m])
-            if not np.all(np.isfinite(traj.x[-1])):
-                r = int(np.nonzero(~np.all(np.isfinite(traj.x), axis=1))[0][0])
-                row = int(zoh_index(sched.t_s, t_steps[min(k + r, n - 1):min(k + r, n - 1) + 1], dt)[0])
-                raise ReplayError(f"{sched.path}: the simulation diverged at t = {(k + r) * dt:.4g} s (the state is "
-                                  f"not finite) under the command of {_where_row(sched, row)}: delta = "
-                                  f"{np.array2string(dseq[min(k + r, n - 1)], precision=4)}")
-            if k == 0:
-                Y[0] = traj.y[0]
-            X[k + 1:k + m + 1] = traj.x[1:]
-            Y[k + 1:k + m + 1] = traj.y[1:]
-            if recorder is not None:
-                sl = slice(k, k + m)
-                d_rows = dseq[sl]
-                extra = {"commands/throttle": thr[sl]}
-                if sched.rc_us is not None:
-                    rows = zoh_index(sched.t_s, t_steps[sl], dt)
-                    for ch in range(16):
-                        col = sched.rc_us[rows, ch]
-                        if np.any(np.isfinite(col)):
-                            extra[f"rc/ch{ch + 1}_us"] = col
-                recorder.log_block(t_steps[sl] - t_steps[0], X[sl], Y[sl], d_rows, extra)
-            k += m
-            if progress is not None:
-                progress(k * dt, n * dt)
-            if pacing == "realtime":
-                clock.sleep_until(wall0 + k * dt / speed)
+        flight = fly(sim, Schedule(dseq, thr), n_steps=n, record=True, block_steps=per_block,
+                     clock=clock, speed=speed if pacing == "realtime" else math.inf,   # afap: the wall time only
+                     on_block=on_block if recorder is not None or progress is not None else None)
+    except Diverged as exc:
+        k = min(exc.step + 1, n - 1)        # the step after the one that diverged (the previous replay's rule)
+        row = int(zoh_index(sched.t_s, t_steps[k:k + 1], dt)[0])
+        raise ReplayError(f"{sched.path}: the simulation diverged at t = {(exc.step + 1) * dt:.4g} s (the state is "
+                          f"not finite) under the command of {_where_row(sched, row)}: delta = "
+                          f"{np.array2string(dseq[k], precision=4)}") from None
     finally:
         if own_rec:
             recorder.close()
+    X, Y = flight.x, flight.y
     t = dt * np.arange(n + 1)
     delta = np.vstack([dseq, dseq[-1:]])
     throttle = np.concatenate([thr, thr[-1:]])
-    res = ReplayResult(t, X, Y, delta, throttle, sched, (clock.now() - wall0) if clock is not None else 0.0)
+    res = ReplayResult(t, X, Y, delta, throttle, sched, flight.wall_s)
     if csv_out is not None:
         write_result_csv(csv_out, res, params_path=getattr(params, "source", None), stand=options.stand)
     return res

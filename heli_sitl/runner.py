@@ -44,6 +44,27 @@ def zoh_index(t_rows: np.ndarray, t_steps: np.ndarray, dt: float) -> np.ndarray:
     return np.clip(idx, 0, len(t_rows) - 1)
 
 
+def zoh_due(t_event: float, t_step: float, dt: float) -> bool:
+    """An event at t_event (a target, a row) is in force at the step starting at t_step: the same rule as
+    :func:`zoh_index`.
+
+    >>> zoh_due(0.3, 0.1 + 0.2, 0.02), zoh_due(0.3, 0.28, 0.02)        # 0.1 + 0.2 is 0.30000000000000004
+    (True, False)
+    """
+    return t_step + ZOH_TOLERANCE * dt >= t_event
+
+
+def zoh_active(t_steps, t_start: float, t_end: float, dt: float):
+    """Where an input held from t_start until t_end is in force at the steps starting at t_steps (the
+    :func:`zoh_index` rule at both edges); a bool or a bool array.
+
+    >>> zoh_active(np.arange(5) * 0.1, 0.1, 0.3, 0.1).tolist()
+    [False, True, True, False, False]
+    """
+    t = np.asarray(t_steps) + ZOH_TOLERANCE * dt
+    return (t >= t_start) & (t < t_end)
+
+
 class CommandSource(Protocol):
     def command(self, k: int, t_s: float, x: np.ndarray) -> np.ndarray:
         """delta (4,) in force during frame k, which starts at t_s in state x."""
