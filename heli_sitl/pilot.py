@@ -70,6 +70,7 @@ class PilotGains:
     accept_radius_m: float = 0.3
     ground_margin_m: float = 0.02
     noise_tau_s: float = 0.15
+    alt_i_max: float = 2.0          # m/s s: the altitude integrator's clip (alt_ki times it: its authority)
 
     @property
     def half_travel(self) -> np.ndarray:
@@ -179,14 +180,16 @@ class Pilot:
     params: HeliParams; options: SimOptions (its flybar picks the eq. 32 variant); gains: PilotGains (default
     :func:`design_gains`); delay_s: command delay line, s; stick_noise: noise std as a fraction of half stick
     travel; rng: numpy Generator (required when stick_noise > 0); trim: a Trim (``.delta`` (4,), ``.state``)
-    or None to compute ``heli_sitl.sim.hover_trim(params, options)``.
+    or None to compute ``heli_sitl.sim.hover_trim(params, options)``; ground: False when nothing is below the
+    vehicle (a stand, heli_sitl.stands): it never lands and its sink rate is not flared.
 
     Modes (``.mode``): "attitude" (attitude target, collective from the altitude loop if an altitude is set, else
     trim), "altitude" (level attitude, altitude hold), "position" (position and altitude hold), "waypoint".
     """
 
     def __init__(self, params, options=None, gains: PilotGains | None = None, delay_s: float = 0.0,
-                 stick_noise: float = 0.0, rng: np.random.Generator | None = None, trim=None):
+                 stick_noise: float = 0.0, rng: np.random.Generator | None = None, trim=None,
+                 ground: bool = True):
         if delay_s < 0.0 or not math.isfinite(delay_s):
             raise ValueError(f"Pilot: delay_s must be >= 0, got {delay_s!r}")
         if stick_noise < 0.0 or not math.isfinite(stick_noise):
@@ -203,6 +206,7 @@ class Pilot:
         self.stick_noise = float(stick_noise)
         self.rng = rng
         self._ground_alt = params.skid_z_m   # CG height above z = 0 with the skids resting on the ground
+        self._ground = bool(ground)          # False: nothing below (a rig): no landing, no flare
         self.reset(trim)
 
     # ----------------------------------------------------------------------------------------------------
@@ -336,7 +340,7 @@ class Pilot:
         climb = -xl[_VZ]
         d0 = self._d0
         phi0, theta0 = self._att_trim
-        near_ground = alt < self._ground_alt + g.ground_margin_m
+        near_ground = self._ground and alt < self._ground_alt + g.ground_margin_m
         alt_ref = self._alt
         landing = near_ground and alt_ref is not None and alt_ref <= self._ground_alt + g.ground_margin_m
         self.landed = landing
@@ -380,10 +384,11 @@ class Pilot:
             d_o = d0[0]
         else:
             # flare: the allowed sink rate shrinks near the ground (0.1 m/s at touchdown)
-            sink = min(g.max_descent_m_s, 0.1 + 0.3 * max(0.0, alt - self._ground_alt))
+            sink = min(g.max_descent_m_s, 0.1 + 0.3 * max(0.0, alt - self._ground_alt)) if self._ground else \
+                g.max_descent_m_s
             climb_cmd = _clip(g.alt_k1 * (alt_ref - alt), -sink, g.max_climb_m_s)
             c_err = climb_cmd - climb
-            self._i_alt = _clip(self._i_alt + c_err * integrate, -2.0, 2.0)
+            self._i_alt = _clip(self._i_alt + c_err * integrate, -g.alt_i_max, g.alt_i_max)
             a_up = _clip(g.alt_k2 * c_err + g.alt_ki * self._i_alt, -g.max_accel_m_s2, g.max_accel_m_s2)
             m = self.params.m_kg
             tilt = max(0.5, math.cos(phi) * math.cos(theta))

@@ -1,13 +1,15 @@
 """Fly the model with withheld effects switched on and write flight-log v1 files (the benchmark's data).
 
-Stands (section 4 rigs): a PD "operator" on the free axis plus random steps (PRBS-like, 0.3-1.2 s holds) on
-all three rotational commands (the collective for the heave stand, with a height schedule near the ground).
-Free flight: the built-in pilot (heli_sitl.pilot.Pilot, stick noise on) flies random waypoints between 0.4 m and
-2.5 m above the ground. The loop sees the measured state (latency, bias and noise included), as a real one would.
-A 3 s warm-up (not logged) lets the effects' own states settle.
+The built-in pilot (heli_sitl.pilot.Pilot) flies every log through heli_sitl.runner.fly. Stands (section 4
+rigs): it holds level (roll, pitch) or the trim heading (yaw), or follows a height schedule near the ground
+(heave, 0.05-1.2 m: a rig has no ground), plus random steps (PRBS-like, 0.3-1.2 s holds) on the
+rotational commands (the collective on the heave stand). Free flight: it flies random waypoints between 0.4 m
+and 2.5 m above the ground with stick noise on. It sees the measured state (latency, bias and noise included),
+as a real one would. A 3 s warm-up (not logged) lets the effects' own states settle.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,14 +18,15 @@ from heli_sitl.effects import Chain
 from heli_sitl.gap.generator.effects import make_effect
 from heli_sitl.model import SimOptions
 from heli_sitl.params import load_params
-from heli_sitl.state import S
+from heli_sitl.runner import Diverged, fly, zoh_due
+from heli_sitl.stands import STANDS
+from heli_sitl.state import DELTA_COLS, OUTPUT_TO_STATE, S
 
-STAND_MEAS = {"roll": ("phi", "p"), "pitch": ("theta", "q"), "yaw": ("psi", "r"), "heave": ("z", "vz"),
-              "free": ("x", "y", "z", "phi", "theta", "psi", "p", "q", "r", "vx", "vy", "vz")}
+# measured channels per rig: the stand's free states (heli_sitl.stands), all twelve in free flight
+STAND_MEAS = {**{name: st.free_states for name, st in STANDS.items()}, "free": tuple(OUTPUT_TO_STATE.values())}
 NOISE = {"x": 0.01, "y": 0.01, "z": 0.01, "vx": 0.02, "vy": 0.02, "vz": 0.02, "phi": 0.005, "theta": 0.005,
          "psi": 0.005, "p": 0.01, "q": 0.01, "r": 0.01}
-COLUMN = {"x": "x_m", "y": "y_m", "z": "z_m", "phi": "phi_rad", "theta": "theta_rad", "psi": "psi_rad",
-          "p": "p_rad_s", "q": "q_rad_s", "r": "r_rad_s", "vx": "vx_m_s", "vy": "vy_m_s", "vz": "vz_m_s"}
+COLUMN = {state: col for col, state in OUTPUT_TO_STATE.items()}
 WARMUP_S = 3.0
 
 
@@ -37,8 +40,7 @@ class GeneratedLog:
     truth: dict = field(default_factory=dict)
 
     def columns(self):
-        inputs = {n: self.delta[:, i] for i, n in enumerate(("delta_o_rad", "delta_phi_m", "delta_theta_m",
-                                                              "delta_psi_rad"))}
+        inputs = {n: self.delta[:, i] for i, n in enumerate(DELTA_COLS)}
         outputs = {COLUMN[k]: v for k, v in self.meas.items()}
         return inputs, outputs
 
@@ -64,10 +66,74 @@ class _Prbs:
         return self.v
 
 
+class _Flyer:
+    """The benchmark's vehicle side and pilot as heli_sitl.runner sources, one frame per RK4 step: every step
+    the sensed state (latency, bias) advances and the command effects act; every ``n_sub`` steps (a log row)
+    the pilot, seeing the measured state (sensed + noise), answers and the row is logged."""
+
+    def __init__(self, effs, pilot, prbs, stand, rng, n_sub, dt_row, noise_scale, y0, sensed):
+        self.effs, self.pilot, self.prbs, self.stand, self.rng = effs, pilot, prbs, stand, rng
+        self.n_sub, self.dt_row, self.noise_scale = n_sub, dt_row, noise_scale
+        self.sensed, self.y0 = sensed, y0
+        self.t_row, self.t_wp, self.d = 0.0, 0.0, None
+        self.t_log, self.d_log, self.m_log = [], [], []
+        self.chans = [S[c] for c in STAND_MEAS[stand]]
+
+    def _targets(self, t):
+        rng, pilot = self.rng, self.pilot
+        if t < self.t_wp:
+            return
+        if self.stand == "free":
+            pilot.set_target(pos_ned=(rng.uniform(-3, 3), rng.uniform(-3, 3), -rng.uniform(0.4, 2.5)),
+                             psi=rng.uniform(-0.6, 0.6))
+            self.t_wp = t + rng.uniform(3.0, 6.0)
+        elif self.stand == "heave":
+            pilot.set_target(alt_m=rng.uniform(0.05, 1.2))
+            self.t_wp = t + rng.uniform(2.0, 4.0)
+        else:
+            self.t_wp = math.inf       # the rotational stands hold level and the heading of the trim
+
+    def command(self, k, t_s, x):
+        xm = self.sensed.push(x)
+        if k % self.n_sub == 0:
+            t = (k // self.n_sub) * self.dt_row
+            self.t_row = t
+            meas = xm.copy()
+            for c in STAND_MEAS["free"]:
+                meas[S[c]] += self.noise_scale * NOISE[c] * self.rng.standard_normal()
+            self._targets(t)
+            self.d = self.pilot.command(t, meas) + self.prbs(t)
+            if zoh_due(WARMUP_S, t, self.dt_row):
+                self.t_log.append(t - WARMUP_S)
+                self.d_log.append(self.d.copy())
+                self.m_log.append(meas[self.chans])
+        de = self.d
+        for e in self.effs:
+            de = e.command(de)
+        return de
+
+    def __call__(self, k, step0, m, x, last):
+        """The effects' external force, moment and wind for this step (a runner.Disturbance)."""
+        y = self.y0 if last is None else last.out
+        force, moment, wind = np.zeros(3), np.zeros(3), None
+        for e in self.effs:
+            fo, mo = e.external(x, y)
+            if fo is not None:
+                force += fo
+            if mo is not None:
+                moment += mo
+        for e in self.effs:
+            w = e.wind(self.t_row)
+            if w is not None:
+                wind = w
+        return force, moment, wind
+
+
 def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float = 60.0, rate_hz: float = 50.0,
              noise_scale: float = 1.0, params=None, flybar: str = "averaged") -> GeneratedLog:
     """Fly one log. effects: labels of heli_sitl.gap.generator.effects (none, one or two)."""
-    from heli_sitl.pilot import Pilot, design_gains, thrust_slope
+    from heli_sitl.model import derivative
+    from heli_sitl.pilot import Pilot, design_gains
     from heli_sitl.sim import Simulator, hover_trim
 
     rng = np.random.default_rng(seed)
@@ -89,87 +155,37 @@ def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float =
     trim = hover_trim(p_true, opt, z=z0)
     x = trim.state.copy()
     sim.reset(x)
-    from heli_sitl.model import derivative
     _, y = derivative(p_true, opt, x, trim.delta)
     for e in effs:
         e.reset(p_true, h, trim.delta.copy(), y)
     sensed = Chain([f for e in effs for f in e.sensors(h)])     # latency, bias: on the state, every step
-    xm = sensed.push(x)
-    gains = design_gains(p_nom, opt)
-    pilot = None
+    # the built-in pilot knows the nominal airframe; in free flight it has stick noise, on a stand the random
+    # steps below are the excitation and there is no ground (it never lands); on the heave rig it holds height
+    # as tightly as a stand operator (wn 2.5 rad/s), with the authority a withheld effect can call for (the
+    # inflow lag takes most of the thrust away: it needs 4x the trim collective, 24 m/s^2 of command)
+    heave = {"alt_wn": 2.5, "max_climb_m_s": 3.0, "max_descent_m_s": 3.0, "max_accel_m_s2": 40.0,
+             "alt_i_max": 10.0} if stand == "heave" else {}
+    pilot = Pilot(p_nom, opt, gains=design_gains(p_nom, opt, trim=trim, **heave),
+                  stick_noise=0.05 if stand == "free" else 0.0, rng=np.random.default_rng(seed + 1000), trim=trim,
+                  ground=stand == "free")
     if stand == "free":
-        pilot = Pilot(p_nom, opt, stick_noise=0.05, rng=np.random.default_rng(seed + 1000), trim=trim)
         pilot.set_target(pos_ned=(0.0, 0.0, z0), psi=0.0)
+    elif stand in ("roll", "pitch"):
+        pilot.set_target(attitude=(0.0, 0.0))
     prbs = _Prbs(rng, {"roll": [0, 1.0e-3, 0.6e-3, 0.02], "pitch": [0, 0.6e-3, 1.0e-3, 0.02],
                        "yaw": [0, 0.5e-3, 0.5e-3, 0.04], "heave": [0.012, 0, 0, 0],
                        "free": [0.004, 2e-4, 2e-4, 0.005]}[stand])
-    slope = thrust_slope(p_nom)
     n_rows = int(round((duration_s + WARMUP_S) / dt_row))
-    t_log, d_log, m_log = [], [], []
-    i_heave = 0.0
-    z_ref, t_wp = z0, 0.0
-    chans = STAND_MEAS[stand]
-    for k in range(n_rows):
-        t = k * dt_row
-        # measurement at t: the sensed state (latency, bias) of the last step, and noise
-        meas_full = xm.copy()
-        for c in STAND_MEAS["free"]:
-            meas_full[S[c]] += noise_scale * NOISE[c] * rng.standard_normal()
-        # the loop: pilot or stand operator
-        if stand == "free":
-            if t >= t_wp:
-                pilot.set_target(pos_ned=(rng.uniform(-3, 3), rng.uniform(-3, 3), -rng.uniform(0.4, 2.5)),
-                                 psi=rng.uniform(-0.6, 0.6))
-                t_wp = t + rng.uniform(3.0, 6.0)
-            d = pilot.command(t, meas_full) + prbs(t)
-        else:
-            d = trim.delta.copy()
-            xs = meas_full
-            if stand == "roll":
-                d[1] += -gains.roll_kp * xs[S["phi"]] - gains.roll_kd * xs[S["p"]]
-            elif stand == "pitch":
-                d[2] += -gains.pitch_kp * xs[S["theta"]] - gains.pitch_kd * xs[S["q"]]
-            elif stand == "yaw":
-                d[3] += -gains.yaw_kp * xs[S["psi"]] - gains.yaw_kd * xs[S["r"]]
-            else:
-                if t >= t_wp:
-                    z_ref = -rng.uniform(0.05, 1.2)
-                    t_wp = t + rng.uniform(2.0, 4.0)
-                wn, zeta = 2.5, 0.9
-                ez = xs[S["z"]] - z_ref
-                i_heave += ez * dt_row
-                d[0] += p_nom.m_kg / slope * (wn * wn * ez + 2 * zeta * wn * xs[S["vz"]] + 0.8 * i_heave)
-            d = d + prbs(t)
-        if t >= WARMUP_S - 1e-9:
-            t_log.append(t - WARMUP_S)
-            d_log.append(d.copy())
-            m_log.append([meas_full[S[c]] for c in chans])
-        # the vehicle: n_sub RK4 steps with the effects
-        for _ in range(n_sub):
-            de = d
-            for e in effs:
-                de = e.command(de)
-            force = np.zeros(3)
-            moment = np.zeros(3)
-            for e in effs:
-                fo, mo = e.external(x, y)
-                if fo is not None:
-                    force += fo
-                if mo is not None:
-                    moment += mo
-            wind = None
-            for e in effs:
-                w = e.wind(t)
-                if w is not None:
-                    wind = w
-            out = sim.step(de, 1, force_b=force, moment_b=moment, wind_ned=wind)
-            x, y = out.state, out.out
-            if not np.all(np.isfinite(x)):
-                raise RuntimeError(f"generator: the simulation diverged at t = {out.t:.2f} s ({effects}, {stand})")
-            xm = sensed.push(x)
-    m = np.array(m_log)
+    flyer = _Flyer(effs, pilot, prbs, stand, rng, n_sub, dt_row, noise_scale, y, sensed)
+    try:
+        fly(sim, flyer, n_rows * n_sub, 1, disturbance=flyer)
+    except Diverged as exc:
+        raise RuntimeError(f"generator: the simulation diverged at t = {(exc.step + 1) * h:.2f} s ({effects}, "
+                           f"{stand})") from None
+    m = np.array(flyer.m_log)
     truth = {e.label: e.describe() for e in effs}
-    return GeneratedLog(t_s=np.array(t_log), delta=np.array(d_log), meas={c: m[:, i] for i, c in enumerate(chans)},
+    return GeneratedLog(t_s=np.array(flyer.t_log), delta=np.array(flyer.d_log),
+                        meas={c: m[:, i] for i, c in enumerate(STAND_MEAS[stand])},
                         stand=stand, effects=[e.label for e in effs], truth=truth)
 
 
