@@ -50,7 +50,7 @@ def one(job):
         g = generate2(list(effects), stand=stand, seed=seed, duration_s=dur, noise=noise)
         classes = [EFFECT_CLASS[e] for e in effects]
     else:
-        from heli_sitl.gap.generator import generate
+        from heli_sitl.testing.generator import generate
         g = generate(list(effects), stand=stand, seed=seed, duration_s=dur, noise_scale=NOISE_SCALE[noise])
         classes = list(effects)
     name = f"{source}_{'+'.join(effects) or 'none'}_{stand}_{noise}_{seed}.csv"
@@ -76,7 +76,7 @@ def run_pool(fn, jobs, workers: int, scheduler: str | None = None) -> list:
 
 
 def heli_jobs(seeds, noises, d_stand, d_free, folder, only=None, pairs=True):
-    from heli_sitl.gap.generator import EFFECT_CLASSES
+    from heli_sitl.testing.generator import EFFECT_CLASSES
     labels = [lb for lb in (only or EFFECT_CLASSES) if lb != "none"]
     want_none = not only or "none" in only
     jobs = []
@@ -243,7 +243,7 @@ def main(argv=None) -> int:
     if not args.quick and args.source in ("heli", "both"):
         from heli_sitl.gap.data import GapData
         from heli_sitl.gap.diagnose import diagnose
-        from heli_sitl.gap.generator import generate
+        from heli_sitl.testing.generator import generate
         from heli_sitl.params import load_params
         g = generate(["wind"], stand="free", seed=7, duration_s=600.0)
         data = GapData.from_arrays(g.t_s, g.delta, g.meas, stand="free")

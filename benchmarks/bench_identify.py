@@ -16,9 +16,9 @@ import time
 import numpy as np
 
 from heli_sitl.params import load_params
-from heli_sitl.sysid.experiments import stand_session
+from heli_sitl.testing.experiments import stand_session
 from heli_sitl.sysid.pipeline import identify, identify_flybar, identify_paper
-from heli_sitl.sysid.study import bias_decomposition, coupled_check, loop_study, recovery, summarise, table2
+from heli_sitl.testing.study import bias_decomposition, coupled_check, loop_study, recovery, summarise, table2
 
 
 def _median_time(fn, repeats):

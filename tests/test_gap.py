@@ -12,7 +12,7 @@ from heli_sitl.gap.data import GapData, GapInputError
 from heli_sitl.gap.diagnose import diagnose
 from heli_sitl.gap.engine import Engine
 from heli_sitl.gap.fit import fit
-from heli_sitl.gap.generator import generate
+from heli_sitl.testing.generator import generate
 from heli_sitl.params import load_params
 
 P = load_params()

@@ -11,7 +11,7 @@ import pytest
 
 from heli_sitl.gap.data import GapData
 from heli_sitl.gap.diagnose import diagnose
-from heli_sitl.gap.generator import generate
+from heli_sitl.testing.generator import generate
 from heli_sitl.logs.flightlog import read_flight_log
 from heli_sitl.params import load_params
 

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heli_sitl.logs.dataflash import DataFlashWriter, dataflash_input_streams, write_dataflash_rc
+from heli_sitl.logs.dataflash import dataflash_input_streams
 from heli_sitl.logs.flightlog import DELTA_COLS, read_flight_log, write_flight_log
 from heli_sitl.logs.tlog import TlogWriter, mavlink2, read_tlog, tlog_input_streams
-from heli_sitl.logs.ulog import ulog_input_streams, write_ulog_rc
+from heli_sitl.logs.ulog import ulog_input_streams
 from heli_sitl.model import SimOptions
 from heli_sitl.params import load_params
 from heli_sitl.rc import load_rc_map
@@ -20,6 +20,7 @@ from heli_sitl.replay import ReplayError, load_schedule, replay, resample, zoh_i
 from heli_sitl.sim import Simulator, hover_trim
 from heli_sitl.state import S
 from heli_sitl.swashplate import ArduPilotSwash, Px4HeliMixer
+from heli_sitl.testing.logwriters import DataFlashWriter, write_dataflash_rc, write_ulog_rc
 
 P = load_params()
 OPT = SimOptions(flybar="averaged")     # 4 ms steps

@@ -7,7 +7,7 @@ import pytest
 from heli_sitl.cli import main
 from heli_sitl.logs.flightlog import read_flight_log, write_flight_log
 from heli_sitl.params import load_params
-from heli_sitl.sysid.experiments import stand_session
+from heli_sitl.testing.experiments import stand_session
 from heli_sitl.sysid.pipeline import identify
 
 

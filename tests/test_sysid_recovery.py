@@ -4,10 +4,10 @@ import pytest
 
 from heli_sitl.params import load_params
 from heli_sitl.sysid.arx import SysidDataError
-from heli_sitl.sysid.experiments import POLHEMUS_ANGLE_RMS_RAD, POLHEMUS_POS_RMS_M, stand_session
+from heli_sitl.testing.experiments import POLHEMUS_ANGLE_RMS_RAD, POLHEMUS_POS_RMS_M, stand_session
 from heli_sitl.sysid.frequency import estimate_frf
 from heli_sitl.sysid.pipeline import identify, truth
-from heli_sitl.sysid.study import bias_decomposition, coupled_check, recovery, summarise
+from heli_sitl.testing.study import bias_decomposition, coupled_check, recovery, summarise
 
 
 @pytest.fixture(scope="module")
@@ -66,10 +66,10 @@ def test_autopilot_loop_on_the_measurement(p, sessions):
     """Loop closed on the Polhemus output instead of the truth: the input now carries the sensor noise
     through the loop gain, and the flybar-aware structure still recovers I_xx."""
     import dataclasses
-    from heli_sitl.sysid.experiments import STYLES
+    from heli_sitl.testing.experiments import STYLES
     style = dataclasses.replace(STYLES["roll"], sees_measured=True)
     s = stand_session(p, "roll", 40.0, np.random.default_rng(11), style=style)
-    from heli_sitl.sysid.experiments import StandPilot
+    from heli_sitl.testing.experiments import StandPilot
     kp = StandPilot(p, "roll", np.random.default_rng(0), style).kp
     # same seed, same excitation: the input differs by the loop gain times the 2 deg sensor noise
     d = s.u - sessions["roll"].u

@@ -5,7 +5,7 @@
 
 A flight-log v1 file needs the delta_* input columns and the axis' output column (phi_rad, theta_rad, psi_rad
 or z_m); the axis comes from the sidecar's "stand" or --axis. --simulate flies the simulator's own stands
-with a pilot and Polhemus noise (heli_sitl.sysid.experiments) and compares with the values the sim used.
+with a pilot and Polhemus noise (heli_sitl.testing.experiments) and compares with the values the sim used.
 """
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ def _error(msg: str) -> int:
 def _load_log(path, axis_arg, params_arg):
     from ..logs.flightlog import load_log_params, read_flight_log
     from ..sysid.arx import SysidDataError
-    from ..sysid.experiments import AXES
+    from ..sysid.axes import AXES
     log = read_flight_log(path)
     params, note = load_log_params(log, params_arg)
     if note:
@@ -122,7 +122,7 @@ def main(args) -> int:
                 return _error(f"--simulate: unknown axis {bad or axes!r}; choose from roll,pitch,yaw,heave")
             if args.seeds < 1:
                 return _error("--seeds must be >= 1")
-            from ..sysid.study import bias_decomposition, coupled_check, loop_study, recovery, summarise, table2
+            from ..testing.study import bias_decomposition, coupled_check, loop_study, recovery, summarise, table2
             rows, first = recovery(p, axes, range(args.seeds), args.duration)
             rep = Report(args.report) if args.report else None
             for r in rows:

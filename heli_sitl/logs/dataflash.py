@@ -1,5 +1,5 @@
-"""ArduPilot DataFlash .bin logs: RCIN / RCOU for replay (read through pymavlink's DFReader), and a minimal
-writer for test fixtures and for exporting the simulator's inputs.
+"""ArduPilot DataFlash .bin logs: RCIN / RCOU for replay (read through pymavlink's DFReader). The fixture
+writer is heli_sitl.testing.logwriters.
 
 Binary format (ArduPilot AP_Logger): each message is ``0xA3 0x95 <type>`` then a little-endian payload whose
 layout the log itself declares in FMT messages (type 128: Type B, Length B, Name char[4], Format char[16],
@@ -26,64 +26,6 @@ _CHARS = {"b": "b", "B": "B", "h": "h", "H": "H", "i": "i", "I": "I", "f": "f", 
           "Z": "64s", "q": "q", "Q": "Q", "M": "B", "c": "h", "C": "H", "e": "i", "E": "I", "L": "i"}
 RC_FORMAT = "Q" + "H" * 14
 RC_COLUMNS = "TimeUS," + ",".join(f"C{i}" for i in range(1, 15))
-
-
-class DataFlashWriter:
-    """Write a DataFlash .bin: ``add_format(type_id, name, fmt, columns)`` then ``write(name, *values)``."""
-
-    def __init__(self, path):
-        self.path = Path(path)
-        self._f = open(self.path, "wb")
-        self._formats: dict[str, tuple[int, struct.Struct]] = {}
-        # the FMT message describes itself first, as ArduPilot does
-        self._f.write(HEAD + bytes([FMT_TYPE]) + _FMT_STRUCT.pack(FMT_TYPE, 89, b"FMT", b"BBnNZ",
-                                                                 b"Type,Length,Name,Format,Columns"))
-
-    def add_format(self, type_id: int, name: str, fmt: str, columns: str) -> None:
-        if not 0 <= type_id < 256 or type_id == FMT_TYPE:
-            raise ValueError(f"DataFlashWriter: bad message type id {type_id}")
-        bad = [c for c in fmt if c not in _CHARS]
-        if bad:
-            raise ValueError(f"DataFlashWriter: format letter {bad[0]!r} not supported")
-        if len(columns.split(",")) != len(fmt):
-            raise ValueError(f"DataFlashWriter: {name}: {len(fmt)} format letters but columns {columns!r}")
-        st = struct.Struct("<" + "".join(_CHARS[c] for c in fmt))
-        self._formats[name] = (type_id, st)
-        self._f.write(HEAD + bytes([FMT_TYPE]) + _FMT_STRUCT.pack(type_id, 3 + st.size, name.encode(),
-                                                                 fmt.encode(), columns.encode()))
-
-    def write(self, name: str, *values) -> None:
-        type_id, st = self._formats[name]
-        self._f.write(HEAD + bytes([type_id]) + st.pack(*values))
-
-    def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-            self._f = None
-
-    def __enter__(self) -> "DataFlashWriter":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def write_dataflash_rc(path, t_us, rcin_us=None, rcou_us=None) -> Path:
-    """A .bin holding RCIN (and/or RCOU) rows: t_us (N,) integer microseconds, *_us (N, <=14) pulse widths."""
-    t_us = np.asarray(t_us, dtype=np.int64)
-    with DataFlashWriter(path) as w:
-        for type_id, name, vals in ((65, "RCIN", rcin_us), (66, "RCOU", rcou_us)):
-            if vals is None:
-                continue
-            v = np.asarray(vals)
-            if v.ndim != 2 or v.shape[0] != t_us.size or v.shape[1] > 14:
-                raise ValueError(f"write_dataflash_rc: {name} must be (N, <=14) with N = len(t_us)")
-            full = np.zeros((v.shape[0], 14), dtype=np.int64)
-            full[:, :v.shape[1]] = np.nan_to_num(v, nan=0.0)
-            w.add_format(type_id, name, RC_FORMAT, RC_COLUMNS)
-            for k in range(t_us.size):
-                w.write(name, int(t_us[k]), *(int(c) for c in full[k]))
-    return Path(path)
 
 
 def dataflash_input_streams(path) -> dict[str, InputStream]:
@@ -143,4 +85,4 @@ def dataflash_input_streams(path) -> dict[str, InputStream]:
     return out
 
 
-__all__ = ["DataFlashWriter", "write_dataflash_rc", "dataflash_input_streams", "LogFormatError"]
+__all__ = ["dataflash_input_streams", "LogFormatError"]

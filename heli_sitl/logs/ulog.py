@@ -1,5 +1,5 @@
-"""PX4 ULog (.ulg): input_rc and actuator_outputs for replay (read through pyulog), and a minimal ULog writer
-for test fixtures.
+"""PX4 ULog (.ulg): input_rc and actuator_outputs for replay (read through pyulog). The fixture writer is
+heli_sitl.testing.logwriters.
 
 ULog layout (PX4 docs, "ULog File Format"): a 16-byte header (magic ``ULog`` 0x01 0x12 0x35, version 1,
 uint64 timestamp us), then messages ``uint16 size, uint8 type, payload``: 'B' flag bits, 'F' formats
@@ -12,7 +12,6 @@ vehicle's PWM outputs), else actuator_norm (PX4 SITL's normalised outputs).
 """
 from __future__ import annotations
 
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -25,101 +24,6 @@ _TYPES = {"uint8_t": "B", "int8_t": "b", "uint16_t": "H", "int16_t": "h", "uint3
 INPUT_RC_FIELDS = [("uint64_t", "timestamp", 1), ("uint64_t", "timestamp_last_signal", 1),
                    ("uint16_t", "values", 18), ("uint8_t", "channel_count", 1), ("uint8_t", "rc_lost", 1)]
 ACTUATOR_OUTPUTS_FIELDS = [("uint64_t", "timestamp", 1), ("uint32_t", "noutputs", 1), ("float", "output", 16)]
-
-
-class ULogWriter:
-    """``ULogWriter(path)``; ``add_format(name, fields)`` with fields [(type, name, count)] ('timestamp' first);
-    ``info(key, value)``; ``add_subscription(name, multi_id=0) -> msg_id``; ``write(msg_id, *values)`` (arrays
-    as sequences). Definitions (formats, info) must come before the first subscription."""
-
-    def __init__(self, path, timestamp_us: int = 0):
-        self.path = Path(path)
-        self._f = open(self.path, "wb")
-        self._f.write(MAGIC + bytes([1]) + struct.pack("<Q", int(timestamp_us)))
-        # flag bits: no compat/incompat flags, no appended data
-        self._msg(b"B", bytes(8) + bytes(8) + bytes(24))
-        self._formats: dict[str, tuple[struct.Struct, list]] = {}
-        self._subs: dict[int, tuple[struct.Struct, list]] = {}
-        self._data_started = False
-
-    def _msg(self, kind: bytes, payload: bytes) -> None:
-        self._f.write(struct.pack("<HB", len(payload), kind[0]) + payload)
-
-    def add_format(self, name: str, fields) -> None:
-        if self._data_started:
-            raise ValueError("ULogWriter: formats must be written before data")
-        if fields[0][:2] != ("uint64_t", "timestamp"):
-            raise ValueError("ULogWriter: the first field must be uint64_t timestamp")
-        code = "<"
-        parts = []
-        for typ, fname, count in fields:
-            if typ not in _TYPES:
-                raise ValueError(f"ULogWriter: type {typ!r} not supported")
-            code += (str(count) if count > 1 else "") + _TYPES[typ]
-            parts.append(f"{typ}[{count}] {fname}" if count > 1 else f"{typ} {fname}")
-        self._formats[name] = (struct.Struct(code), list(fields))
-        self._msg(b"F", (name + ":" + ";".join(parts) + ";").encode())
-
-    def info(self, key: str, value: str) -> None:
-        k = f"char[{len(value)}] {key}".encode()
-        self._msg(b"I", bytes([len(k)]) + k + value.encode())
-
-    def add_subscription(self, name: str, multi_id: int = 0) -> int:
-        self._data_started = True
-        msg_id = len(self._subs)
-        self._subs[msg_id] = self._formats[name]
-        self._msg(b"A", struct.pack("<BH", multi_id, msg_id) + name.encode())
-        return msg_id
-
-    def write(self, msg_id: int, *values) -> None:
-        st, fields = self._subs[msg_id]
-        flat = []
-        for (typ, _, count), v in zip(fields, values):
-            if count > 1:
-                v = list(v)
-                if len(v) != count:
-                    raise ValueError(f"ULogWriter.write: field needs {count} values, got {len(v)}")
-                flat.extend(v)
-            else:
-                flat.append(v)
-        self._msg(b"D", struct.pack("<H", msg_id) + st.pack(*flat))
-
-    def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-            self._f = None
-
-    def __enter__(self) -> "ULogWriter":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def write_ulog_rc(path, t_us, input_rc_us=None, actuator_outputs=None) -> Path:
-    """A .ulg holding input_rc (N, <=18 us) and/or actuator_outputs (N, <=16) rows at t_us (N,) integer us."""
-    t_us = np.asarray(t_us, dtype=np.int64)
-    with ULogWriter(path) as w:
-        w.info("sys_name", "heli_sitl")
-        w.add_format("input_rc", INPUT_RC_FIELDS)
-        w.add_format("actuator_outputs", ACTUATOR_OUTPUTS_FIELDS)
-        ids = {}
-        if input_rc_us is not None:
-            ids["rc"] = w.add_subscription("input_rc")
-        if actuator_outputs is not None:
-            ids["act"] = w.add_subscription("actuator_outputs")
-        rc = None if input_rc_us is None else np.asarray(input_rc_us, dtype=float)
-        act = None if actuator_outputs is None else np.asarray(actuator_outputs, dtype=float)
-        for k in range(t_us.size):
-            if rc is not None:
-                vals = np.zeros(18, dtype=np.int64)
-                vals[:rc.shape[1]] = np.nan_to_num(rc[k], nan=0.0)
-                w.write(ids["rc"], int(t_us[k]), int(t_us[k]), [int(v) for v in vals], rc.shape[1], 0)
-            if act is not None:
-                out = np.zeros(16)
-                out[:act.shape[1]] = act[k]
-                w.write(ids["act"], int(t_us[k]), act.shape[1], out.tolist())
-    return Path(path)
 
 
 def ulog_input_streams(path) -> dict[str, InputStream]:
@@ -176,4 +80,4 @@ def ulog_input_streams(path) -> dict[str, InputStream]:
     return out
 
 
-__all__ = ["ULogWriter", "write_ulog_rc", "ulog_input_streams", "LogFormatError"]
+__all__ = ["ulog_input_streams", "LogFormatError"]

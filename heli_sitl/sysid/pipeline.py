@@ -171,7 +171,7 @@ def _small_lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(a, b, rcond=None)[0]
 
 
-def _oe_fit(build, theta0, logmask, uf, yf, ones_f, ts):
+def oe_fit(build, theta0, logmask, uf, yf, ones_f, ts):
     """Output error: theta minimising |y - (G(theta) (u + c) + free response)|^2; the initial state and the
     input offset c (eq. 29's trim is only the mean of the input) by linear least squares at every
     evaluation (variable projection)."""
@@ -212,7 +212,7 @@ def identify_flybar(axis: str, u, y, p: HeliParams, fs_hz: float = 50.0, theta0=
     ones_f = pf.input.apply(np.ones_like(uh), fs_hz) if pf.input else np.ones_like(uh)
     if theta0 is None:
         theta0 = _start_from_arx(axis, uh, yh, p, fs_hz, nominal, paper)
-    theta, sol = _oe_fit(build, np.asarray(theta0, float), logmask, uf, yf, ones_f, ts)
+    theta, sol = oe_fit(build, np.asarray(theta0, float), logmask, uf, yf, ones_f, ts)
     hc = build(theta)
     hd = c2d(hc, ts)
     offset = _oe_linear(hd, uf, yf, ones_f)[2]

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from heli_sitl.effects import Chain
-from heli_sitl.gap.generator.effects import make_effect
+from heli_sitl.testing.generator.effects import make_effect
 from heli_sitl.model import SimOptions
 from heli_sitl.params import load_params
 from heli_sitl.runner import Diverged, fly, zoh_due
@@ -47,7 +47,7 @@ class GeneratedLog:
     def write(self, path):
         from heli_sitl.logs.flightlog import write_flight_log
         inputs, outputs = self.columns()
-        meta = {"stand": self.stand, "generator": "heli_sitl.gap.generator", "effects": list(self.effects),
+        meta = {"stand": self.stand, "generator": "heli_sitl.testing.generator", "effects": list(self.effects),
                 "truth": self.truth}
         return write_flight_log(path, self.t_s, inputs, outputs, meta)
 
@@ -131,7 +131,7 @@ class _Flyer:
 
 def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float = 60.0, rate_hz: float = 50.0,
              noise_scale: float = 1.0, params=None, flybar: str = "averaged") -> GeneratedLog:
-    """Fly one log. effects: labels of heli_sitl.gap.generator.effects (none, one or two)."""
+    """Fly one log. effects: labels of heli_sitl.testing.generator.effects (none, one or two)."""
     from heli_sitl.model import derivative
     from heli_sitl.pilot import Pilot, design_gains
     from heli_sitl.sim import Simulator, hover_trim
@@ -191,7 +191,7 @@ def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float =
 
 def default_stand(label: str, seed: int) -> str:
     """The rig a stand log of this effect uses (the one where it shows), varied with the seed."""
-    from heli_sitl.gap.generator.effects import EFFECT_CLASSES
+    from heli_sitl.testing.generator.effects import EFFECT_CLASSES
     stands = [s for s in EFFECT_CLASSES[label].stands if s != "free"] if label != "none" else ["roll", "pitch",
                                                                                               "yaw", "heave"]
     if not stands:

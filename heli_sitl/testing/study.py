@@ -7,14 +7,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..params import HeliParams
-from .arx import arx_fit, remove_trim
-from .convert import TF, d2c
-from .experiments import StandSession, coupled_session, stand_session
-from .physical import cyclic_axis, inertia_from_paper_tf
-from .pipeline import _oe_fit, identify, identify_flybar, identify_paper, predict, truth
-from .prefilter import PAPER_PREFILTERS
-from .simplify import simplify_paper
+from heli_sitl.params import HeliParams
+from heli_sitl.sysid.arx import arx_fit, remove_trim
+from heli_sitl.sysid.convert import TF, d2c
+from heli_sitl.sysid.physical import cyclic_axis, inertia_from_paper_tf
+from heli_sitl.sysid.pipeline import identify, identify_flybar, identify_paper, oe_fit, predict, truth
+from heli_sitl.sysid.prefilter import PAPER_PREFILTERS
+from heli_sitl.sysid.simplify import simplify_paper
+from heli_sitl.testing.experiments import StandSession, coupled_session, stand_session
 
 # the values compared with the truth, per axis
 KEYS = {
@@ -109,7 +109,7 @@ def bias_decomposition(p: HeliParams, axis: str, seed: int = 0, duration_s: floa
     yh, _ = remove_trim(s.y_true)
     uf, yf = pf.apply(uh, yh, fs)
     nom = ax.tf_paper()
-    th, _ = _oe_fit(lambda t: TF([t[0]], [1.0, t[1], 0.0]), np.array([nom.num[-1], nom.den[1]]),
+    th, _ = oe_fit(lambda t: TF([t[0]], [1.0, t[1], 0.0]), np.array([nom.num[-1], nom.den[1]]),
                     np.array([True, True]), uf, yf, pf.input.apply(np.ones_like(uh), fs), 1 / fs)
     out["oe2_true"] = from_tf(TF([th[0]], [1.0, th[1], 0.0]))
     f = identify_flybar(axis, s.u, s.y_meas, p)
@@ -127,7 +127,7 @@ def loop_study(p: HeliParams, axes=("roll", "pitch", "yaw"), seeds=range(5), dur
     true attitude (a human watching the helicopter) and closed on the Polhemus output (an autopilot).
     Returns {axis: {loop: {structure: (mean relative error, std relative)}}} of the inertia."""
     import dataclasses
-    from .experiments import STYLES
+    from heli_sitl.testing.experiments import STYLES
     key = {"roll": "i_xx_kg_m2", "pitch": "i_yy_kg_m2", "yaw": "i_zz_kg_m2"}
     out = {}
     for axis in axes:

@@ -23,26 +23,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model import SimOptions
-from ..params import HeliParams
-from ..sensors import SensorSuite
-from ..sim import Simulator, hover_trim
-from ..runner import Diverged, fly
-from ..state import DELTA_COLS, S
-from .physical import cyclic_axis, heave_k3, yaw_tf
+from heli_sitl.model import SimOptions
+from heli_sitl.params import HeliParams
+from heli_sitl.runner import Diverged, fly
+from heli_sitl.sensors import SensorSuite
+from heli_sitl.sim import Simulator, hover_trim
+from heli_sitl.state import DELTA_COLS, S
+from heli_sitl.sysid.axes import AXES
+from heli_sitl.sysid.physical import cyclic_axis, heave_k3, yaw_tf
 
 FS_HZ = 50.0
 POLHEMUS_ANGLE_RMS_RAD = math.radians(2.0)
 POLHEMUS_POS_RMS_M = 0.5 * 0.0254
-
-# axis -> (stand, input index in delta, state field, flight-log input column, flight-log output column)
-AXES = {
-    "roll": ("roll", 1, "phi", "delta_phi_m", "phi_rad"),
-    "pitch": ("pitch", 2, "theta", "delta_theta_m", "theta_rad"),
-    "yaw": ("yaw", 3, "psi", "delta_psi_rad", "psi_rad"),
-    "heave": ("heave", 0, "z", "delta_o_rad", "z_m"),
-}
-
 
 @dataclass(frozen=True)
 class PilotStyle:
@@ -160,7 +152,7 @@ class StandSession:
 
     def to_flight_log(self, path) -> None:
         """Write it as a flight-log v1 CSV (with the sidecar naming the stand)."""
-        from ..logs.flightlog import write_flight_log
+        from heli_sitl.logs.flightlog import write_flight_log
         inputs = {c: self.delta[:, i] for i, c in enumerate(DELTA_COLS)}
         outputs = {k: v for k, v in self.extra.items() if k.endswith("_rad") or k.endswith("_m")}
         outputs[AXES[self.axis][4]] = -self.y_meas if self.axis == "heave" else self.y_meas
@@ -233,6 +225,40 @@ class _StandSource:
         return delta
 
 
+class _Gimbal:
+    """Fig. 13's pilots as a command source and the virtual gimbal as a runner.Disturbance, one frame per RK4
+    step: the two stand pilots move the cyclic every 50 Hz row; after every step the gimbal's force cancels
+    the net force at the CG (one step late) with a stiff PD on position, and its yaw moment holds the heading."""
+
+    def __init__(self, p, trim_delta, pr, pp, sensor, x0, n, steps):
+        self.p, self.pr, self.pp, self.sensor, self.x0, self.steps = p, pr, pp, sensor, x0, steps
+        self.delta = np.tile(trim_delta, (n, 1))
+        self.phi, self.theta, self.meas = np.empty(n), np.empty(n), np.empty((n, 2))
+        self.f_ext, self.m_ext = np.zeros(3), np.zeros(3)
+
+    def command(self, k, t_s, x):
+        j = k // self.steps
+        if k % self.steps == 0:
+            self.phi[j], self.theta[j] = x[S["phi"]], x[S["theta"]]
+            self.meas[j] = self.sensor.polhemus(j / FS_HZ, x)[1][:2]
+            self.delta[j, 1] = self.pr(x[S["phi"]], x[S["p"]])
+            self.delta[j, 2] = self.pp(x[S["theta"]], x[S["q"]])
+        return self.delta[j]
+
+    def __call__(self, k, step0, m, x, out):
+        if out is not None:
+            from heli_sitl.frames import dcm_from_euler
+            x0, f_ext, m_ext = self.x0, self.f_ext, self.m_ext
+            r_ib = dcm_from_euler(x[S["phi"]], x[S["theta"]], x[S["psi"]])
+            f_free = out.force_b - f_ext                       # aerodynamics + gravity, body frame
+            hold_ned = -200.0 * (x[[S["x"], S["y"], S["z"]]] - x0[[S["x"], S["y"], S["z"]]]) \
+                - 40.0 * x[[S["vx"], S["vy"], S["vz"]]]
+            self.f_ext = -f_free + r_ib.T @ (self.p.m_kg * hold_ned)
+            self.m_ext = np.array([0.0, 0.0, -(out.moments_b[2] - m_ext[2])
+                                   - 5.0 * (x[S["psi"]] - x0[S["psi"]]) - 1.0 * x[S["r"]]])
+        return self.f_ext, self.m_ext, None
+
+
 def _polhemus(rng: np.random.Generator) -> SensorSuite:
     """The Polhemus tracker of section 4 (sensors.py), 50 Hz, no latency, its own seeded stream."""
     return SensorSuite("polhemus", rng=np.random.default_rng(int(rng.integers(2 ** 63))), polhemus_rate_hz=FS_HZ)
@@ -252,30 +278,12 @@ def coupled_session(p: HeliParams, duration_s: float, rng: np.random.Generator,
     pp = StandPilot(p, "pitch", rng, style or STYLES["pitch"])
     pr.trim, pp.trim = trim.delta[1], trim.delta[2]
     n = int(round(duration_s * FS_HZ))
-    delta = np.tile(trim.delta, (n, 1))
-    phi, theta = np.empty(n), np.empty(n)
-    meas = np.empty((n, 2))
-    sensor = _polhemus(rng)
-    x = sim.state
-    f_ext, m_ext = np.zeros(3), np.zeros(3)
-    from ..frames import dcm_from_euler
-    for k in range(n):
-        phi[k], theta[k] = x[S["phi"]], x[S["theta"]]
-        meas[k] = sensor.polhemus(k / FS_HZ, x)[1][:2]
-        delta[k, 1] = pr(x[S["phi"]], x[S["p"]])
-        delta[k, 2] = pp(x[S["theta"]], x[S["q"]])
-        for _ in range(steps):
-            out = sim.step(delta[k], n=1, force_b=f_ext, moment_b=m_ext)
-            x = out.state
-            r_ib = dcm_from_euler(x[S["phi"]], x[S["theta"]], x[S["psi"]])
-            f_free = out.force_b - f_ext                       # aerodynamics + gravity, body frame
-            hold_ned = -200.0 * (x[[S["x"], S["y"], S["z"]]] - x0[[S["x"], S["y"], S["z"]]]) \
-                - 40.0 * x[[S["vx"], S["vy"], S["vz"]]]
-            f_ext = -f_free + r_ib.T @ (p.m_kg * hold_ned)
-            m_ext = np.array([0.0, 0.0, -(out.moments_b[2] - m_ext[2])
-                              - 5.0 * (x[S["psi"]] - x0[S["psi"]]) - 1.0 * x[S["r"]]])
-        if not np.all(np.isfinite(x)):
-            raise RuntimeError(f"coupled session diverged at t = {k / FS_HZ:.2f} s")
+    gimbal = _Gimbal(p, trim.delta, pr, pp, _polhemus(rng), x0, n, steps)
+    try:
+        fly(sim, gimbal, n * steps, 1, disturbance=gimbal)
+    except Diverged as exc:
+        raise RuntimeError(f"coupled session diverged at t = {exc.step // steps / FS_HZ:.2f} s") from None
+    delta, phi, theta, meas = gimbal.delta, gimbal.phi, gimbal.theta, gimbal.meas
     t = np.arange(n) / FS_HZ
     roll = StandSession("roll", t, delta, meas[:, 0].copy(), phi, p, opts)
     pitch = StandSession("pitch", t, delta, meas[:, 1].copy(), theta, p, opts)
