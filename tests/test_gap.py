@@ -295,8 +295,10 @@ def test_report_round_trip(tmp_path):
     assert js["effects"][0]["heldout_reduction"] > 0.5
     assert summ["shrink_pct"] == pytest.approx(dg.shrink_pct)
     md = (tmp_path / "report.md").read_text()
-    assert "servo_delay" in md and "overlay.png" in md
-    assert (tmp_path / "overlay.png").stat().st_size > 5000
+    assert "servo_delay" in md and "overlay.svg" in md
+    import xml.etree.ElementTree as ET
+    assert ET.parse(tmp_path / "overlay.svg").getroot().tag.endswith("svg")
+    assert (tmp_path / "overlay.svg").stat().st_size > 5000
     r = RrdReader(str(tmp_path / "gap.rrd"))
     seg = np.arange(len(d.engine.starts))
     n_pred = len(d.engine._rows(seg)[0])

@@ -1,7 +1,7 @@
 """`heli-sitl gap LOG.csv [--params P] [--report DIR]`: diagnose the sim-to-real gap of a flight log v1.
 
 Prints where the residual lies, which effect the diagnosis names (or "no effect" / "unexplained"), the fitted
-parameters with 95 % intervals and the held-out shrink; --report writes Markdown/HTML, PNGs, diagnosis.json and
+parameters with 95 % intervals and the held-out shrink; --report writes Markdown/HTML, SVG plots, diagnosis.json and
 a .rrd. Exit status: 0 done, 2 bad input (the message names the file and what is wrong).
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ from heli_sitl.model import CHOICES
 def add_arguments(parser) -> None:
     parser.add_argument("log", help="flight log v1 CSV (sidecar <log>.json gives stand and params)")
     parser.add_argument("--params", help="params TOML (default: the sidecar's, else params/ikarus_eco.toml)")
-    parser.add_argument("--report", metavar="DIR", help="write the report (md, html, png, json, rrd) here")
+    parser.add_argument("--report", metavar="DIR", help="write the report (md, html, svg, json, rrd) here")
     from heli_sitl.safeio import positive_seconds
     parser.add_argument("--segment", type=positive_seconds, metavar="S", help="segment length s (default: chosen)")
     parser.add_argument("--stand", choices=CHOICES["stand"],
@@ -65,8 +65,10 @@ def main(args) -> int:
     for note in dg.notes:
         print(f"       {note}")
     if args.report:
+        t_rep = time.perf_counter()
         from heli_sitl.gap.report import write_report
         write_report(diag, dg, where, args.report, source=str(args.log))
-        print(f"report: {args.report}/report.md, report.html, diagnosis.json, gap.rrd")
+        print(f"report: {args.report}/report.md, report.html, diagnosis.json, gap.rrd "
+              f"({time.perf_counter() - t_rep:.2f} s)")
     print(f"time {time.perf_counter() - t0:.1f} s")
     return 0

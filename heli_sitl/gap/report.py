@@ -1,9 +1,9 @@
-"""The gap report: Markdown and HTML with PNG plots (matplotlib, Agg), a JSON summary, and a .rrd holding the
+"""The gap report: Markdown and HTML with SVG plots (heli_sitl.gap.svgplot), a JSON summary, and a .rrd holding the
 measured, nominal and corrected trajectories (heli_sitl.recording.Recorder).
 
-Files written into the report folder: report.md, report.html, diagnosis.json, gap.rrd, and PNGs:
-overlay.png (measured / nominal / corrected), residuals.png, spectra.png, regimes.png, freq_response.png,
-xcorr.png.
+Files written into the report folder: report.md, report.html, diagnosis.json, gap.rrd, and SVGs:
+overlay.svg (measured / nominal / corrected), residuals.svg, spectra.svg, regimes.svg, freq_response.svg,
+xcorr.svg.
 """
 from __future__ import annotations
 
@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from heli_sitl.gap.candidates import build_case
-from heli_sitl.gap.data import STATE_TO_OUTPUT
+from heli_sitl.gap.data import STATE_TO_OUTPUT, nanmean
 from heli_sitl.gap.diagnose import Diagnosis
 from heli_sitl.gap.residuals import WhereAnalysis
+from heli_sitl.gap.svgplot import Figure
 
 
 def _fmt(v, d=4):
@@ -54,34 +55,14 @@ def summary_dict(dg: Diagnosis, where: WhereAnalysis | None = None, source: str 
     return json.loads(json.dumps(out, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else float(o)))
 
 
-MAX_CHANNELS = 4    # channels drawn in the overlay and residual figures (largest nominal residual first)
+MAX_CHANNELS = 4    # channels drawn in the overlay and residual figures (largest nominal residual first; all are
+                    # in the tables, the JSON and the .rrd)
 MAX_FR = 2          # frequency-response pairs drawn
-DPI = 72
-MAX_POINTS = 1500   # points per plotted series: the figures show shape, and drawing every row cost most of the
-                    # report's time (issue 12: the report must stay under 20 % of a run)
-
-
-def _tidy(fig) -> None:
-    """Fixed margins (tight_layout measured every text box) and few ticks (making tick artists was the largest
-    share of the drawing time)."""
-    from matplotlib.ticker import LogLocator, MaxNLocator, NullLocator
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.1, top=0.9, wspace=0.25, hspace=0.3)
-    for ax in fig.axes:
-        for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
-            axis.set_major_locator(LogLocator(numticks=4) if scale == "log" else MaxNLocator(4))
-            axis.set_minor_locator(NullLocator())
-            axis.set_tick_params(labelsize=7)
-
-
-def _every(n: int) -> int:
-    return max(1, int(np.ceil(n / MAX_POINTS)))
 
 
 def _plots(diag, dg: Diagnosis, where: WhereAnalysis, out: Path) -> list:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """The report's figures as SVG (heli_sitl.gap.svgplot: text, no plotting library; series decimated to the
+    pixel count keeping each pixel column's extremes)."""
     eng = diag.engine
     seg = np.arange(len(eng.starts))
     rows, r_nom, p_nom = eng.residual_rows(build_case([], eng.ctx), seg)
@@ -89,113 +70,94 @@ def _plots(diag, dg: Diagnosis, where: WhereAnalysis, out: Path) -> list:
     t = eng.data.t_s[rows]
     chans = eng.channels
     imgs = []
-    # the plotted channels: the MAX_CHANNELS with the largest nominal residual in noise sigmas (all are in the
-    # tables, the JSON and the .rrd); fewer axes keep the report cheap
-    w_rms = np.sqrt(np.nanmean((r_nom / eng.sigma) ** 2, axis=0)) if len(rows) else np.zeros(len(chans))
+    w_rms = np.sqrt(nanmean((r_nom / eng.sigma) ** 2, axis=0)) if len(rows) else np.zeros(len(chans))
     show = sorted(np.argsort(-np.nan_to_num(w_rms))[:MAX_CHANNELS].tolist())
     n = len(show)
     ncol = 2 if n > 1 else 1
     nrow = int(np.ceil(n / ncol))
+    xlim = (float(eng.data.t_s[0]), float(eng.data.t_s[-1]))
+    # segments drawn as one line each: NaN between them breaks the line
+    brk = np.nonzero(np.diff(rows) != 1)[0] + 1
+    t_b = np.insert(t.astype(float), brk, np.nan)
     # overlay
-    fig, axs = plt.subplots(nrow, ncol, figsize=(11, 2.2 * nrow), squeeze=False, sharex=True)
+    fig = Figure(nrow, ncol, title=f"measured vs replay, {dg.seg_len_s:.1f} s segments")
     for a_, j in enumerate(show):
-        c = chans[j]
-        ax = axs[a_ // ncol][a_ % ncol]
-        k = _every(len(eng.data.t_s))
-        ax.plot(eng.data.t_s[::k], eng.meas[::k, j], ",", color="0.4", label="measured")
-        # segments as one line each, broken by NaN between them
-        brk = np.nonzero(np.diff(rows) != 1)[0] + 1
-        kk = _every(len(rows))
-        idx = np.arange(0, len(rows), kk)
-        tt = np.insert(t[idx].astype(float), np.searchsorted(idx, brk), np.nan)
-        for pr, col in ((p_nom, "tab:red"), (p_cor, "tab:green")):
-            ax.plot(tt, np.insert(pr[idx, j].astype(float), np.searchsorted(idx, brk), np.nan), color=col, lw=0.8)
-        ax.set_ylabel(STATE_TO_OUTPUT.get(c, c), fontsize=8)
-    axs[0][0].plot([], [], color="tab:red", label="nominal")
-    axs[0][0].plot([], [], color="tab:green", label="corrected")
-    axs[0][0].legend(fontsize=7, loc="upper right")
-    fig.suptitle(f"measured vs replay, {dg.seg_len_s:.1f} s segments")
-    _tidy(fig)
-    fig.savefig(out / "overlay.png", dpi=DPI)
-    plt.close(fig)
-    imgs.append(("overlay.png", "Measured (dots), nominal (red) and corrected (green) multiple-shooting replay"))
+        ax = fig[a_ // ncol, a_ % ncol]
+        ax.xlim, ax.ylabel = xlim, STATE_TO_OUTPUT.get(chans[j], chans[j])
+        first = a_ == 0
+        ax.dots(eng.data.t_s, eng.meas[:, j], "grey", label="measured" if first else None)
+        ax.line(t_b, np.insert(p_nom[:, j].astype(float), brk, np.nan), "red", 0.8, "nominal" if first else None)
+        ax.line(t_b, np.insert(p_cor[:, j].astype(float), brk, np.nan), "green", 0.8,
+                "corrected" if first else None)
+        if a_ // ncol == nrow - 1:
+            ax.xlabel = "t s"
+    fig.save(out / "overlay.svg")
+    imgs.append(("overlay.svg", "Measured (dots), nominal (red) and corrected (green) multiple-shooting replay"))
     # residuals
-    fig, axs = plt.subplots(nrow, ncol, figsize=(11, 2.0 * nrow), squeeze=False, sharex=True)
+    fig = Figure(nrow, ncol, panel_h=135.0)
     for a_, j in enumerate(show):
-        c = chans[j]
-        ax = axs[a_ // ncol][a_ % ncol]
-        k = _every(len(t))
-        ax.plot(t[::k], r_nom[::k, j], ",", color="tab:red")
-        ax.plot(t[::k], r_cor[::k, j], ",", color="tab:green")
-        ax.axhline(0, color="k", lw=0.5)
-        ax.set_ylabel(f"res {c}", fontsize=8)
-    _tidy(fig)
-    fig.savefig(out / "residuals.png", dpi=DPI)
-    plt.close(fig)
-    imgs.append(("residuals.png", "Residual measured - simulated: nominal (red), corrected (green)"))
+        ax = fig[a_ // ncol, a_ % ncol]
+        ax.xlim, ax.ylabel = xlim, f"res {chans[j]}"
+        ax.dots(t, r_nom[:, j], "red", 1.4)
+        ax.dots(t, r_cor[:, j], "green", 1.4)
+        ax.hline(0.0)
+        if a_ // ncol == nrow - 1:
+            ax.xlabel = "t s"
+    fig.save(out / "residuals.svg")
+    imgs.append(("residuals.svg", "Residual measured - simulated: nominal (red), corrected (green)"))
     # spectra
     if where.spectrum:
-        fig, ax = plt.subplots(figsize=(8, 4))
+        fig = Figure(1, 1, panel_w=620.0, panel_h=260.0)
+        ax = fig[0, 0]
+        ax.ylog, ax.xlabel, ax.ylabel = True, "Hz", "residual PSD / sigma^2 (1/Hz)"
         for j, (c, (f, psd)) in enumerate(where.spectrum.items()):
-            ax.semilogy(f[1:], psd[1:] / eng.sigma[chans.index(c)] ** 2 + 1e-30, label=c, lw=0.9)
+            ax.line(f[1:], psd[1:] / eng.sigma[chans.index(c)] ** 2 + 1e-30, j, 0.9, c)
         for lo, _ in where.bands_hz[1:]:
-            ax.axvline(lo, color="0.7", lw=0.5)
-        ax.set_xlabel("Hz")
-        ax.set_ylabel("residual PSD / sigma^2 (1/Hz)")
-        ax.legend(fontsize=7, ncol=3)
-        _tidy(fig)
-        fig.savefig(out / "spectra.png", dpi=DPI)
-        plt.close(fig)
-        imgs.append(("spectra.png", "Residual spectra (nominal), normalised by each channel's noise variance"))
+            ax.vline(lo)
+        fig.save(out / "spectra.svg")
+        imgs.append(("spectra.svg", "Residual spectra (nominal), normalised by each channel's noise variance"))
     # regimes: one axes, a group of quartile bars per regime variable
     if where.regimes:
-        fig, ax = plt.subplots(figsize=(9, 3))
+        fig = Figure(1, 1, panel_w=680.0, panel_h=180.0)
+        ax = fig[0, 0]
+        ax.ylabel = "rms residual / sigma"
         labels = []
         for a, (name, reg) in enumerate(where.regimes.items()):
             v = np.asarray(reg["rms_weighted"], dtype=float)
-            ax.bar(a * (len(v) + 1) + np.arange(len(v)), v, color=f"C{a}")
+            ax.bars(a * (len(v) + 1) + np.arange(len(v)), v, a)
             labels.append((a * (len(v) + 1) + (len(v) - 1) / 2, name))
-        ax.set_ylabel("rms residual / sigma", fontsize=7)
-        _tidy(fig)
-        ax.set_xticks([x for x, _ in labels], [nm for _, nm in labels], fontsize=7)
-        fig.savefig(out / "regimes.png", dpi=DPI)
-        plt.close(fig)
-        imgs.append(("regimes.png", "Residual by flight regime (quartile bins, low to high, per variable)"))
+        ax.set_xticks([x for x, _ in labels], [nm for _, nm in labels])
+        fig.save(out / "regimes.svg")
+        imgs.append(("regimes.svg", "Residual by flight regime (quartile bins, low to high, per variable)"))
     # frequency responses
     if where.freq_response:
         frs = where.freq_response[:MAX_FR]
-        k = len(frs)
-        fig, axs = plt.subplots(3, k, figsize=(3.3 * k + 1, 6.5), squeeze=False, sharex=True)
+        fig = Figure(3, len(frs), panel_w=330.0, panel_h=120.0)
         for a, fr in enumerate(frs):
             f = fr["f_hz"]
             m = (f > 0) & (f < 10)
-            axs[0][a].loglog(f[m], fr["gain_meas"][m], color="k", label="measured")
-            axs[0][a].loglog(f[m], fr["gain_sim"][m], color="tab:red", label="nominal")
-            axs[0][a].set_title(f"{fr['input']} -> {fr['output']}", fontsize=8)
-            axs[1][a].semilogx(f[m], fr["phase_meas_deg"][m], color="k")
-            axs[1][a].semilogx(f[m], fr["phase_sim_deg"][m], color="tab:red")
-            axs[2][a].semilogx(f[m], fr["coherence"][m], color="tab:blue")
-            axs[2][a].set_ylim(0, 1.05)
-            axs[2][a].set_xlabel("Hz")
-        axs[0][0].legend(fontsize=7)
-        axs[0][0].set_ylabel("gain")
-        axs[1][0].set_ylabel("phase deg")
-        axs[2][0].set_ylabel("coherence")
-        _tidy(fig)
-        fig.savefig(out / "freq_response.png", dpi=DPI)
-        plt.close(fig)
-        imgs.append(("freq_response.png", "Frequency response, measured vs nominal replay, with coherence"))
+            g, ph, co = fig[0, a], fig[1, a], fig[2, a]
+            g.xlog = g.ylog = ph.xlog = co.xlog = True
+            g.title = f"{fr['input']} -> {fr['output']}"
+            g.line(f[m], fr["gain_meas"][m], "black", 1.0, "measured" if a == 0 else None)
+            g.line(f[m], fr["gain_sim"][m], "red", 1.0, "nominal" if a == 0 else None)
+            ph.line(f[m], fr["phase_meas_deg"][m], "black")
+            ph.line(f[m], fr["phase_sim_deg"][m], "red")
+            co.line(f[m], fr["coherence"][m], "blue")
+            co.ylim, co.xlabel = (0.0, 1.05), "Hz"
+            if a == 0:
+                g.ylabel, ph.ylabel, co.ylabel = "gain", "phase deg", "coherence"
+        fig.save(out / "freq_response.svg")
+        imgs.append(("freq_response.svg", "Frequency response, measured vs nominal replay, with coherence"))
     if where.xcorr:
-        fig, ax = plt.subplots(figsize=(8, 3.5))
-        for x in where.xcorr[:5]:
-            ax.plot(x["lags_s"], x["values"], label=f"{x['input']} x res {x['channel']}")
-        ax.axvline(0, color="k", lw=0.5)
-        ax.set_xlabel("lag s (positive: residual after the input change)")
-        ax.legend(fontsize=7)
-        _tidy(fig)
-        fig.savefig(out / "xcorr.png", dpi=DPI)
-        plt.close(fig)
-        imgs.append(("xcorr.png", "Cross-correlation of residual changes with input changes (top five pairs)"))
+        fig = Figure(1, 1, panel_w=620.0, panel_h=220.0)
+        ax = fig[0, 0]
+        ax.xlabel = "lag s (positive: residual after the input change)"
+        for k, x in enumerate(where.xcorr[:5]):
+            ax.line(x["lags_s"], x["values"], k, 1.0, f"{x['input']} x res {x['channel']}")
+        ax.vline(0.0, "black")
+        fig.save(out / "xcorr.svg")
+        imgs.append(("xcorr.svg", "Cross-correlation of residual changes with input changes (top five pairs)"))
     return imgs, (rows, p_nom, p_cor)
 
 
