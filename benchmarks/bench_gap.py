@@ -12,7 +12,10 @@ effect, the ambiguity is flagged (it always is: groups are built from flagged ti
 
     .venv/bin/python benchmarks/bench_gap.py [--half tuning|report] [--source heli|truth2|both]
         [--noise low,high] [--seeds 5] [--jobs 2] [--scheduler tcp://HOST:8786] [--quick] [--out DIR]
-        [--report-cost N]
+        [--report-cost N] [--only EFFECTS] [--stand STANDS] [--seed K,...]
+
+Subsets: --source, --noise, --only (effect labels; 'none'), --stand and --seed (seed numbers within the half)
+filter the jobs, so one kind of log can be re-run alone (e.g. --source heli --noise high --stand free --seed 0).
 
 Two truth sources: heli_sitl.gap.generator (heli_sitl's own model with withheld effects) and benchmarks.truth2
 (the paper written apart, other model forms and effect forms). Seeds are split: the tuning half (seeds 0..) is the
@@ -186,6 +189,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-pairs", action="store_true")
     ap.add_argument("--out", help="folder for the logs and results.json (default: a temporary folder)")
     ap.add_argument("--only", help="comma-separated effect labels (of the chosen source); 'none': effect-free logs")
+    ap.add_argument("--stand", help="comma-separated stands to keep (free, roll, pitch, yaw, heave): a subset")
+    ap.add_argument("--seed", help="comma-separated seed numbers within the half (0 .. --seeds-1) to keep: a subset "
+                                   "(e.g. --seed 1,3 runs the second and fourth seed of every job kind)")
     ap.add_argument("--report-cost", type=int, default=0, metavar="N",
                     help="also time the report (matplotlib) against the diagnosis on N logs")
     args = ap.parse_args(argv)
@@ -196,6 +202,21 @@ def main(argv=None) -> int:
             return 2
     base = HALF_SEED[args.half]
     seeds = [base + s for s in range(args.seeds)]
+    if args.seed:
+        try:
+            keep = sorted({int(v) for v in args.seed.split(",") if v.strip()})
+        except ValueError:
+            print(f"bench_gap: --seed takes comma-separated integers, got {args.seed!r}", file=sys.stderr)
+            return 2
+        seeds = [base + s for s in keep]
+    stands = None
+    if args.stand:
+        stands = {v for v in args.stand.split(",") if v}
+        bad = stands - {"free", "roll", "pitch", "yaw", "heave"}
+        if bad:
+            print(f"bench_gap: unknown stand(s) {', '.join(sorted(bad))} (free, roll, pitch, yaw, heave)",
+                  file=sys.stderr)
+            return 2
     d_stand, d_free = (30.0, 40.0) if args.quick else (40.0, 60.0)
     folder = Path(args.out or tempfile.mkdtemp(prefix="bench_gap_"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -205,6 +226,11 @@ def main(argv=None) -> int:
         jobs += heli_jobs(seeds, noises, d_stand, d_free, str(folder), only, pairs=not (args.quick or args.no_pairs))
     if args.source in ("truth2", "both"):
         jobs += truth2_jobs(seeds, noises, d_stand, d_free, str(folder), only)
+    if stands is not None:
+        jobs = [j for j in jobs if j[2] in stands]
+    if not jobs:
+        print("bench_gap: the subset holds no log", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     results = run_pool(one, jobs, args.jobs, args.scheduler)
     wall = time.perf_counter() - t0
@@ -240,7 +266,10 @@ def main(argv=None) -> int:
     print(f"median diagnosis time per log: {np.median([r['time_s'] for r in results]):.1f} s")
     if args.report_cost:
         report_cost(results[:args.report_cost], folder)
-    if not args.quick and args.source in ("heli", "both"):
+    subset = bool(args.stand or args.seed or args.only)
+    if subset:
+        print("10-minute log timing: skipped for a subset (--stand/--seed/--only)")
+    if not args.quick and not subset and args.source in ("heli", "both"):
         from heli_sitl.gap.data import GapData
         from heli_sitl.gap.diagnose import diagnose
         from heli_sitl.testing.generator import generate

@@ -29,7 +29,8 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
-from numba import njit          # not cached: the module is imported under two names (benchmarks.truth2, truth2)
+from numba import njit          # cached: every kernel and the constants it freezes live in this file (numba stamps
+                                # the cache by this file alone); one import name (__init__.py)
 
 PARAMS_TOML = Path(__file__).resolve().parents[2] / "params" / "ikarus_eco.toml"
 DEG = math.pi / 180.0
@@ -118,14 +119,14 @@ def _tail_pitch_for(pv, tt, v_climb):
     return (tt / pv[TKT] + pv[TB2] * lam) / pv[TB3]
 
 
-@njit(cache=False)
+@njit(cache=True)
 def _tail_inflow(pv, tt, lam_c):
     """Induced inflow ratio for a thrust tt (momentum theory, axial flow)."""
     ct = max(tt, 0.0) / (pv[RHO] * pv[TAREA] * pv[TVTIP] ** 2)
     return -0.5 * lam_c + math.sqrt(0.25 * lam_c * lam_c + 0.5 * ct)
 
 
-@njit(cache=False)
+@njit(cache=True)
 def tail_thrust(pv, th_t, v_climb):
     """Eq. 24: T = KT (b3 th - b2 (lam_c + lam_i)); lam_i held at its hover value (TLI0 >= 0) or from momentum
     theory (Newton, TLI0 < 0: used to rig the tail at hover)."""
@@ -146,7 +147,7 @@ def tail_thrust(pv, th_t, v_climb):
     return tt
 
 
-@njit(cache=False)
+@njit(cache=True)
 def deriv(x, u, pv, stand, wind_ned, dx):
     """d/dt of the state x (18,) under the actuated command u (4,) = (delta_o, delta_phi, delta_theta, delta_psi)."""
     phi, th, ps = x[PHI], x[THETA], x[PSI]
@@ -250,7 +251,7 @@ def deriv(x, u, pv, stand, wind_ned, dx):
         dx[VZ] = fz / pv[M]
 
 
-@njit(cache=False)
+@njit(cache=True)
 def fly_row(x, u_cmd, pv, stand, wind_ned, n_sub, h, servo, sstate, hist):
     """n_sub RK4 steps of h under the row's command u_cmd (4,) passed through the servo chain (per step):
     deadband about a centre, integer-step transport delay (ring buffer), first-order lag and second-order servo,

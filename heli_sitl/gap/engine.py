@@ -177,6 +177,7 @@ class Engine:
         self.meas = np.column_stack([data.meas[c] for c in self.channels])   # (N, nch)
         self._fast_cache: dict = {}
         self._coll_cache: dict = {}
+        self._pv_cache: dict = {}
         self.noise_ms = 1.0
         # per channel: expected mean square of a perfect model, and a weight on top of 1/sigma (ones unless
         # set_noise_weights(whiten=True): the residual whitened by what noise alone leaves)
@@ -228,6 +229,7 @@ class Engine:
             dt_ch.append(float(np.median(np.diff(tf_all))) if len(tf_all) > 1 else np.inf)
         quiet = [self.sigma[j] <= 1.5 * NOISE_FLOOR[c] for j, c in enumerate(self.channels)]
         self.quiet = np.array(quiet, dtype=bool)
+        near = [1.5 * max(self.data.dt_row_s, d) for d in dt_ch]   # (dt_row_s is a median: computed once)
         for i, ts in enumerate(t0):
             a = np.searchsorted(t, ts - INIT_BEFORE_S - 1e-9)
             b = np.searchsorted(t, ts + INIT_AFTER_S + 1e-9, side="right")
@@ -242,7 +244,7 @@ class Engine:
                 n = int(ok.sum())
                 tf = tt[ok]
                 if (n < (2 if quiet[j] else 4) or not np.any(tf <= 0.0) or not np.any(tf >= 0.0)
-                        or np.min(np.abs(tf)) > 1.5 * max(self.data.dt_row_s, dt_ch[j])):
+                        or np.min(np.abs(tf)) > near[j]):
                     # too few samples, all on one side of t0 (a cubic extrapolated), or none near t0
                     self.seg_ok[i] = False
                 if n == 0:
@@ -277,11 +279,26 @@ class Engine:
     # a hypothesis -> simulator inputs
     # ------------------------------------------------------------------------------------------------
     def pvec(self, case: Case) -> np.ndarray:
+        """The parameter vector of this hypothesis (read-only; memoised by its parameter changes: a fit asks
+        for the same vector once per segment batch and Jacobian column)."""
+        key = (tuple(case.overrides.items()), tuple(case.scales.items()))
+        try:
+            hit = self._pv_cache.get(key)
+        except TypeError:                 # an unhashable value: no memo
+            key, hit = None, None
+        if hit is not None:
+            return hit
         ch = dict(case.overrides)
         for k, s in case.scales.items():
             ch[k] = ch.get(k, getattr(self.params, k)) * s
         p = self.params.replace(**ch) if ch else self.params
-        return to_vector(p)
+        pv = to_vector(p)
+        pv.flags.writeable = False
+        if key is not None:
+            if len(self._pv_cache) > 512:
+                self._pv_cache.clear()
+            self._pv_cache[key] = pv
+        return pv
 
     def sim_options(self, case: Case) -> SimOptions:
         return self.options.replace(**case.options) if case.options else self.options
@@ -591,6 +608,7 @@ class Engine:
         seg = np.arange(len(self.starts))
         meas0 = self.meas
         _, pred0 = self.predict([Case()], seg)
+        fit0 = (self.init_coef, self.seg_ok, self.quiet)        # restored below (the same fit of the same rows)
         self.meas = meas0 + rng.standard_normal(meas0.shape) * self.sigma
         self._init_fit(self.t_grid[self.starts])
         self._fast_cache = {}
@@ -598,7 +616,7 @@ class Engine:
             _, pred1 = self.predict([Case()], seg)
         finally:
             self.meas = meas0
-            self._init_fit(self.t_grid[self.starts])
+            self.init_coef, self.seg_ok, self.quiet = fit0
             self._fast_cache = {}
         d = pred1[0] - pred0[0]
         d[:, self.is_angle] = wrap(d[:, self.is_angle])
