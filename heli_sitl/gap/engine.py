@@ -16,15 +16,17 @@ import numpy as np
 from scipy import signal
 from scipy.linalg import expm
 
-from heli_sitl.jit import njit
-
-from heli_sitl.dynamics.flybar import averaged_rates
+from heli_sitl.frames import wrap_pi as wrap
 from heli_sitl.gap.candidates import Case
 from heli_sitl.gap.data import ANGLES, NOISE_FLOOR, GapData, nanmean
+from heli_sitl.jit import njit
 from heli_sitl.model import SimOptions, derivative
 from heli_sitl.params import PV, HeliParams, to_vector
+from heli_sitl.runner import zoh_index
 from heli_sitl.sim import simulate_batch
+from heli_sitl.stands import STANDS
 from heli_sitl.state import N_STATE, S, zero_state
+from heli_sitl.submodels import body_rates, collective_discrete, collective_history, flybar_history, governor_history
 
 INIT_BEFORE_S = 0.15   # local fit window for a segment's initial state: [t0 - before, t0 + after]
 INIT_AFTER_S = 0.30    # (after > before: a sensor-latency hypothesis evaluates it up to 0.15 s later)
@@ -44,10 +46,6 @@ class Context:
     stand: str
     channels_all: tuple
     u_median: tuple = (0.0, 0.0, 0.0, 0.0)   # the log's median command (the dead-zone candidate's centre)
-
-
-def wrap(a):
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def _fill_nan(y: np.ndarray) -> np.ndarray:
@@ -77,61 +75,6 @@ def _lag_slew_run(u, a, tau_h, step, y):
             else:
                 y[k, j] = u[k, j] + (x - u[k, j]) * c  # the lag's exact mean over the step
                 x += d
-
-
-@njit(cache=True)
-def _lin2_run(Ad, Bd, u, x, xs):
-    for k in range(u.shape[0]):
-        xs[k, 0] = x[0]
-        xs[k, 1] = x[1]
-        a = Ad[0, 0] * x[0] + Ad[0, 1] * x[1] + Bd[0] * u[k]
-        b = Ad[1, 0] * x[0] + Ad[1, 1] * x[1] + Bd[1] * u[k]
-        x[0] = a
-        x[1] = b
-
-
-@njit(cache=True)
-def _flybar_run(t, rates, drates, delta, omega, p1c, a1, a2, p2):
-    """Integrate the averaged flybar (RK2, 4 substeps per row) with the body rates interpolated linearly."""
-    n = t.shape[0]
-    out = np.zeros((n, 2))
-    # start at the quasi-steady point of the first row
-    fa = 0.0
-    fc = 0.0
-    for _ in range(400):
-        ad, cd = averaged_rates(fa, fc, rates[0, 0], rates[0, 1], rates[0, 2], drates[0, 0], drates[0, 1],
-                                delta[0, 1], delta[0, 2], omega, p1c, a1, a2, p2)
-        fa += 0.004 * ad
-        fc += 0.004 * cd
-    out[0, 0] = fa
-    out[0, 1] = fc
-    for k in range(n - 1):
-        dt = (t[k + 1] - t[k]) / 4.0
-        for j in range(4):
-            f0 = j / 4.0
-            fm = (j + 0.5) / 4.0
-            pm = rates[k, 0] + fm * (rates[k + 1, 0] - rates[k, 0])
-            qm = rates[k, 1] + fm * (rates[k + 1, 1] - rates[k, 1])
-            rm = rates[k, 2] + fm * (rates[k + 1, 2] - rates[k, 2])
-            p0 = rates[k, 0] + f0 * (rates[k + 1, 0] - rates[k, 0])
-            q0 = rates[k, 1] + f0 * (rates[k + 1, 1] - rates[k, 1])
-            r0 = rates[k, 2] + f0 * (rates[k + 1, 2] - rates[k, 2])
-            ad, cd = averaged_rates(fa, fc, p0, q0, r0, drates[k, 0], drates[k, 1], delta[k, 1], delta[k, 2],
-                                    omega, p1c, a1, a2, p2)
-            ad2, cd2 = averaged_rates(fa + 0.5 * dt * ad, fc + 0.5 * dt * cd, pm, qm, rm, drates[k, 0], drates[k, 1],
-                                      delta[k, 1], delta[k, 2], omega, p1c, a1, a2, p2)
-            fa += dt * ad2
-            fc += dt * cd2
-        out[k + 1, 0] = fa
-        out[k + 1, 1] = fc
-    return out
-
-
-def _euler_rates_to_body(phi, theta, dphi, dtheta, dpsi):
-    p = dphi - dpsi * np.sin(theta)
-    q = dtheta * np.cos(phi) + dpsi * np.sin(phi) * np.cos(theta)
-    r = -dtheta * np.sin(phi) + dpsi * np.cos(phi) * np.cos(theta)
-    return p, q, r
 
 
 RES_CAP = 1e4        # weighted residual cap (sigmas): a diverged hypothesis scores this per sample
@@ -167,9 +110,9 @@ class Engine:
         t = data.t_s
         self.n_grid = int(math.floor(t[-1] / self.h + 1e-9)) + 1
         self.t_grid = np.arange(self.n_grid) * self.h
-        rows = np.searchsorted(t, self.t_grid + 1e-9, side="right") - 1
-        self.u_grid = data.delta[np.clip(rows, 0, None)]
-        self.thr_grid = None if data.throttle is None else data.throttle[np.clip(rows, 0, None)]
+        rows = zoh_index(t, self.t_grid, self.h)          # the row in force at each step (one ZOH rule)
+        self.u_grid = data.delta[rows]
+        self.thr_grid = None if data.throttle is None else data.throttle[rows]
         self.channels = data.channels
         self.ch_idx = np.array([S[c] for c in self.channels])
         self.sigma = np.array([data.noise[c] for c in self.channels])
@@ -418,15 +361,15 @@ class Engine:
                 x0[:, S[vel]] = der[:, ch[pos]]
         if not all(r in ch for r in ("p", "q", "r")):
             g = lambda n: der[:, ch[n]] if n in ch else np.zeros(ns)   # noqa: E731
-            p_, q_, r_ = _euler_rates_to_body(x0[:, S["phi"]], x0[:, S["theta"]], g("phi"), g("theta"), g("psi"))
+            p_, q_, r_ = body_rates(x0[:, S["phi"]], x0[:, S["theta"]], g("phi"), g("theta"), g("psi"))
             for name, v in (("p", p_), ("q", q_), ("r", r_)):
                 if name not in ch:
                     x0[:, S[name]] = v
         if self.data.stand != "free":
             # the rig holds everything but its free axis: rates of the held axes are zero
-            free = {"roll": ("phi", "p"), "pitch": ("theta", "q"), "yaw": ("psi", "r"), "heave": ("z", "vz")}
+            free = STANDS[self.data.stand].free_states
             for name in ("phi", "theta", "psi", "p", "q", "r", "vx", "vy", "vz"):
-                if name not in free[self.data.stand] and name not in ch:
+                if name not in free and name not in ch:
                     x0[:, S[name]] = 0.0
         u0 = u[self.starts[seg]]
         pv = self.pvec(case)
@@ -451,7 +394,8 @@ class Engine:
         return x0
 
     def _collective_history(self, d_o: np.ndarray, pv: np.ndarray):
-        """theta_o, theta_o' at every grid step from eq. 19 (linear, driven by delta_o alone), ZOH-exact."""
+        """theta_o, theta_o' at every grid step from eq. 19 (heli_sitl.submodels.collective_history: linear,
+        driven by delta_o alone, exact under the held commands); memoised by K4, K5, K6 and the history."""
         k4, k5, k6 = pv[PV["k4"]], pv[PV["k5"]], pv[PV["k6"]]
         key = (k4, k5, k6, float(d_o[0]), float(d_o.sum()), float(d_o[::7] @ d_o[::7]), float(d_o[-1]))
         hit = self._coll_cache.get(key)
@@ -460,29 +404,20 @@ class Engine:
         dkey = ("disc", k4, k5, k6)
         disc = self._fast_cache.get(dkey)
         if disc is None:
-            A = np.array([[0.0, 1.0], [-k6, -k5]])
-            B = np.array([[0.0], [k4]])
-            Ad, Bd, _, _, _ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), self.h, method="zoh")
-            disc = self._fast_cache[dkey] = (Ad, Bd[:, 0].copy())
-        xs = np.empty((len(d_o), 2))
-        x = np.array([k4 / k6 * d_o[0], 0.0])
-        _lin2_run(disc[0], disc[1], np.ascontiguousarray(d_o), x, xs)
+            disc = self._fast_cache[dkey] = collective_discrete(pv, self.h)
+        th, thd = collective_history(d_o, pv, self.h, disc)
         if len(self._coll_cache) > 64:
             self._coll_cache.clear()
-        self._coll_cache[key] = (xs[:, 0], xs[:, 1])
-        return xs[:, 0], xs[:, 1]
+        self._coll_cache[key] = (th, thd)
+        return th, thd
 
     def _governor_history(self, d_o: np.ndarray, pv: np.ndarray) -> np.ndarray:
-        """Rotor speed at every grid step: first-order approach to throttle Omega_nom - droop K_m delta_o."""
-        thr = 1.0 if self.thr_grid is None else self.thr_grid
-        target = np.maximum(thr * pv[PV["omega_nom"]] - pv[PV["droop"]] * np.maximum(pv[PV["k_m"]] * d_o, 0.0), 0.0)
-        a = math.exp(-self.h / pv[PV["tau_spool"]])
-        w, _ = signal.lfilter([0.0, 1.0 - a], [1.0, -a], target, zi=[a * target[0]])
-        return w
+        """Rotor speed at every grid step under the governor (heli_sitl.submodels.governor_history)."""
+        return governor_history(d_o, pv, self.h, self.thr_grid)
 
     def _flybar_history(self) -> np.ndarray:
-        """(nseg, 2) averaged flybar (A, C) at each segment start, integrating its equation (heli_sitl.dynamics.
-        flybar.averaged_rates) over the log with the measured (or angle-derived) body rates."""
+        """(nseg, 2) averaged flybar (A, C) at each segment start: heli_sitl.submodels.flybar_history (the
+        model's averaged flybar, RK4) over the log, driven by the measured (or angle-derived) body rates."""
         key = ("flybar", tuple(self.starts), self.lg)
         hit = self._fast_cache.get(key)
         if hit is not None:
@@ -496,19 +431,18 @@ class Engine:
         if not all(n in ch for n in ("p", "q", "r")):
             ang = {n: (_fill_nan(self.meas[:, ch[n]]) if n in ch else np.zeros(len(t))) for n in ANGLES}
             der = {n: np.gradient(a, t) for n, a in ang.items()}
-            pr = _euler_rates_to_body(ang["phi"], ang["theta"], der["phi"], der["theta"], der["psi"])
+            pr = body_rates(ang["phi"], ang["theta"], der["phi"], der["theta"], der["psi"])
             for i, name in enumerate(("p", "q", "r")):
                 if name not in ch:
                     rates[:, i] = pr[i]
         if self.data.stand != "free":
-            keep = {"roll": 0, "pitch": 1, "yaw": 2, "heave": None}[self.data.stand]
-            for i in range(3):
-                if i != keep:
+            free = STANDS[self.data.stand].free_states          # the rig holds the other rates at zero
+            for i, name in enumerate(("p", "q", "r")):
+                if name not in free:
                     rates[:, i] = 0.0
         dr = np.gradient(rates, t, axis=0)
-        p = self.params
-        ac = _flybar_run(t, rates, dr, self.u_grid[np.clip(np.searchsorted(self.t_grid, t), 0, self.n_grid - 1)],
-                         p.omega_rad_s, p.p1_coef, p.alpha1, p.alpha2, p.p2_per_m)
+        # each row's cyclic command holds until the next row (the log's own zero-order hold)
+        ac = flybar_history(t, rates, dr[:, :2], self.data.delta[:, 1:3], self.pvec(Case()))
         t0 = self.t_grid[self.starts]
         out = np.column_stack([np.interp(t0, t, ac[:, 0]), np.interp(t0, t, ac[:, 1])])
         self._fast_cache[key] = out
