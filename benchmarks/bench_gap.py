@@ -34,6 +34,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from heli_sitl.gap.kinds import Verdict  # noqa: E402
+
 PAIRS = ((("servo_bandwidth", "wind"), "free"), (("sensor_bias", "fuselage_drag"), "free"),
          (("ground_effect", "servo_delay"), "free"), (("cross_coupling", "param_off"), "roll"))
 
@@ -64,7 +66,7 @@ def one(job):
     dg = diagnose(data, load_params())
     dt = time.perf_counter() - t0
     return {"source": source, "labels": list(effects), "effects": classes, "stand": stand, "seed": seed,
-            "noise": noise, "verdict": dg.verdict, "answer": dg.answer, "named": dg.named,
+            "noise": noise, "verdict": str(Verdict(dg.verdict)), "answer": dg.answer, "named": dg.named,
             "groups": dg.groups, "ambiguous": [[a, b] for a, b, _ in dg.ambiguous], "shrink": dg.shrink_pct,
             "gap_shrink": dg.gap_shrink_pct, "remaining_gap": dg.remaining_gap_pct, "seg": dg.seg_len_s,
             "time_s": dt, "fits": [(f.candidate, f.theta.tolist()) for f in dg.accepted],
@@ -121,7 +123,7 @@ def truth2_jobs(seeds, noises, d_stand, d_free, folder, only=None):
 
 def correct_top(r) -> bool:
     if not r["effects"]:
-        return r["verdict"] in ("no effect", "unexplained")
+        return r["verdict"] in (Verdict.NO_EFFECT, Verdict.UNEXPLAINED)
     if not r["groups"]:
         return False
     return r["effects"][0] in r["groups"][0] if len(r["effects"]) == 1 else False
@@ -152,7 +154,7 @@ def figures(rs) -> dict:
     f["group_rule"] = 100 * np.mean([correct_top(r) for r in single]) if single else float("nan")
     f["strict"] = (100 * np.mean([bool(r["groups"]) and r["groups"][0][0] == r["effects"][0] for r in single])
                    if single else float("nan"))
-    f["false_claims"] = sum(1 for r in none if r["verdict"] == "effect")
+    f["false_claims"] = sum(1 for r in none if r["verdict"] == Verdict.EFFECT)
     f["gap_shrink_median"] = float(np.median([r["gap_shrink"] for r in eff])) if eff else float("nan")
     f["shrink_median"] = float(np.median([r["shrink"] for r in eff])) if eff else float("nan")
     f["named_at_bound"] = sum(len(r["named_at_bound"]) for r in rs)
@@ -257,7 +259,7 @@ def main(argv=None) -> int:
             if single:
                 print_confusion(single, None)
             for r in rs:
-                if not r["effects"] and r["verdict"] == "effect":
+                if not r["effects"] and r["verdict"] == Verdict.EFFECT:
                     print(f"  FALSE CLAIM {r['stand']} seed {r['seed']}: {r['answer']}")
             print()
     allr = figures(results)

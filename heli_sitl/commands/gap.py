@@ -25,6 +25,7 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     from heli_sitl.gap.data import GapData, GapInputError
     from heli_sitl.gap.diagnose import Diagnoser
+    from heli_sitl.gap.kinds import Verdict
     from heli_sitl.logs.flightlog import FlightLogError, load_log_params, read_flight_log
     from heli_sitl.params import ParamsError
 
@@ -52,7 +53,7 @@ def main(args) -> int:
     if where.xcorr:
         x = where.xcorr[0]
         print(f"       residual of {x['channel']} vs {x['input']}: peak {x['peak']:.2f} at lag {x['peak_lag_s']:.3f} s")
-    if dg.verdict == "effect":
+    if dg.verdict == Verdict.EFFECT:
         print("which: " + dg.answer)
         for a, b, why in dg.ambiguous:
             print(f"       ambiguous: {a} and {b} ({why})")

@@ -9,6 +9,7 @@ Residual = (measured - predicted) / sigma_channel at every log row inside a segm
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -19,6 +20,7 @@ from scipy.linalg import expm
 from heli_sitl.frames import wrap_pi as wrap
 from heli_sitl.gap.candidates import Case
 from heli_sitl.gap.data import ANGLES, NOISE_FLOOR, GapData, nanmean
+from heli_sitl.gap.kinds import Lag1, Lag2, Slew1, servo_spec
 from heli_sitl.jit import njit
 from heli_sitl.model import SimOptions, derivative
 from heli_sitl.params import PV, HeliParams, to_vector
@@ -247,8 +249,9 @@ class Engine:
         return self.options.replace(**case.options) if case.options else self.options
 
     def inputs(self, case: Case) -> np.ndarray:
-        """The command each RK4 step sees: offsets, dead zone, servo filters, transport delay (G, 4). A servo spec
-        may end with a channel mask (4 bools: a per-command-group servo); without one it acts on all four."""
+        """The command each RK4 step sees: offsets, dead zone, servo filters, transport delay (G, 4). Servo forms:
+        heli_sitl.gap.kinds (Lag1, Lag2, Slew1, or their tagged tuples), each with an optional command mask (a
+        per-command-group servo); without one it acts on all four."""
         u = self.u_grid + case.input_offset
         h = self.h
         if case.deadband is not None:
@@ -256,35 +259,34 @@ class Engine:
             e = u - centre
             u = centre + np.sign(e) * np.maximum(np.abs(e) - half, 0.0)
         for spec in case.servo:
-            mask = None
-            if isinstance(spec[-1], tuple):
-                mask, spec = np.array(spec[-1], dtype=bool), spec[:-1]
+            spec = servo_spec(spec)
             u_in = u
-            if spec[0] == "slew1":
+            if isinstance(spec, Slew1):
                 y = np.empty_like(u)
-                a = math.exp(-h / max(spec[1], 1e-6))
-                step = h * np.array([spec[3], spec[2], spec[2], spec[3]])
-                _lag_slew_run(np.ascontiguousarray(u), a, max(spec[1], 1e-6) / h, step, y)
+                tau = max(spec.tau_s, 1e-6)
+                a = math.exp(-h / tau)
+                step = h * np.array([spec.coll_tail_rate, spec.cyclic_rate, spec.cyclic_rate, spec.coll_tail_rate])
+                _lag_slew_run(np.ascontiguousarray(u), a, tau / h, step, y)
                 u = y
             else:
                 # the servo output averaged over each RK4 step (the step holds one value): the state at the
                 # step's start alone would add h/2 of lag that a fitted tau absorbs (17 % at tau = 40 ms)
-                key = tuple(spec)
+                key = dataclasses.replace(spec, mask=None)
                 if key not in self._fast_cache:
                     if len(self._fast_cache) > 256:
                         self._fast_cache = {k: v for k, v in self._fast_cache.items()
-                                            if k[0] not in ("lag1", "lag2")}
-                    if spec[0] == "lag1":
-                        w = 1.0 / max(spec[1], 1e-6)
+                                            if not isinstance(k, (Lag1, Lag2))}
+                    if isinstance(spec, Lag1):
+                        w = 1.0 / max(spec.tau_s, 1e-6)
                         self._fast_cache[key] = zoh_mean_tf([w], [1.0, w], h)
                     else:
-                        wn, zeta = spec[1], spec[2]
+                        wn, zeta = spec.wn_rad_s, spec.zeta
                         self._fast_cache[key] = zoh_mean_tf([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn], h)
                 b, den = self._fast_cache[key]
                 zi = signal.lfilter_zi(b, den)[:, None] * u[0][None, :]
                 u, _ = signal.lfilter(b, den, u, axis=0, zi=zi)
-            if mask is not None:
-                u = np.where(mask[None, :], u, u_in)
+            if spec.mask is not None:
+                u = np.where(np.array(spec.mask, dtype=bool)[None, :], u, u_in)
         delay = case.delay_s + np.asarray(case.delay_ch, dtype=float)
         if np.any(delay > 0.0):
             out = np.empty_like(u)

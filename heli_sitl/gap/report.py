@@ -16,6 +16,7 @@ import numpy as np
 from heli_sitl.gap.candidates import build_case
 from heli_sitl.gap.data import STATE_TO_OUTPUT, nanmean
 from heli_sitl.gap.diagnose import Diagnosis
+from heli_sitl.gap.kinds import Verdict
 from heli_sitl.gap.residuals import WhereAnalysis
 from heli_sitl.gap.svgplot import Figure
 
@@ -28,7 +29,7 @@ def _fmt(v, d=4):
 
 def summary_dict(dg: Diagnosis, where: WhereAnalysis | None = None, source: str = "") -> dict:
     out = {
-        "log": source, "verdict": dg.verdict, "named": dg.named, "groups": dg.groups,
+        "log": source, "verdict": str(dg.verdict), "named": dg.named, "groups": dg.groups,
         "ambiguous": [{"a": a, "b": b, "why": w} for a, b, w in dg.ambiguous],
         "segment_length_s": dg.seg_len_s, "segment_choice": [[float(a), float(b)] for a, b in dg.seg_table],
         "n_train_segments": dg.n_train, "n_test_segments": dg.n_test,
@@ -214,9 +215,9 @@ def write_report(diag, dg: Diagnosis, where: WhereAnalysis, folder, source: str 
       f"{', '.join(eng.channels)}. Replay: averaged flybar, RK4 step {eng.h * 1000:.0f} ms, "
       f"multiple shooting in **{dg.seg_len_s:.1f} s** segments ({dg.n_train} used for fitting, {dg.n_test} held out).")
     H(2, "Which effect")
-    if dg.verdict == "effect":
+    if dg.verdict == Verdict.EFFECT:
         P("Named: **" + "**, then **".join(" / ".join(g) for g in dg.groups) + "**.")
-    elif dg.verdict == "no effect":
+    elif dg.verdict == Verdict.NO_EFFECT:
         P("**No effect**: the nominal model explains the log to within the sensor noise "
           f"(held-out mean square {summ['heldout_ms_nominal']:.2f} noise variances, noise-only expectation "
           f"{dg.noise_ms:.2f}).")
