@@ -7,7 +7,7 @@ where-analysis, report) and the report's time ("report: ... (X s)"; SVG plots, M
 Prints per log the medians and the report's share of the run (target < 20 %), then the median share over all
 runs, with the load average before and after (this is a shared machine).
 
-    nice -n 10 /work/venv/bin/python benchmarks/bench_gap_report.py [--repeats 3] [--logs A.csv,B.csv] [--out DIR]
+    nice -n 10 python benchmarks/bench_gap_report.py [--repeats 3] [--logs A.csv,B.csv] [--out DIR]
 """
 from __future__ import annotations
 
