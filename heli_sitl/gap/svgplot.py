@@ -66,6 +66,15 @@ def _label(v: float) -> str:
     return f"{v:.4g}"
 
 
+def _axis_values(v, log: bool) -> np.ndarray:
+    """Data values as drawn along an axis: log10 on a log axis (NaN where not positive)."""
+    v = np.asarray(v, float)
+    if not log:
+        return v
+    pos = v > 0
+    return np.where(pos, np.log10(np.where(pos, v, 1.0)), np.nan)
+
+
 class Panel:
     """One axes. Add series, then Figure lays the panels out and writes the SVG."""
 
@@ -98,18 +107,10 @@ class Panel:
 
     # ------------------------------------------------------------------------------------------------
     def _tx(self, v):
-        v = np.asarray(v, float)
-        if self.xlog:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                return np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), np.nan)
-        return v
+        return _axis_values(v, self.xlog)
 
     def _ty(self, v):
-        v = np.asarray(v, float)
-        if self.ylog:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                return np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), np.nan)
-        return v
+        return _axis_values(v, self.ylog)
 
     def _range(self, axis: str):
         lim = self.xlim if axis == "x" else self.ylim
