@@ -10,6 +10,7 @@ Residual = (measured - predicted) / sigma_channel at every log row inside a segm
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -79,6 +80,28 @@ def _lag_slew_run(u, a, tau_h, step, y):
                 x += d
 
 
+_FIT_IDS = itertools.count()
+SIM_CACHE_BYTES = 64 * 2 ** 20   # remembered trajectories per engine (oldest dropped first)
+
+
+def _frozen(v):
+    """An exact, hashable image of a hypothesis (arrays by their bytes), or None when some part is not."""
+    if isinstance(v, np.ndarray):
+        return ("nd", v.dtype.str, v.shape, v.tobytes())
+    if isinstance(v, dict):
+        items = [(k, _frozen(x)) for k, x in v.items()]
+        return None if any(x is None for _, x in items) else ("d", tuple(sorted(items)))
+    if isinstance(v, (list, tuple)):
+        items = [_frozen(x) for x in v]
+        return None if any(x is None for x in items) else (type(v).__name__, tuple(items))
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        body = _frozen({f.name: getattr(v, f.name) for f in dataclasses.fields(v)})
+        return None if body is None else (type(v).__name__, body)
+    if v is None or isinstance(v, (bool, int, float, str, np.floating, np.integer)):
+        return (type(v).__name__, v)
+    return None
+
+
 RES_CAP = 1e4        # weighted residual cap (sigmas): a diverged hypothesis scores this per sample
 
 
@@ -123,6 +146,9 @@ class Engine:
         self._fast_cache: dict = {}
         self._coll_cache: dict = {}
         self._pv_cache: dict = {}
+        self._sim_cache: dict = {}       # (hypothesis, segments) -> trajectories (simulate_cases)
+        self._sim_bytes = 0
+        self._fit_version = -1           # a new id whenever the segments' initial-state fits change
         self.noise_ms = 1.0
         # per channel: expected mean square of a perfect model, and a weight on top of 1/sigma (ones unless
         # set_noise_weights(whiten=True): the residual whitened by what noise alone leaves)
@@ -161,6 +187,7 @@ class Engine:
 
     def _init_fit(self, t0: np.ndarray) -> None:
         """Cubic fit per segment and channel of the rows around t0: coefficients (nseg, nch, 4), t from t0."""
+        self._fit_version = next(_FIT_IDS)     # unique: trajectories remembered under another fit never match
         t = self.data.t_s
         nseg, nch = len(t0), len(self.channels)
         coef = np.zeros((nseg, nch, 4))
@@ -454,14 +481,24 @@ class Engine:
     # simulate and compare
     # ------------------------------------------------------------------------------------------------
     def simulate_cases(self, cases: list[Case], seg: np.ndarray):
-        """Simulate every case on segments seg. Returns X (len(cases), ns, lg+1, N_STATE)."""
+        """Simulate every case on segments seg. Returns X (len(cases), ns, lg+1, N_STATE).
+
+        Memoised: a diagnosis asks for the same hypothesis on the same segments again (the nominal model, a
+        fit's accepted step, a refit's start), about a fifth of its simulated steps; each vehicle of a batch is
+        simulated on its own (heli_sitl.sim.simulate_batch), so a remembered trajectory is the same bits."""
         ns = len(seg)
         lg = self.lg
-        by_opt: dict = {}
-        for i, c in enumerate(cases):
-            by_opt.setdefault(self.sim_options(c), []).append(i)
         nr = lg // self.every + 1
         X = np.empty((len(cases), ns, nr, N_STATE))
+        where = (self._fit_version, lg, self.every, tuple(int(i) for i in seg))
+        keys = [_frozen(c) for c in cases]
+        by_opt: dict = {}
+        for i, c in enumerate(cases):
+            hit = None if keys[i] is None else self._sim_cache.get((keys[i], where))
+            if hit is not None:
+                X[i] = hit
+            else:
+                by_opt.setdefault(self.sim_options(c), []).append(i)
         win = self.starts[seg][:, None] + np.arange(lg)[None, :]          # (ns, lg) grid indices
         for opt, members in by_opt.items():
             m = len(members)
@@ -483,7 +520,17 @@ class Engine:
             w_ = None if not np.any(wind) else wind.reshape(m * ns, 1, 3)
             xs, _ = simulate_batch(pv_, opt, x0_, d_, wind_ned=w_, throttle=thr, every=self.every)
             X[members] = xs[:m * ns].reshape(m, ns, nr, N_STATE)
+            for i in members:
+                if keys[i] is not None:
+                    self._remember((keys[i], where), X[i].copy())
         return X
+
+    def _remember(self, key, value: np.ndarray) -> None:
+        self._sim_cache[key] = value
+        self._sim_bytes += value.nbytes
+        while self._sim_bytes > SIM_CACHE_BYTES and self._sim_cache:
+            old = self._sim_cache.pop(next(iter(self._sim_cache)))      # oldest first
+            self._sim_bytes -= old.nbytes
 
     def _rows(self, seg):
         rows = [self.seg_rows[i] for i in seg]
@@ -544,7 +591,7 @@ class Engine:
         seg = np.arange(len(self.starts))
         meas0 = self.meas
         _, pred0 = self.predict([Case()], seg)
-        fit0 = (self.init_coef, self.seg_ok, self.quiet)        # restored below (the same fit of the same rows)
+        fit0 = (self.init_coef, self.seg_ok, self.quiet, self._fit_version)   # restored below (the same fit)
         self.meas = meas0 + rng.standard_normal(meas0.shape) * self.sigma
         self._init_fit(self.t_grid[self.starts])
         self._fast_cache = {}
@@ -552,7 +599,7 @@ class Engine:
             _, pred1 = self.predict([Case()], seg)
         finally:
             self.meas = meas0
-            self.init_coef, self.seg_ok, self.quiet = fit0
+            self.init_coef, self.seg_ok, self.quiet, self._fit_version = fit0
             self._fast_cache = {}
         d = pred1[0] - pred0[0]
         d[:, self.is_angle] = wrap(d[:, self.is_angle])
