@@ -542,6 +542,7 @@ class MavLink:
                  name: str = ""):
         self.endpoint = uri if isinstance(uri, Endpoint) else parse_uri(uri)
         ep = self.endpoint
+        self._stream = ep.scheme in ("tcpin", "tcp")
         if ep.listens and not is_loopback(ep.host) and signing_key is None:
             raise LinkError(f"{ep}: binding beyond loopback ({ep.host}) requires MAVLink 2 signing "
                             "(give a signing key file)")
@@ -578,6 +579,11 @@ class MavLink:
         self.tap: Callable[[bytes, bool], None] | None = None
         self.tap_errors = 0
         self._fast_rx: dict[int, Unpacker] = {}
+        # stream reads: one buffer for the link's life; fast_scan(buf_array, n, out) -> (bytes used, frames)
+        self._rx_buf = bytearray(max(1, min(int(max_rx_bytes), 1 << 20)))
+        self._rx_view = memoryview(self._rx_buf)
+        self._rx_arr = np.frombuffer(self._rx_buf, np.uint8)
+        self.fast_scan: Callable | None = None
         self.signing = SigningState(signing_key, wall_clock) if signing_key is not None else None
         self.mav = self._new_codec()         # the encoder (sequence numbers, outgoing signature): one per link
         self._decoder = mavlink2.MAVLink(None)   # decodes frames the link has checked (keyless, stateless)
@@ -633,7 +639,7 @@ class MavLink:
     @property
     def connected(self) -> bool:
         """A peer to talk to: a TCP connection, the UDP target, or a udpin sender seen."""
-        if self.endpoint.scheme in ("tcpin", "tcp"):
+        if self._stream:
             return self._peer.sock is not None
         return self._peer.addr is not None
 
@@ -819,34 +825,51 @@ class MavLink:
         s = self._peer.sock
         if s is None:
             return
-        chunks: list[bytes] = []
-        budget = self.max_rx_bytes
-        while budget > 0:
-            want = min(65536, budget)
+        # into one preallocated buffer: recv_into, no bytes object per read unless the generic framing needs one
+        mv = self._rx_view
+        budget = min(self.max_rx_bytes, len(mv))
+        n = 0
+        eof = False
+        while n < budget:
+            want = budget - n
             try:
-                data = s.recv(want, socket.MSG_DONTWAIT)
+                k = s.recv_into(mv[n:] if n else mv, want, socket.MSG_DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
-                data = b""
-            if not data:
-                self._parse_chunks(chunks, out)     # the peer's last bytes count (its last answer)
-                self._drop_peer()
-                return
-            chunks.append(data)
-            budget -= len(data)
-            if len(data) < want:   # the receive queue is empty now: spare the recv that would say so
-                break              # (a syscall and an exception per poll); an EOF shows at the next poll
+                k = 0
+            if k == 0:
+                eof = True
+                break
+            n += k
+            if k < want:   # the receive queue is empty now: spare the recv that would say so
+                break      # (a syscall and an exception per poll); an EOF shows at the next poll
         else:
             self.counters.rx_truncated_polls += 1
-        self._parse_chunks(chunks, out)
+        if n:
+            self.counters.rx_bytes += n
+            self._parse_rx(n, out)      # the peer's last bytes count (its last answer)
+        if eof:
+            self._drop_peer()
 
-    def _parse_chunks(self, chunks: list, out: list) -> None:
-        if not chunks:
-            return
-        data = chunks[0] if len(chunks) == 1 else b"".join(chunks)
-        self.counters.rx_bytes += len(data)
-        self._parse(data, out)
+    def _parse_rx(self, n: int, out: list) -> None:
+        """Frame the n bytes read into the receive buffer: the compiled scanner first (``fast_scan``: unsigned
+        link, nothing pending), then the generic framing for whatever it left."""
+        i = 0
+        scan = self.fast_scan
+        if scan is not None and self.signing is None and not self._pending:
+            i, nframes = scan(self._rx_arr, n, out)
+            if nframes:
+                self.counters.rx_msgs += nframes
+                if self.tap is not None:
+                    a, arr = 0, self._rx_arr
+                    while a < i:
+                        e = a + 12 + int(arr[a + 1])
+                        self._tap(self._rx_buf[a:e], False)
+                        a = e
+            if i == n:
+                return
+        self._parse(bytes(self._rx_view[i:n]), out)
 
     def fast_decode(self, *msg_classes) -> None:
         """Decode these message types with :class:`Unpacker` when a read starts with their plain frames (an
@@ -1053,7 +1076,15 @@ class MavLink:
                 self._tap(f, True)
 
     def _send_tcp(self, s: socket.socket, buf: bytes) -> bool:
-        view = memoryview(buf)
+        try:
+            n = s.send(buf)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError:
+            return False
+        if n == len(buf):                    # the usual case: all of it at once
+            return True
+        view = memoryview(buf)[n:]
         deadline = None
         while view:
             try:
@@ -1092,8 +1123,18 @@ class MavLink:
         sequence numbers and counters as pymavlink's MAVLink.send; no message object)."""
         if not self._ready_to_send():
             return False
+        return self._send_packed(packer.pack(self.mav, values))
+
+    def send_packed(self, buf: bytes) -> bool:
+        """As send(), for one frame already packed with this link's next sequence number (``mav.seq``) and
+        system/component ids, unsigned (a compiled encoder's output: px4_kernels); sequence and counters move
+        as for send_values."""
+        if not self._ready_to_send():
+            return False
+        return self._send_packed(buf)
+
+    def _send_packed(self, buf: bytes) -> bool:
         mav = self.mav
-        buf = packer.pack(mav, values)
         before = self.counters.tx_msgs
         if self._batch is not None:
             self._batch.append(buf)

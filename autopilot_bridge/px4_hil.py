@@ -41,8 +41,8 @@ from typing import Callable
 
 import numpy as np
 
-from heli_sitl.jit import njit   # numba's, with the package's cache rule (heli_sitl/jit.py)
-
+from autopilot_bridge import px4_kernels as kernels
+from autopilot_bridge.px4_kernels import _geodetic, _pose, _quat_from_euler  # noqa: F401 (the compiled pose)
 from autopilot_bridge.link import MavLink, Packer, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
 from heli_sitl.basics import DEFAULT_HOME
 from heli_sitl.frames import WGS84_A, WGS84_E2, ned_to_geodetic, quat_from_euler
@@ -77,57 +77,34 @@ def _specific_force(step) -> list:
     return [float(out[i]) for i in _SF]
 
 
+for _a, _b in ((_PHI, _PSI), (_P, _R), (_X, _Z), (_VX, _VZ), (_SF[0], _SF[2])):
+    assert _b == _a + 2, "px4_kernels.encode_state_sensor reads these state/output triples as consecutive"
+
+
+class ActuatorRecord:
+    """One HIL_ACTUATOR_CONTROLS as the compiled scanner decodes it (px4_kernels.scan_actuators): the fields
+    the bridge reads, the controls already range-checked (clamped to -1..1, counts kept), no pymavlink object."""
+
+    __slots__ = ("time_usec", "controls", "mode", "flags", "clamped", "bad")
+
+    def __init__(self, time_usec: int, controls: np.ndarray, mode: int, flags: int, clamped: int, bad: int):
+        self.time_usec, self.controls, self.mode, self.flags = time_usec, controls, mode, flags
+        self.clamped, self.bad = clamped, bad
+
+    @staticmethod
+    def get_type() -> str:
+        return "HIL_ACTUATOR_CONTROLS"
+
+
 _SENSOR = Packer(mavlink2.MAVLink_hil_sensor_message)
 _STATE = Packer(mavlink2.MAVLink_hil_state_quaternion_message)
-
-
-@njit(cache=True)
-def _geodetic(n: float, e: float, d: float, o, r) -> tuple:
-    """heli_sitl.frames.ned_to_geodetic around a fixed home given as its ECEF point o (3,) and the rows r (9,) of
-    its NED->ECEF rotation (the same expressions, compiled)."""
-    x = o[0] + (r[0] * n + r[3] * e + r[6] * d)
-    y = o[1] + (r[1] * n + r[4] * e + r[7] * d)
-    z = o[2] + (r[2] * n + r[5] * e + r[8] * d)
-    lon = math.atan2(y, x)
-    p = math.hypot(x, y)
-    lat = math.atan2(z, p * (1 - WGS84_E2))
-    for _ in range(6):
-        sl = math.sin(lat)
-        nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
-        alt = p / math.cos(lat) - nn
-        lat = math.atan2(z, p * (1 - WGS84_E2 * nn / (nn + alt)))
-    sl = math.sin(lat)
-    nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
-    alt = p / math.cos(lat) - nn
-    return math.degrees(lat), math.degrees(lon), alt
-
-
-@njit(cache=True)
-def _quat_from_euler(phi: float, theta: float, psi: float) -> tuple:
-    """heli_sitl.frames.quat_from_euler in scalars (the same expressions, compiled): (w, x, y, z), w >= 0."""
-    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
-    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
-    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-    w = cr * cp * cy + sr * sp * sy
-    x = sr * cp * cy - cr * sp * sy
-    y = cr * sp * cy + sr * cp * sy
-    z = cr * cp * sy - sr * sp * cy
-    return (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
-
-
-@njit(cache=True)
-def _pose(phi: float, theta: float, psi: float, n: float, e: float, d: float, o, r) -> tuple:
-    """(qw, qx, qy, qz, lat_deg, lon_deg, alt_m): HIL_STATE_QUATERNION's pose, one compiled call (scalars in:
-    no state indices are frozen into the cached code)."""
-    qw, qx, qy, qz = _quat_from_euler(phi, theta, psi)
-    lat, lon, alt = _geodetic(n, e, d, o, r)
-    return qw, qx, qy, qz, lat, lon, alt
 
 
 def warm_up() -> None:
     """Compile (or load from the cache) this module's kernels before the loop runs."""
     g = HomeGeodetic(0.0, 0.0, 0.0)
     _pose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g.o, g.r)
+    kernels.warm_up()
 
 
 class HomeGeodetic:
@@ -225,6 +202,17 @@ class Px4HilBridge:
         self._rc = RateLimiter(1.0 / rc_hz)
         self._mav = link.mav  # encoder; refreshed on reconnect
         link.fast_decode(mavlink2.MAVLink_hil_actuator_controls_message)   # one per lockstep step
+        # compiled per-frame paths (px4_kernels; unsigned links only, a signed link keeps the checked Python path)
+        link.fast_scan = self._scan
+        self._rec_ctrl = np.zeros((kernels.MAX_RECORDS, 16))
+        self._rec_i = np.zeros((kernels.MAX_RECORDS, 7), np.int64)
+        self._mix = kernels.mixer_config(mixer)
+        self._u = np.zeros(5)
+        self._tx = np.zeros(kernels.TX_BYTES, np.uint8)
+        self._tx_view = memoryview(self._tx)
+        self._tx_hdr = np.zeros(kernels.N_HDR, np.int64)
+        self._tx_hdr[kernels.X_PHI:] = (_PHI, _P, _X, _VX, _SF[0])
+        self._geo = np.concatenate([self._geodetic.o, self._geodetic.r])
 
     # --------------------------------------------------------------------------------- incoming
     def _check_generation(self) -> None:
@@ -251,20 +239,38 @@ class Px4HilBridge:
         if not self.link.connected:
             self.hil.lockstep = False
 
+    def _scan(self, arr: np.ndarray, n: int, out: list) -> tuple[int, int]:
+        """link.fast_scan: the HIL_ACTUATOR_CONTROLS frames at the start of a read, compiled, as ActuatorRecord."""
+        k = kernels.scan_actuators(arr, n, self._rec_i, self._rec_ctrl)
+        if not k:
+            return 0, 0
+        ri = self._rec_i[:k].tolist()
+        ctrl = self._rec_ctrl
+        for j in range(k):
+            r = ri[j]
+            out.append(ActuatorRecord(r[6] & 0xFFFFFFFFFFFFFFFF, ctrl[j].copy(), r[0], r[1], r[2], r[3]))
+        return ri[k - 1][5], k
+
     def _on_actuators(self, m) -> None:
-        c = m.controls
-        try:
-            n = len(c)
-        except TypeError:
-            n = 0
-        ok = n == 16
-        if ok:
-            # the range policy shared with the RC and ArduPilot paths (heli_sitl.limits): clamp and count
-            vals, clamped, bad = clamp_counted(c, -1.0, 1.0)
-            ok = bad == 0
+        if type(m) is ActuatorRecord:       # decoded and range-checked by the compiled scanner
+            ok = m.bad == 0
+            c = m.controls
             if ok:
-                c = np.array(vals)
-                self.counters.actuator_clamped += clamped
+                self.counters.actuator_clamped += m.clamped
+        else:
+            c = m.controls
+            try:
+                n = len(c)
+            except TypeError:
+                n = 0
+            ok = n == 16
+            if ok:
+                # the range policy shared with the RC and ArduPilot paths (heli_sitl.limits): clamp and count
+                vals, clamped, bad = clamp_counted(c, -1.0, 1.0)
+                ok = bad == 0
+                if ok:
+                    c = np.array(vals)
+                    self.counters.actuator_clamped += clamped
         if not ok:
             self.counters.actuator_rejected += 1
             self.link.counters.rx_rejected += 1
@@ -315,9 +321,14 @@ class Px4HilBridge:
         h = self.hil
         if self.link.connected and h.controls is not None:
             armed = bool(h.mode & MODE_FLAG_ARMED)
-            delta, throttle = self.mixer.actuators_to_delta(h.controls)
-            throttle = float(throttle) if armed else 0.0
-            cmd = Command(np.asarray(delta, dtype=float), min(max(throttle, 0.0), 1.0), "px4", armed)
+            if self._mix is not None:       # compiled: the same arithmetic (px4_kernels.mix_px4)
+                u = self._u
+                kernels.mix_px4(h.controls, armed, self._mix[0], self._mix[1], u)
+                cmd = Command(u[:4].copy(), float(u[4]), "px4", armed)
+            else:
+                delta, throttle = self.mixer.actuators_to_delta(h.controls)
+                throttle = float(throttle) if armed else 0.0
+                cmd = Command(np.asarray(delta, dtype=float), min(max(throttle, 0.0), 1.0), "px4", armed)
             self._last_cmd, self._lost_t = cmd, None
             return cmd
         last = self._last_cmd       # PX4 lost (or restarted, not answering yet): hold, then the failsafe
@@ -430,16 +441,33 @@ class Px4HilBridge:
         link.begin_batch()      # one write per frame: all of this frame's messages, HIL_SENSOR last
         if frame.gps is not None and link.send(self.encode_gps(frame)):
             self.counters.gps_sent += 1
-        if h.state_interval_us > 0 and frame.time_usec >= h.next_state_us:
-            if link.send_values(_STATE, self.state_values(frame)):
-                self.counters.state_sent += 1
+        state_on = h.state_interval_us > 0 and frame.time_usec >= h.next_state_us
+        if state_on:
             h.next_state_us = max(h.next_state_us + h.state_interval_us, frame.time_usec)
+        rc = None
         if self.rc_source is not None and self._rc.due(frame.t_s):
             pwm = self.rc_source(frame.t_s)
-            if pwm is not None and link.send(self.encode_rc(frame.t_s, pwm)):
+            if pwm is not None:
+                rc = self.encode_rc(frame.t_s, pwm)
+        imu = frame.imu
+        values = getattr(imu, "values", None)
+        if rc is None and link.signing is None and values is not None and frame.step is not None:
+            # compiled: HIL_STATE_QUATERNION and HIL_SENSOR packed by px4_kernels (the bytes Packer gives)
+            mav, hdr = link.mav, self._tx_hdr
+            hdr[0], hdr[1], hdr[2], hdr[3], hdr[4], hdr[5] = (frame.time_usec, mav.seq, mav.srcSystem,
+                                                              mav.srcComponent, self.fields_updated, state_on)
+            end = kernels.encode_state_sensor(frame.state, frame.step.out, values, self._geo, hdr, self._tx)
+            a = int(hdr[kernels.H_STATE_END])
+            if state_on and link.send_packed(bytes(self._tx_view[:a])):
+                self.counters.state_sent += 1
+            link.send_packed(bytes(self._tx_view[a:end]))
+        else:
+            if state_on and link.send_values(_STATE, self.state_values(frame)):
+                self.counters.state_sent += 1
+            if rc is not None and link.send(rc):
                 self.counters.rc_sent += 1
-        # HIL_SENSOR last: the autopilot answers it, everything else of this frame is already there
-        link.send_values(_SENSOR, self.sensor_values(frame))
+            # HIL_SENSOR last: the autopilot answers it, everything else of this frame is already there
+            link.send_values(_SENSOR, self.sensor_values(frame))
         if link.end_batch() and link.connected:
             self.counters.sensors_sent += 1
             h.last_sensor_usec = frame.time_usec

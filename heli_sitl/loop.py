@@ -28,6 +28,11 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from heli_sitl.basics import is_finite_number
+from heli_sitl.integrate import rk4_hold
+from heli_sitl.jit import njit
+from heli_sitl.sensors import N_IMU_OUT, SensorSuite, _imu_kernel
+from heli_sitl.sim import Simulator, StepOutput
+from heli_sitl.state import N_OUT
 
 PACINGS = ("realtime", "lockstep", "afap")
 
@@ -238,6 +243,29 @@ def default_command() -> Command:
     return Command(np.zeros(4), 0.0, "default", False)
 
 
+@njit(cache=True)
+def _step_sense(delta, throttle, x, u, d, w, pv, opt, aux, dt, n, y, noise, cfg, r) -> bool:
+    """Simulator.step (n RK4 steps of integrate.rk4_hold, the inner step of every loop of the package, inputs
+    held, no external force, moment or wind) then SensorSuite.imu's _imu_kernel on the new state: one compiled
+    call per frame instead of two calls and their Python. False (nothing changed) on a non-finite input."""
+    for i in range(4):
+        u[i] = delta[i]
+    u[4] = throttle
+    d[:] = 0.0
+    w[:] = 0.0
+    if not rk4_hold(x, u, d, w, pv, opt, aux, dt, n, y):
+        return False
+    _imu_kernel(x, y, noise, cfg, r)
+    return True
+
+
+def _fusable(sim, sensors) -> bool:
+    """sim and sensors are the package's own Simulator and SensorSuite, neither method replaced on the
+    instance (a test or benchmark that wraps them keeps its wrapper), and the IMU has no latency."""
+    return (type(sim) is Simulator and type(sensors) is SensorSuite and "step" not in sim.__dict__
+            and "imu" not in sensors.__dict__ and sensors.delay_samples["imu"] == 0)
+
+
 # ------------------------------------------------------------------------------------- the loop
 class SitlLoop:
     """Fixed-rate SITL loop. ``sim`` follows heli_sitl.sim.Simulator (``step(delta, n=, throttle=)``,
@@ -400,12 +428,15 @@ class SitlLoop:
         t_cmd = self.t_us * 1e-6
         cmd = self._choose_command(t_cmd)
         self.last_command = cmd
-        step = self.sim.step(np.asarray(cmd.delta, dtype=float), n=self.substeps, throttle=float(cmd.throttle))
         self.k += 1
         t_us = self.t_us
         t_s = t_us * 1e-6
+        if _fusable(self.sim, self.sensors):
+            step, imu = self._step_sense(cmd)
+        else:
+            step = self.sim.step(np.asarray(cmd.delta, dtype=float), n=self.substeps, throttle=float(cmd.throttle))
+            imu = self.sensors.imu(t_s, step.state, step.out)
         state = step.state
-        imu = self.sensors.imu(t_s, state, step.out)
         gps = None
         if t_us >= self._next_gps_us:
             gps = self.sensors.gps(t_s, state)
@@ -431,6 +462,21 @@ class SitlLoop:
             st.lockstep_frames += 1
         self._pace(lockstep)
         return frame
+
+    def _step_sense(self, cmd: Command):
+        """self.sim.step then self.sensors.imu, fused into one compiled call (_step_sense): the same state,
+        outputs, draws and sample."""
+        sim, sens = self.sim, self.sensors
+        delta = cmd.delta
+        if not (type(delta) is np.ndarray and delta.dtype == np.float64):
+            delta = np.asarray(delta, dtype=float)
+        y = np.empty(N_OUT)
+        r = np.empty(N_IMU_OUT)
+        if not _step_sense(delta, float(cmd.throttle), sim._x, sim._u1, sim._d1, sim._w1, sim._pv, sim._opt,
+                           sim._aux, sim.dt, self.substeps, y, sens.imu_noise(), sens._imu_cfg, r):
+            raise ValueError("non-finite input to Simulator.step (delta, force, moment, wind or throttle)")
+        sim._t += self.substeps * sim.dt
+        return StepOutput(sim._t, sim._x.copy(), y), sens.imu_sample(r)
 
     def run(self, duration_s: float | None = None, *, max_frames: int | None = None,
             until: Callable[[Frame], bool] | None = None) -> LoopStats:

@@ -184,6 +184,8 @@ class ImuSample:
     diff_pressure_hpa: float
     pressure_alt_m: float
     temperature_c: float
+    # the N_IMU_OUT values in _imu_kernel's order (the arrays above are views of it): for compiled encoders
+    values: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -275,9 +277,20 @@ class SensorSuite:
         if not (type(ys) is np.ndarray and ys.dtype == np.float64):
             ys = np.asarray(ys, dtype=float)
         r = np.empty(N_IMU_OUT)
-        _imu_kernel(x, ys, self.rng.standard_normal(10), self._imu_cfg, r)   # one draw of ten per sample
+        _imu_kernel(x, ys, self.imu_noise(), self._imu_cfg, r)
+        return self.imu_sample(r)
+
+    def imu_noise(self) -> np.ndarray:
+        """The standard normal draws of one IMU sample (one draw of ten: accel 3, gyro 3, mag 3, baro 1)."""
+        return self.rng.standard_normal(10)
+
+    def imu_sample(self, r: np.ndarray) -> ImuSample:
+        """The sample of the N_IMU_OUT values _imu_kernel wrote into r, through the IMU delay line."""
         v = r.tolist()
-        sample = ImuSample(r[0:3], r[3:6], r[6:9], v[9], v[10], v[11], v[12])
+        sample = object.__new__(ImuSample)      # ImuSample(...) without the frozen __init__'s eight
+        sample.__dict__.update(accel_frd=r[0:3], gyro_frd=r[3:6], mag_frd_gauss=r[6:9],  # __setattr__ calls
+                               abs_pressure_hpa=v[9], diff_pressure_hpa=v[10], pressure_alt_m=v[11],
+                               temperature_c=v[12], values=r)
         return self._imu_delay.push(sample)
 
     # -- GPS ---------------------------------------------------------------------------------------------
