@@ -45,6 +45,8 @@ import numpy as np
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from heli_sitl.jit import njit
+
 __all__ = ["LinkError", "Endpoint", "parse_uri", "load_signing_key", "MavLink", "LinkCounters", "Packer", "Unpacker",
            "mavlink2", "is_loopback", "signing_timestamp", "SigningState", "classify_starts"]
 
@@ -227,15 +229,15 @@ class Unpacker:
 # ------------------------------------------------------------------------------------------- framing
 # Every message of the dialect: id -> (crc_extra, longest payload). A frame start is *plausible* when its
 # header names a known message, a payload length 1..longest and (MAVLink 2) no unknown incompat flag; only a
-# plausible start costs a CRC. The classification is vectorised (numpy) for long reads, so the cost per byte
-# does not depend on the bytes: a run of 0xFD or 0xFE (every byte a frame start) costs what random bytes do.
+# plausible start costs a CRC. The classification is compiled (one pass, a small fixed cost per read), so the cost
+# per byte does not depend on the bytes or the read size: a run of 0xFD or 0xFE (every byte a frame start) costs
+# what random bytes do.
 _MSG_INFO = {int(mid): (int(cls.crc_extra), int(cls.unpacker.size)) for mid, cls in mavlink2.mavlink_map.items()}
 _MAXLEN = np.zeros(1 << 16, np.int16)          # longest payload per id (0 = unknown); every id is < 2^16
 for _mid, (_x, _size) in _MSG_INFO.items():
     _MAXLEN[_mid] = _size
 _EXTRA = bytes(_MSG_INFO.get(i, (0, 0))[0] for i in range(max(_MSG_INFO) + 1))
 _START = re.compile(rb"[\xfd\xfe]")
-_NUMPY_FROM = 512                               # shorter reads are classified in Python (no array set-up)
 C_OK, C_SHORT, C_UNKNOWN, C_LENGTH, C_INCOMPAT = 0, 1, 2, 3, 4   # codes of a frame start
 
 
@@ -267,111 +269,96 @@ def _classify_py(buf: bytes):
         else:
             bad.append(s)
             bad_codes.append(code)
-    return pos, codes, _Rejects(None, bad, bad_codes)
+    return pos, codes, _Rejects(bad, bad_codes)
 
 
-_ML1 = _MAXLEN[:256].astype(np.uint8)           # MAVLink 1: ids 0..255, payloads <= 255
+@njit(cache=True)
+def _walk(a, maxlen, lo: int, hi: int, store: bool, pos, codes, rej) -> int:
+    """_classify_py compiled, over the starts s in [lo, hi) of the read a: with ``store``, the starts worth a look
+    (C_OK, C_SHORT) into pos / codes (returns how many); always, the rejected ones counted per code into rej
+    (5,). Nothing is stored per rejected start, so a read full of 0xFD / 0xFE writes no more memory than one of
+    random bytes."""
+    n = a.shape[0]
+    k = 0
+    for s in range(lo, hi):
+        b = a[s]
+        if b < 0xFD or b == 0xFF:
+            continue
+        if b == 0xFD:
+            if n - s < 10:
+                code = C_SHORT
+            elif a[s + 2] & 0xFE:
+                code = C_INCOMPAT
+            elif a[s + 1] == 0:
+                code = C_LENGTH
+            else:
+                mid = int(a[s + 7]) | (int(a[s + 8]) << 8) | (int(a[s + 9]) << 16)
+                ml = int(maxlen[mid]) if mid < 65536 else 0
+                code = C_UNKNOWN if ml == 0 else (C_OK if 1 <= a[s + 1] <= ml else C_LENGTH)
+        elif n - s < 6:
+            code = C_SHORT
+        else:
+            ml = int(maxlen[a[s + 5]])
+            code = C_UNKNOWN if ml == 0 else (C_OK if 1 <= a[s + 1] <= ml else C_LENGTH)
+        if code > C_SHORT:
+            rej[code] += 1
+        elif store:
+            pos[k] = s
+            codes[k] = code
+            k += 1
+    return k
 
 
-def _classify_np(buf: bytes):
-    """The same classification with whole-array operations on shifted views (no per-start indexing unless a
-    start passes the cheap tests), so its cost per byte is the same for any bytes."""
-    n = len(buf)
-    nb = n - 9                                    # starts with a complete MAVLink 2 header (and MAVLink 1)
-    a = np.frombuffer(buf, np.uint8)
-    h0, ln = a[:nb], a[1:nb + 1]
-    masks = []
-    good = []
-    rej_pos, rej_codes = [], []
-    fd = h0 == 0xFD
-    if fd.any():
-        # MAVLink 2: incompat flags and length 0 on the whole read, then the message id of the starts left
-        bad_inc = fd & ((a[2:nb + 2] & 0xFE) != 0)
-        fd &= ~bad_inc
-        len0 = ln == 0
-        masks += [(C_INCOMPAT, bad_inc), (C_LENGTH, fd & len0)]
-        p2 = np.flatnonzero(fd & ~len0)
-        if p2.size:
-            mid = (a[p2 + 7].astype(np.int64) | (a[p2 + 8].astype(np.int64) << 8)
-                   | (a[p2 + 9].astype(np.int64) << 16))
-            ml2 = np.where(mid < 65536, _MAXLEN[np.minimum(mid, 65535)], 0)
-            ok2 = (ml2 > 0) & (a[p2 + 1] <= ml2)
-            good.append(p2[ok2])
-            rej_pos.append(p2[~ok2])
-            rej_codes.append(np.where(ml2[~ok2] == 0, C_UNKNOWN, C_LENGTH))
-    fe = h0 == 0xFE
-    if fe.any():
-        # MAVLink 1: id in byte 5, longest payload from a 256-entry table
-        ml1 = _ML1[a[5:nb + 5]]
-        unk1 = fe & (ml1 == 0)
-        ok1 = fe & (ln != 0) & (ln <= ml1)
-        masks += [(C_UNKNOWN, unk1), (C_LENGTH, fe & ~unk1 & ~ok1)]
-        good.append(np.flatnonzero(ok1))
-    if len(good) == 1:
-        pos = good[0].tolist()
-    elif good:
-        g = np.concatenate(good)
-        g.sort()
-        pos = g.tolist()
-    else:
-        pos = []
-    codes = [C_OK] * len(pos)
-    # the last 9 bytes (a header there may be incomplete) in Python: a start there sees the same bytes
-    t_pos, t_codes, t_rej = _classify_py(buf[nb:])
-    pos += [nb + p for p in t_pos]
-    codes += t_codes
-    if t_rej.pos:
-        rej_pos.append(np.asarray(t_rej.pos, np.int64) + nb)
-        rej_codes.append(np.asarray(t_rej.codes, np.int64))
-    if len(rej_pos) > 1:
-        rp, rc = np.concatenate(rej_pos), np.concatenate(rej_codes)
-    elif rej_pos:
-        rp, rc = rej_pos[0], rej_codes[0]
-    else:
-        rp, rc = (), ()
-    return pos, codes, _Rejects(masks, rp, rc, nb)
+@njit(cache=True)
+def _excluded(a, maxlen, spans, keep: int, rej) -> None:
+    """The rejected starts that are no rejects of the read, counted per code into rej: those inside a taken
+    frame (spans (m, 2): sorted, disjoint [start, end)) before keep, and those from keep on (an incomplete
+    frame kept for the next read). Walks only those bytes."""
+    none = np.empty(0, np.int64)
+    for j in range(spans.shape[0]):
+        _walk(a, maxlen, spans[j, 0], min(spans[j, 1], keep), False, none, none, rej)
+    _walk(a, maxlen, keep, a.shape[0], False, none, none, rej)
+
+
+_NO_SPANS = np.zeros((0, 2), np.int64)
+
+
+_WARM: list = []
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the framing kernels, once a process (the first MavLink does it, so
+    that no poll pays it: a UDP poll has a 1 ms budget)."""
+    if _WARM:
+        return
+    from heli_sitl.compile_notice import compiling
+    with compiling("the MAVLink framing"):
+        _, _, rej = classify_starts(b"\xfd\x00" * 8)
+        rej.counts([(0, 2)], 16)
+    _WARM.append(True)
 
 
 class _Rejects:
-    """The rejected frame starts of one read: boolean masks over the read (numpy path) and explicit positions
-    with their codes. ``counts`` gives the number per code of those before ``keep`` and not inside a frame
-    taken (a 0xFD inside a valid frame's payload is no reject)."""
+    """The rejected frame starts of one read. From the compiled classification: the read (``arr``) and the
+    number of rejected starts per code in all of it (``totals``); from the Python reference: positions and
+    codes. ``counts`` gives the number per code of those before ``keep`` and not inside a frame taken (a 0xFD
+    inside a valid frame's payload is no reject)."""
 
-    __slots__ = ("masks", "pos", "codes", "nb")
+    __slots__ = ("pos", "codes", "arr", "totals")
 
-    def __init__(self, masks, pos, codes, nb: int = 0):
-        self.masks, self.pos, self.codes, self.nb = masks, pos, codes, nb
+    def __init__(self, pos, codes, arr=None, totals=None):
+        self.pos, self.codes, self.arr, self.totals = pos, codes, arr, totals
 
     def counts(self, spans: list, keep: int) -> list:
+        if self.arr is not None:
+            ex = np.zeros(5, np.int64)
+            if spans or keep < len(self.arr):
+                _excluded(self.arr, _MAXLEN, np.array(spans, np.int64) if spans else _NO_SPANS, keep, ex)
+            return (self.totals - ex).tolist()
         k = [0] * 5
-        free = None
-        if self.masks:
-            nb = self.nb
-            if spans or keep < nb:
-                cover = np.zeros(nb + 1, np.int32)
-                for s, e in spans:
-                    if s < nb:
-                        cover[s] += 1
-                        cover[min(e, nb)] -= 1
-                free = np.cumsum(cover[:nb]) == 0
-                free[keep:] = False
-            for code, mask in self.masks:
-                k[code] += int(np.count_nonzero(mask if free is None else mask & free))
-        if len(self.pos):
-            if len(self.pos) < 64:
-                for p, code in zip(self.pos, self.codes):
-                    p = int(p)
-                    if p < keep and not _inside(spans, p):
-                        k[int(code)] += 1
-            else:
-                p = np.asarray(self.pos, np.int64)
-                m = p < keep
-                if spans:
-                    sp = np.asarray(spans, np.int64)
-                    i = np.searchsorted(sp[:, 0], p, "right") - 1
-                    m &= ~((i >= 0) & (p < sp[np.maximum(i, 0), 1]))
-                for code, cnt in enumerate(np.bincount(np.asarray(self.codes, np.int64)[m], minlength=5)):
-                    k[code] += int(cnt)
+        for p, code in zip(self.pos, self.codes):
+            if p < keep and not _inside(spans, p):
+                k[code] += 1
         return k
 
 
@@ -385,10 +372,12 @@ def classify_starts(buf: bytes):
     C_OK (plausible: known message, payload length 1..its longest, no unknown incompat flag) or C_SHORT (the
     header is not complete yet), and the rejected ones (:class:`_Rejects`): C_UNKNOWN (unknown message id),
     C_LENGTH (payload length 0 or longer than the message), C_INCOMPAT (unknown MAVLink 2 incompat flags).
-    Python for a short read with few starts, numpy otherwise (the same answer; test)."""
-    if len(buf) < 32 or (len(buf) < _NUMPY_FROM and buf.count(b"\xfd") + buf.count(b"\xfe") <= 16):
-        return _classify_py(buf)
-    return _classify_np(buf)
+    Compiled (:func:`_walk`; :func:`_classify_py` is the reference it is tested against)."""
+    a = np.frombuffer(buf, np.uint8)
+    n = len(buf)
+    pos, codes, totals = np.empty(n, np.int64), np.empty(n, np.int64), np.zeros(5, np.int64)
+    k = _walk(a, _MAXLEN, 0, n, True, pos, codes, totals)
+    return pos[:k].tolist(), codes[:k].tolist(), _Rejects(None, None, a, totals)
 
 
 def frame_length(buf, s: int) -> int:
@@ -541,6 +530,7 @@ class MavLink:
                  clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time,
                  name: str = ""):
         self.endpoint = uri if isinstance(uri, Endpoint) else parse_uri(uri)
+        warm_up()
         ep = self.endpoint
         self._stream = ep.scheme in ("tcpin", "tcp")
         if ep.listens and not is_loopback(ep.host) and signing_key is None:

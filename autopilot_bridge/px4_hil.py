@@ -203,6 +203,7 @@ class Px4HilBridge:
         self._mav = link.mav  # encoder; refreshed on reconnect
         link.fast_decode(mavlink2.MAVLink_hil_actuator_controls_message)   # one per lockstep step
         # compiled per-frame paths (px4_kernels; unsigned links only, a signed link keeps the checked Python path)
+        kernels.warm_up()
         link.fast_scan = self._scan
         self._rec_ctrl = np.zeros((kernels.MAX_RECORDS, 16))
         self._rec_i = np.zeros((kernels.MAX_RECORDS, 7), np.int64)

@@ -323,8 +323,20 @@ def encode_state_sensor(x, y, imu, geo, hdr, tx) -> int:
     return _finish(tx, at, SEN_SIZE, seq, sysid, compid, SEN_ID, SEN_EXTRA)
 
 
+_WARM: list = []
+
+
 def warm_up() -> None:
-    """Compile (or load from the cache) the kernels before the loop runs."""
+    """Compile (or load from the cache) the kernels, once a process (the first Px4HilBridge does it)."""
+    if _WARM:
+        return
+    from heli_sitl.compile_notice import compiling
+    with compiling("the PX4 frame kernels"):
+        _warm_up()
+    _WARM.append(True)
+
+
+def _warm_up() -> None:
     scan_actuators(np.zeros(64, np.uint8), 64, np.zeros((MAX_RECORDS, 7), np.int64), np.zeros((MAX_RECORDS, 16)))
     mix_px4(np.zeros(16), False, np.zeros(N_MIX_I, np.int64), np.ones(N_MIX_F), np.zeros(5))
     encode_state_sensor(np.zeros(30), np.zeros(40), np.zeros(13), np.zeros(12), np.zeros(N_HDR, np.int64),

@@ -259,6 +259,24 @@ def _step_sense(delta, throttle, x, u, d, w, pv, opt, aux, dt, n, y, noise, cfg,
     return True
 
 
+_WARM: list = []
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the fused step kernel, once a process (the first SitlLoop does it, not
+    its first frame)."""
+    if _WARM:
+        return
+    from heli_sitl.compile_notice import compiling
+    from heli_sitl.params import load_params
+    with compiling("the loop's step"):
+        sim = Simulator(load_params())
+        sens = SensorSuite("ideal", rng=np.random.default_rng(0))
+        _step_sense(np.zeros(4), 0.0, sim._x, sim._u1, sim._d1, sim._w1, sim._pv, sim._opt, sim._aux, sim.dt, 1,
+                    np.empty(N_OUT), np.zeros(10), sens._imu_cfg, np.empty(N_IMU_OUT))
+    _WARM.append(True)
+
+
 def _fusable(sim, sensors) -> bool:
     """sim and sensors are the package's own Simulator and SensorSuite, neither method replaced on the
     instance (a test or benchmark that wraps them keeps its wrapper), and the IMU has no latency."""
@@ -288,6 +306,8 @@ class SitlLoop:
         if pacing not in PACINGS:
             raise LoopError(f"pacing {pacing!r}: expected one of {PACINGS}")
         rates.check()
+        if _fusable(sim, sensors):
+            warm_up()
         if speed is not None and not (math.isfinite(speed) and speed > 0):
             raise LoopError(f"speed {speed!r}: must be a positive real-time factor")
         self.sim = sim

@@ -482,10 +482,10 @@ def test_px4_takeover_lets_the_same_host_restart():
         s.close()
 
 
-def test_classify_python_and_numpy_agree():
-    """The two implementations of the frame-start classification give the same starts, codes and reject
-    counts, on random bytes, runs, valid frames and their mixtures, with and without taken spans."""
-    from autopilot_bridge.link import _classify_np, _classify_py
+def test_classify_python_and_compiled_agree():
+    """The compiled frame-start classification gives the Python reference's starts, codes and reject counts,
+    on random bytes, runs, valid frames and their mixtures, with and without taken spans."""
+    from autopilot_bridge.link import _classify_py, classify_starts
     rng = np.random.default_rng(11)
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     frames = [mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav), mav.hil_actuator_controls_encode(
@@ -500,8 +500,12 @@ def test_classify_python_and_numpy_agree():
         buf = b"".join(parts)
         if len(buf) < 10:
             continue
-        a, b = _classify_py(buf), _classify_np(buf)
+        a, b = _classify_py(buf), classify_starts(buf)
         assert (a[0], a[1]) == (b[0], b[1]), trial
-        spans = [(p, p + 10) for p, c in zip(a[0], a[1]) if c == 0][:2]
-        keep = len(buf) - int(rng.integers(0, 5))
-        assert a[2].counts(spans, keep) == b[2].counts(spans, keep), trial
+        for m in (0, 1, 2, 4):
+            spans = [(p, p + 10) for p, c in zip(a[0], a[1]) if c == 0][:m]
+            keep = len(buf) - int(rng.integers(0, 5))
+            assert a[2].counts(spans, keep) == b[2].counts(spans, keep), trial
+    for n in range(40):       # a run of 0xFD: every start before the last 9 bytes rejected (incompat flags)
+        pos, codes, rej = classify_starts(b"\xfd" * n)
+        assert rej.counts([], n) == [0, 0, 0, 0, max(0, n - 9)] and pos == list(range(max(0, n - 9), n))
