@@ -12,7 +12,9 @@
 """
 from __future__ import annotations
 
+import bisect
 import io
+import re
 import socket
 import threading
 import time
@@ -22,6 +24,7 @@ import pytest
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from autopilot_bridge import codec
 from autopilot_bridge.link import MavLink, signing_timestamp  # noqa: E402
 from autopilot_bridge.serve import StatusLine  # noqa: E402
 from sitl_helpers import ClientThread, build  # noqa: E402
@@ -482,10 +485,53 @@ def test_px4_takeover_lets_the_same_host_restart():
         s.close()
 
 
+def _classify_py(buf: bytes):
+    """The frame-start classification in plain Python (the link's before it was compiled): the reference."""
+    n = len(buf)
+    pos, codes, bad, bad_codes = [], [], [], []
+    maxlen = codec._MAXLEN
+    for m in re.finditer(rb"[\xfd\xfe]", buf):
+        s = m.start()
+        if buf[s] == 0xFD:
+            if n - s < 10:
+                code = codec.C_SHORT
+            elif buf[s + 2] & 0xFE:
+                code = codec.C_INCOMPAT
+            elif buf[s + 1] == 0:
+                code = codec.C_LENGTH
+            else:
+                mid = buf[s + 7] | (buf[s + 8] << 8) | (buf[s + 9] << 16)
+                ml = int(maxlen[mid]) if mid < 65536 else 0
+                code = codec.C_UNKNOWN if ml == 0 else (codec.C_OK if 1 <= buf[s + 1] <= ml else codec.C_LENGTH)
+        elif n - s < 6:
+            code = codec.C_SHORT
+        else:
+            ml = int(maxlen[buf[s + 5]])
+            code = codec.C_UNKNOWN if ml == 0 else (codec.C_OK if 1 <= buf[s + 1] <= ml else codec.C_LENGTH)
+        if code <= codec.C_SHORT:
+            pos.append(s)
+            codes.append(code)
+        else:
+            bad.append(s)
+            bad_codes.append(code)
+    return pos, codes, (bad, bad_codes)
+
+
+
+
+def _counts_py(rejects, spans, keep):
+    k = [0] * 5
+    for p, code in zip(*rejects):
+        i = bisect.bisect_right(spans, (p, 1 << 62)) - 1
+        if p < keep and not (i >= 0 and p < spans[i][1]):
+            k[code] += 1
+    return k
+
+
 def test_classify_python_and_compiled_agree():
     """The compiled frame-start classification gives the Python reference's starts, codes and reject counts,
     on random bytes, runs, valid frames and their mixtures, with and without taken spans."""
-    from autopilot_bridge.link import _classify_py, classify_starts
+    from autopilot_bridge.codec import classify_starts
     rng = np.random.default_rng(11)
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     frames = [mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav), mav.hil_actuator_controls_encode(
@@ -505,7 +551,7 @@ def test_classify_python_and_compiled_agree():
         for m in (0, 1, 2, 4):
             spans = [(p, p + 10) for p, c in zip(a[0], a[1]) if c == 0][:m]
             keep = len(buf) - int(rng.integers(0, 5))
-            assert a[2].counts(spans, keep) == b[2].counts(spans, keep), trial
+            assert _counts_py(a[2], spans, keep) == b[2].counts(spans, keep), trial
     for n in range(40):       # a run of 0xFD: every start before the last 9 bytes rejected (incompat flags)
         pos, codes, rej = classify_starts(b"\xfd" * n)
         assert rej.counts([], n) == [0, 0, 0, 0, max(0, n - 9)] and pos == list(range(max(0, n - 9), n))
