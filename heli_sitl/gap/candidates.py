@@ -60,6 +60,8 @@ class Param:
     starts: tuple = ()          # starting values for the multi-start (first = default)
     natural: str = ""           # which bound is a physical limit ("lo", "hi", "both"): a fit there is the
     #                             effect's own edge (no delay, no relief), not a search bound it was stopped at
+    null: float = float("nan")  # the value at which this parameter has no effect (a bias of 0, a scale of 1):
+    #                             one the log cannot see is held there (`Pinned`); nan: never held
 
     def at_search_bound(self, v: float, frac: float = 0.01) -> bool:
         """Is v within frac of the range of a bound that only limits the search (issue 12: not a diagnosis)?"""
@@ -334,10 +336,10 @@ class SensorLatency(Candidate):
 class InputOffset(Candidate):
     name, effect = "input_offset", "input_offset"
     description = "constant offsets of the four commands (trim offset / servo centring)"
-    params = (Param("d_delta_o_rad", "rad", -0.06, 0.06, (0.0,)),
-              Param("d_delta_phi_m", "m", -2.5e-3, 2.5e-3, (0.0,)),
-              Param("d_delta_theta_m", "m", -2.5e-3, 2.5e-3, (0.0,)),
-              Param("d_delta_psi_rad", "rad", -0.06, 0.06, (0.0,)))
+    params = (Param("d_delta_o_rad", "rad", -0.06, 0.06, (0.0,), null=0.0),
+              Param("d_delta_phi_m", "m", -2.5e-3, 2.5e-3, (0.0,), null=0.0),
+              Param("d_delta_theta_m", "m", -2.5e-3, 2.5e-3, (0.0,), null=0.0),
+              Param("d_delta_psi_rad", "rad", -0.06, 0.06, (0.0,), null=0.0))
 
     def apply(self, case, theta, ctx):
         case.input_offset = case.input_offset + np.asarray(theta, dtype=float)
@@ -351,7 +353,7 @@ class SensorBias(Candidate):
 
     def __init__(self, channels):
         self.channels = tuple(c for c in channels if c in ANGLES or c in ("p", "q", "r"))
-        self.params = tuple(Param(f"bias_{c}", "rad" if c in ANGLES else "rad/s", -0.5, 0.5, (0.0,))
+        self.params = tuple(Param(f"bias_{c}", "rad" if c in ANGLES else "rad/s", -0.5, 0.5, (0.0,), null=0.0)
                             for c in self.channels)
 
     def relevant(self, ctx):
@@ -365,9 +367,9 @@ class SensorBias(Candidate):
 class SteadyWind(Candidate):
     name, effect = "wind", "wind"
     description = "steady wind, NED components"
-    params = (Param("wind_n_m_s", "m/s", -15.0, 15.0, (0.0, 3.0)),
-              Param("wind_e_m_s", "m/s", -15.0, 15.0, (0.0, 3.0)),
-              Param("wind_d_m_s", "m/s", -3.0, 3.0, (0.0, 0.0)))
+    params = (Param("wind_n_m_s", "m/s", -15.0, 15.0, (0.0, 3.0), null=0.0),
+              Param("wind_e_m_s", "m/s", -15.0, 15.0, (0.0, 3.0), null=0.0),
+              Param("wind_d_m_s", "m/s", -3.0, 3.0, (0.0, 0.0), null=0.0))
 
     def relevant(self, ctx):
         return _free(ctx)
@@ -388,11 +390,33 @@ class NominalRefit(Candidate):
 
     def __init__(self, stand):
         self.fields = self.FIELDS[stand]
-        self.params = tuple(Param(f"scale_{f}", "-", 0.25, 4.0, (1.0, 1.3, 0.8)) for f in self.fields)
+        self.params = tuple(Param(f"scale_{f}", "-", 0.25, 4.0, (1.0, 1.3, 0.8), null=1.0) for f in self.fields)
 
     def apply(self, case, theta, ctx):
         for f, s in zip(self.fields, theta):
             case.scales[f] = case.scales.get(f, 1.0) * float(s)
+
+
+class Pinned(Candidate):
+    """A candidate with the parameters this log cannot see held at their null value (issue 12: a sensor bias of
+    a channel whose prediction the bias leaves unchanged, such as the roll angle on the roll stand, has no
+    gradient; a free parameter without one drifts to its search bound and withholds the whole candidate)."""
+
+    def __init__(self, base: Candidate, keep):
+        self.base = base
+        self.keep = np.asarray(keep, dtype=bool)
+        self.name, self.effect, self.description = base.name, base.effect, base.description
+        self.params = tuple(p for p, k in zip(base.params, self.keep) if k)
+        self.pinned = tuple(p.name for p, k in zip(base.params, self.keep) if not k)
+        self._null = np.array([p.null for p in base.params], dtype=float)
+
+    def relevant(self, ctx):
+        return bool(self.keep.any()) and self.base.relevant(ctx)
+
+    def apply(self, case, theta, ctx):
+        full = self._null.copy()
+        full[self.keep] = np.asarray(theta, dtype=float)
+        self.base.apply(case, full, ctx)
 
 
 def library(stand: str, channels) -> list[Candidate]:

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from heli_sitl.gap.candidates import PARTNERS, STRUCTURAL_PAIRS, Candidate, Case, NominalRefit, build_case, library
+from heli_sitl.gap.candidates import (PARTNERS, STRUCTURAL_PAIRS, Candidate, Case, NominalRefit, Pinned, build_case,
+                                     library)
 from heli_sitl.gap.data import GapData, nanmean
 from heli_sitl.gap.engine import RES_CAP as RES_CAP_D, Engine, wrap as wrap_angle
 
@@ -102,7 +103,8 @@ class Diagnosis:
     n_test_obs: int = 0
     notes: list = field(default_factory=list)   # plain sentences: bound rejections, what is left, detectability
     at_bound_best: str = ""          # the best candidate, rejected because a parameter sat at a search bound
-    detectable: dict = field(default_factory=dict)   # smallest delay (s), lag (s), inertia change (fraction)
+    detectable: dict = field(default_factory=dict)   # smallest delay (s), lag (s), inertia change (fraction),
+    #                                                  dead zone (m, rad), steady wind (m/s): detectable_forms
 
     @property
     def remaining_gap_pct(self) -> float:
@@ -166,6 +168,31 @@ def _paired(seg_cost: dict, a: str, b: str) -> tuple[float, float]:
     return float(d.sum()), (float(np.sqrt(len(d)) * np.std(d)) if len(d) > 1 else np.inf)
 
 
+def _evidence_z(before: np.ndarray, after: np.ndarray) -> float:
+    """Evidence that `after` leaves less than `before` on the held-out segments, in standard errors: the larger of
+    two paired t statistics over the segments, each judged at half the level (Bonferroni; EVIDENCE_Z, _QUIET are
+    the one-test levels and `_z_two` converts them). (1) On the differences of the segment costs: right when an
+    effect removes a similar amount from every segment. (2) On the log cost ratios: the costs of one log span orders
+    of magnitude (in free flight a manoeuvre segment carries most of the gap) and a right effect shrinks each
+    segment's gap by a similar factor; on the differences the few large segments then set the standard error (an
+    80 % held-out reduction scored 1.5-1.9 standard errors on the tuning half)."""
+    ok = (before > 0) & (after > 0) & np.isfinite(before) & np.isfinite(after)
+    if ok.sum() < 2:
+        return 0.0
+    zs = []
+    for x in (before[ok] - after[ok], np.log(before[ok] / after[ok])):
+        se = float(np.std(x, ddof=1)) / np.sqrt(len(x))
+        m = float(x.mean())
+        zs.append(m / se if se > 0 else (np.inf if m > 0 else -np.inf if m < 0 else 0.0))
+    return max(zs)
+
+
+def _z_two(z_one: float) -> float:
+    """The level z_one (one-sided, one test) for the larger of two tests: each at half its tail probability."""
+    from scipy.stats import norm
+    return float(norm.isf(norm.sf(z_one) / 2.0))
+
+
 def _pair_structural(a: str, b: str) -> bool:
     return any({a, b} == p for p in STRUCTURAL_PAIRS)
 
@@ -188,9 +215,32 @@ class Diagnoser:
         self.max_iter = max_iter
         self._fr_nom = None
         self.timings = {"segments_s": time.perf_counter() - t0}
-        self.library = [c for c in library(data.stand, data.channels) if c.n_params and c.relevant(self.engine.ctx)]
+        self.pinned: list = []   # (candidate, parameter names held at their null value: the log cannot see them)
+        lib = [c for c in library(data.stand, data.channels) if c.n_params and c.relevant(self.engine.ctx)]
+        self.library = [c for c in (self._observable(c) for c in lib) if c.n_params and c.relevant(self.engine.ctx)]
 
     # ------------------------------------------------------------------------------------------------
+    def _observable(self, cand: Candidate) -> Candidate:
+        """Hold at its null value every parameter that cannot pay on this log: moved alone to the end of its range
+        farthest from the null, it changes the held-out prediction by less than SIGNIF noise variances, the least
+        reduction a parameter must bring to be accepted (rule (b)); so even a true value at its bound could not be
+        named, and a free parameter without a gradient only drifts (to a search bound, which then withholds the
+        whole candidate). Only parameters with a null value (biases, offsets, wind, re-fit scales) are held."""
+        nulls = np.array([p.null for p in cand.params], dtype=float)
+        if not cand.params or not np.all(np.isfinite(nulls)):
+            return cand
+        far = np.array([p.lo if abs(p.lo - p.null) >= abs(p.hi - p.null) else p.hi for p in cand.params])
+        th = np.tile(nulls, (len(nulls) + 1, 1))
+        th[np.arange(1, len(nulls) + 1), np.arange(len(nulls))] = far
+        r = self.engine.residuals(self._cases([], [cand], th), self.test)
+        reach = np.sum((r[1:] - r[0]) ** 2, axis=1)
+        keep = reach >= SIGNIF
+        if keep.all():
+            return cand
+        pc = Pinned(cand, keep)
+        self.pinned.append((cand.name, pc.pinned))
+        return pc
+
     def _cases(self, parts_fixed, cands, Theta):
         out = []
         for th in np.atleast_2d(Theta):
@@ -291,7 +341,8 @@ class Diagnoser:
         j_nom = j_cur
         j_cur_a = self.cost([], self.test_a)
         rounds, acc_fits, groups, ambiguous, named = [], [], [], [], []
-        notes: list = []
+        notes: list = [f"{n}: {', '.join(ps)} held at no effect (even at its search bound it moves the held-out "
+                       f"prediction by less than {SIGNIF:.0f} noise variances)" for n, ps in self.pinned]
         at_bound_best = ""
         used_effects: set = set()
         floor = eng.noise_ms * n_test_obs
@@ -338,15 +389,13 @@ class Diagnoser:
                 k_eff = int(res.identified[-cand.n_params:].sum()) if cand.n_params else 0
                 gain = (j_cur - j_test) / j_cur if j_cur > 0 else 0.0
                 score = gain - PENALTY * k_eff
-                d_ev = seg_cur - sc
-                se_ev = float(np.sqrt(len(d_ev)) * np.std(d_ev)) if len(d_ev) > 1 else np.inf
                 bound = tuple(pr.name for c_, th_ in parts for pr, v in zip(c_.params, th_)
                               if pr.at_search_bound(float(v)))
                 fits.append((EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
                                        tuple(p.unit for p in cand.params), res.theta[-cand.n_params:],
                                        res.ci95[-cand.n_params:], res.cost, j_test, gain, score, k_eff,
                                        res.n_eval, fr_misfit=self.fr_misfit_of(S_fr, R_fr), at_bound=bound,
-                                       evidence_z=float(d_ev.sum()) / se_ev if se_ev > 0 else np.inf),
+                                       evidence_z=_evidence_z(seg_cur, sc)),
                              parts, res))
             fits.sort(key=lambda f: -f[0].score)
             ranked = [f[0] for f in fits]
@@ -362,7 +411,7 @@ class Diagnoser:
             def pays(f):
                 gain_abs = j_cur - f.test_cost
                 return (f.score >= ACCEPT and gain_abs >= SIGNIF * max(f.n_params, 1)
-                        and f.evidence_z >= (EVIDENCE_Z_QUIET if j_nom <= NOISE_LEVEL * floor else EVIDENCE_Z)
+                        and f.evidence_z >= _z_two(EVIDENCE_Z_QUIET if j_nom <= NOISE_LEVEL * floor else EVIDENCE_Z)
                         and (gain_abs >= MIN_GAP_FRACTION * max(j_nom - floor, 0.0) if not acc_fits
                              else gain_abs >= CUR_GAP_FRACTION * max(j_cur - floor, 0.0)))
 
@@ -497,41 +546,73 @@ class Diagnoser:
     # ------------------------------------------------------------------------------------------------
     DET_LADDER = {"servo_delay_s": (0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.15, 0.25),
                   "servo_lag_s": (0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.15, 0.3),
-                  "inertia_change": (0.02, 0.05, 0.1, 0.2, 0.4, 0.8, 1.5, 3.0)}
+                  "inertia_change": (0.02, 0.05, 0.1, 0.2, 0.4, 0.8, 1.5, 3.0),
+                  "deadband_cyclic_m": (1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 4e-4, 8e-4, 1.5e-3),
+                  "deadband_tail_rad": (5e-4, 1e-3, 2e-3, 4e-3, 8e-3, 0.016, 0.032, 0.064),
+                  "wind_m_s": (0.2, 0.5, 1.0, 2.0, 4.0, 8.0, 12.0, 15.0)}
+
+    def detectable_forms(self) -> dict:
+        """name -> [(ladder, size -> Case)]: the forms whose smallest detectable size a log reports; where a name
+        has several alternatives (an inertia up or down, per axis; a wind from the north or the east) the size is
+        the smallest over them: the change the log could have shown in its most favourable direction."""
+        stand = self.data.stand
+        inertia = [f for f in ("i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2") if f in NominalRefitFields.get(stand, ())]
+        L = self.DET_LADDER
+        forms = {"servo_delay_s": [(L["servo_delay_s"], lambda v: Case(delay_s=v))],
+                 "servo_lag_s": [(L["servo_lag_s"], lambda v: Case(servo=[("lag1", v)]))]}
+        if inertia:
+            # all the log's inertias together (the stand's one), and in free flight each axis alone; a factor
+            # 1 + v up or down
+            sets = [tuple(inertia)] + ([(f,) for f in inertia] if len(inertia) > 1 else [])
+            for fs in sets:
+                key = "inertia_change" if len(fs) == len(inertia) else "inertia_change_" + fs[0].split("_")[1]
+                forms[key] = [(L["inertia_change"], lambda v, fs=fs, sg=sg: Case(scales={f: (1.0 + v) ** sg
+                                                                                      for f in fs}))
+                              for sg in (1.0, -1.0)]
+        u_med = np.asarray(self.engine.ctx.u_median, dtype=float)
+        if stand in ("free", "roll", "pitch"):
+            forms["deadband_cyclic_m"] = [(L["deadband_cyclic_m"], lambda v: Case(
+                deadband=(np.array([0.0, v, v, 0.0]), u_med)))]
+        if stand in ("free", "yaw"):
+            forms["deadband_tail_rad"] = [(L["deadband_tail_rad"], lambda v: Case(
+                deadband=(np.array([0.0, 0.0, 0.0, v]), u_med)))]
+        if stand == "free":
+            forms["wind_m_s"] = [(L["wind_m_s"], lambda v, d=d: Case(wind_ned=v * np.asarray(d, dtype=float)))
+                                 for d in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0))]
+        return forms
 
     def detectable(self, j_nom: float) -> dict:
-        """The smallest delay, first-order servo lag and inertia change the acceptance rules could have named on
-        this log: the held-out prediction change (in noise variances) that a correct model would remove must
-        reach max(SIGNIF, (ACCEPT + PENALTY) x nominal cost, MIN_GAP_FRACTION of the nominal gap). Found on a
-        ladder of sizes (one batched replay per form), interpolated in log size; inf beyond the ladder."""
+        """The smallest effect of each form in `detectable_forms` the acceptance rules could have named on this
+        log: the held-out prediction change (in noise variances) that a correct model would remove must reach
+        max(SIGNIF, (ACCEPT + PENALTY) x nominal cost, MIN_GAP_FRACTION of the nominal gap). Found on a ladder of
+        sizes (one batched replay per form), interpolated in log size; inf beyond the ladder."""
         eng = self.engine
         floor = eng.noise_ms * eng.n_finite(self.test)
         need = max(SIGNIF, (ACCEPT + PENALTY) * j_nom, MIN_GAP_FRACTION * max(j_nom - floor, 0.0))
-        inertia = [f for f in ("i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2")
-                   if f in NominalRefitFields.get(self.data.stand, ())]
-        forms = {"servo_delay_s": lambda v: Case(delay_s=v),
-                 "servo_lag_s": lambda v: Case(servo=[("lag1", v)])}
-        if inertia:
-            forms["inertia_change"] = lambda v: Case(scales={f: 1.0 + v for f in inertia})
         _, p0 = eng.predict([Case()], self.test)
+        ok = np.isfinite(eng.meas[self.engine._rows(self.test)[0]])[None]
         out = {}
-        for name, make in forms.items():
-            ladder = self.DET_LADDER[name]
-            _, pr = eng.predict([make(v) for v in ladder], self.test)
-            d = (pr - p0) / eng.sigma
-            d[..., eng.is_angle] = wrap_angle(d[..., eng.is_angle] * eng.sigma[eng.is_angle]) / eng.sigma[eng.is_angle]
-            d = np.where(np.isfinite(d), d, RES_CAP_D)
-            ok = np.isfinite(eng.meas[self.engine._rows(self.test)[0]])[None]
-            dj = np.sum(np.where(ok, d * d, 0.0), axis=(1, 2))
-            hit = np.nonzero(dj >= need)[0]
-            if not len(hit):
-                out[name] = np.inf
-            elif hit[0] == 0:
-                out[name] = ladder[0]
-            else:
-                i = hit[0]
-                f = (np.log(need) - np.log(max(dj[i - 1], 1e-12))) / (np.log(dj[i]) - np.log(max(dj[i - 1], 1e-12)))
-                out[name] = float(np.exp(np.log(ladder[i - 1]) + f * (np.log(ladder[i]) - np.log(ladder[i - 1]))))
+        for name, alts in self.detectable_forms().items():
+            best = np.inf
+            for ladder, make in alts:
+                _, pr = eng.predict([make(v) for v in ladder], self.test)
+                d = (pr - p0) / eng.sigma
+                d[..., eng.is_angle] = (wrap_angle(d[..., eng.is_angle] * eng.sigma[eng.is_angle])
+                                        / eng.sigma[eng.is_angle])
+                d = np.where(np.isfinite(d), d, RES_CAP_D)
+                dj = np.sum(np.where(ok, d * d, 0.0), axis=(1, 2))
+                hit = np.nonzero(dj >= need)[0]
+                if not len(hit):
+                    continue
+                if hit[0] == 0:
+                    v = ladder[0]
+                else:
+                    i = hit[0]
+                    f = ((np.log(need) - np.log(max(dj[i - 1], 1e-12)))
+                         / (np.log(dj[i]) - np.log(max(dj[i - 1], 1e-12))))
+                    v = float(np.exp(np.log(ladder[i - 1]) + f * (np.log(ladder[i]) - np.log(ladder[i - 1]))))
+                best = min(best, v)
+            out[name] = best
         return out
 
     def _rms(self, case) -> dict:
@@ -542,7 +623,15 @@ class Diagnoser:
 def _fmt_det(k, v) -> str:
     if not np.isfinite(v):
         return "beyond the tried range"
-    return f"{100 * v:.0f}%" if k == "inertia_change" else f"{1000 * v:.0f} ms"
+    if k.startswith("inertia_change"):
+        return f"{100 * v:.0f}% (a factor {1 + v:.2f} up or down)"
+    if k == "deadband_cyclic_m":
+        return f"{1000 * v:.2f} mm half-width"
+    if k == "deadband_tail_rad":
+        return f"{1000 * v:.1f} mrad half-width"
+    if k == "wind_m_s":
+        return f"{v:.1f} m/s steady"
+    return f"{1000 * v:.0f} ms"
 
 
 def diagnose(data: GapData, params, options=None, **kw) -> Diagnosis:
