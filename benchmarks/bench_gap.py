@@ -71,7 +71,8 @@ def one(job):
             "gap_shrink": dg.gap_shrink_pct, "remaining_gap": dg.remaining_gap_pct, "seg": dg.seg_len_s,
             "time_s": dt, "fits": [(f.candidate, f.theta.tolist()) for f in dg.accepted],
             "named_at_bound": [f.candidate for f in dg.accepted if f.at_bound], "detectable": dg.detectable,
-            "nominal_over_floor": dg.test_cost_nominal / max(dg.noise_ms * dg.n_test_obs, 1e-12)}
+            "nominal_over_floor": dg.test_cost_nominal / max(dg.noise_ms * dg.n_test_obs, 1e-12),
+            "truth": json.loads(json.dumps(g.truth, default=float))}
 
 
 def run_pool(fn, jobs, workers: int, scheduler: str | None = None) -> list:
@@ -158,6 +159,14 @@ def figures(rs) -> dict:
     f["gap_shrink_median"] = float(np.median([r["gap_shrink"] for r in eff])) if eff else float("nan")
     f["shrink_median"] = float(np.median([r["shrink"] for r in eff])) if eff else float("nan")
     f["named_at_bound"] = sum(len(r["named_at_bound"]) for r in rs)
+    # the low-SNR reading, apart from the raw figures: a "no effect" whose stated detectable size is verified above
+    # the true effect's counts as right (benchmarks/truth2/lowsnr.py; docs/gap.md)
+    from benchmarks.truth2.lowsnr import credited
+    f["credited"] = sum(1 for r in single if not correct_top(r) and credited(r))
+    f["group_rule_credited"] = (100 * np.mean([correct_top(r) or credited(r) for r in single])
+                                if single else float("nan"))
+    f["strict_credited"] = (100 * np.mean([(bool(r["groups"]) and r["groups"][0][0] == r["effects"][0])
+                                           or credited(r) for r in single]) if single else float("nan"))
     f["both_named"] = f"{sum(map(both_named, pairs))}/{len(pairs)}" if pairs else ""
     f["stand"] = (f"{sum(correct_top(r) for r in single if r['stand'] != 'free')}/"
                   f"{sum(1 for r in single if r['stand'] != 'free')}")
@@ -249,6 +258,9 @@ def main(argv=None) -> int:
             print(f"  group rule (truth in the first named group): {f['group_rule']:.1f}% "
                   f"(stand {f['stand']}, free {f['free']})")
             print(f"  strict (first name = truth's class): {f['strict']:.1f}%")
+            print(f"  low-SNR reading, apart (a 'no effect' credited when its stated detectable size is above the "
+                  f"true effect's): group rule {f['group_rule_credited']:.1f}%, strict {f['strict_credited']:.1f}% "
+                  f"({f['credited']} credited)")
             print(f"  false claims on effect-free logs: {f['false_claims']}/{f['free_of_effects']}")
             print(f"  median gap-above-noise shrink, effect present: {f['gap_shrink_median']:.1f}% "
                   f"(raw rms {f['shrink_median']:.1f}%)")

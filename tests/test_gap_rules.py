@@ -63,8 +63,50 @@ def test_evidence_statistic_on_segment_costs_of_unequal_size():
     assert dmod._evidence_z(floor, noise_only) < dmod._z_two(dmod.EVIDENCE_Z)
 
 
-def test_two_tests_are_judged_at_half_the_level_each():
-    """Bonferroni: the larger of two tests at the one-sided level of 2 standard errors (2.28 %) needs 2.28 each;
-    at 4 standard errors, 4.16."""
-    assert dmod._z_two(2.0) == pytest.approx(2.2776, abs=1e-3)
-    assert dmod._z_two(4.0) == pytest.approx(4.1611, abs=1e-3)
+def test_three_tests_are_judged_at_a_third_of_the_level_each():
+    """Bonferroni: the largest of three tests at the one-sided level of 2 standard errors (2.28 %) needs 2.43 each
+    (2.28 for two); at 4 standard errors, 4.25."""
+    assert dmod.N_TESTS == 3
+    assert dmod._z_two(2.0) == pytest.approx(2.4284, abs=1e-3)
+    assert dmod._z_two(2.0, 2) == pytest.approx(2.2776, abs=1e-3)
+    assert dmod._z_two(4.0) == pytest.approx(4.2528, abs=1e-3)
+
+
+def test_an_effect_seen_in_a_few_segments_is_evidence():
+    """Ground effect near the ground, a lag in the manoeuvres: the hypothesis changes the prediction in two of nine
+    held-out segments and leaves the others alone. Both segment t statistics stay below the level (seven segments
+    of scatter about zero); the slope of the residual on the prediction change (cluster-robust over the segments)
+    is far above it. A prediction change unrelated to the residual is no evidence."""
+    rng = np.random.default_rng(5)
+    K, n, nch = 9, 90, 2
+    segk = np.repeat(np.arange(K), n)
+    noise = rng.standard_normal((K * n, nch))
+    delta = np.zeros((K * n, nch))
+    t = np.arange(n) / 50.0
+    for k in (2, 6):
+        delta[segk == k] = 3.0 * np.column_stack([np.sin(4 * t), np.cos(3 * t)])
+    r_after = noise
+    r_before = noise + delta
+    cost = lambda r: np.bincount(segk, weights=np.sum(r * r, axis=1), minlength=K)   # noqa: E731
+    c0, c1 = cost(r_before), cost(r_after)
+    level = dmod._z_two(dmod.EVIDENCE_Z)
+    assert dmod._evidence_z(c0, c1) < level                  # the two segment tests alone
+    assert dmod._evidence_z(c0, c1, r_before, r_after, segk) > 2.0 * level
+    # a hypothesis whose change has nothing to do with the residual: no evidence however large the change
+    unrelated = r_before - 0.5 * rng.standard_normal((K * n, nch))
+    assert dmod._evidence_z(c0, cost(unrelated), r_before, unrelated, segk) < level
+
+
+@pytest.mark.slow
+def test_a_lag_of_the_cyclic_servos_alone_is_named_in_truth2_free_flight(tmp_path):
+    """Issue 12, kind 5: a 44 ms first-order lag of truth2's two cyclic servos (free flight, tuning seed 701) used to
+    read "unexplained" at 3.8x the noise level (evidence 1.6 standard errors: one manoeuvre segment held most of
+    the gap). It is named servo_bandwidth first, by the cyclic-only lag, with tau within 5 ms."""
+    from benchmarks.truth2 import generate as generate2
+    g = generate2(["cyclic_lag"], stand="free", seed=701, duration_s=40.0, noise="low")
+    dg = Diagnoser(GapData.from_log(read_flight_log(g.write(tmp_path / "cyc.csv"))), P).run()
+    assert dg.groups and dg.groups[0][0] == "servo_bandwidth", dg.answer
+    f = dg.accepted[0]
+    assert f.candidate in ("servo_lag1_cyclic", "servo_slew_cyclic"), f.candidate
+    assert abs(float(f.theta[0]) - 1e-3 * g.truth["cyclic_lag"]["tau_ms"]) < 0.005, (f.theta, g.truth)
+    assert _bounded(dg) == []

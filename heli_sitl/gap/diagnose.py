@@ -168,29 +168,53 @@ def _paired(seg_cost: dict, a: str, b: str) -> tuple[float, float]:
     return float(d.sum()), (float(np.sqrt(len(d)) * np.std(d)) if len(d) > 1 else np.inf)
 
 
-def _evidence_z(before: np.ndarray, after: np.ndarray) -> float:
-    """Evidence that `after` leaves less than `before` on the held-out segments, in standard errors: the larger of
-    two paired t statistics over the segments, each judged at half the level (Bonferroni; EVIDENCE_Z, _QUIET are
-    the one-test levels and `_z_two` converts them). (1) On the differences of the segment costs: right when an
-    effect removes a similar amount from every segment. (2) On the log cost ratios: the costs of one log span orders
-    of magnitude (in free flight a manoeuvre segment carries most of the gap) and a right effect shrinks each
-    segment's gap by a similar factor; on the differences the few large segments then set the standard error (an
-    80 % held-out reduction scored 1.5-1.9 standard errors on the tuning half)."""
+N_TESTS = 3           # evidence: the larger of three tests (_evidence_z), each at 1/N_TESTS of the level
+
+
+def _evidence_z(before: np.ndarray, after: np.ndarray, r_before=None, r_after=None, segk=None) -> float:
+    """Evidence that `after` leaves less than `before` on the held-out segments, in standard errors: the largest of
+    three statistics with the segments as the independent units, each judged at 1/N_TESTS of the level
+    (Bonferroni; EVIDENCE_Z and _QUIET are the one-test levels, `_z_two` converts them).
+    (1) The paired t statistic of the segment cost differences: right when an effect removes a similar amount
+    from every segment.
+    (2) The same on the log cost ratios: the costs of one log span orders of magnitude (in free flight a manoeuvre
+    segment carries most of the gap) and a right effect shrinks each segment's gap by a similar factor; on the
+    differences the few large segments set the standard error (an 80 % held-out reduction scored 1.5-1.9 standard
+    errors on the tuning half).
+    (3) The held-out residual before, regressed on the prediction change D = r_before - r_after: the cost falls by
+    |D|^2 (2 beta - 1), so the reduction is significant when the slope beta is above 1/2; its standard error is
+    cluster-robust with the segments as clusters (the residuals within a segment are correlated) and a K / (K - 1)
+    small-sample factor. It weighs each segment by how much the hypothesis changes there: an effect seen in a few
+    segments only (ground effect near the ground, a lag in the manoeuvres) and nowhere else is evidence, not
+    scatter."""
     ok = (before > 0) & (after > 0) & np.isfinite(before) & np.isfinite(after)
     if ok.sum() < 2:
         return 0.0
-    zs = []
-    for x in (before[ok] - after[ok], np.log(before[ok] / after[ok])):
+
+    def t(x):
         se = float(np.std(x, ddof=1)) / np.sqrt(len(x))
         m = float(x.mean())
-        zs.append(m / se if se > 0 else (np.inf if m > 0 else -np.inf if m < 0 else 0.0))
+        return m / se if se > 0 else (np.inf if m > 0 else -np.inf if m < 0 else 0.0)
+
+    zs = [t(before[ok] - after[ok]), t(np.log(before[ok] / after[ok]))]
+    if r_before is not None:
+        D = (r_before - r_after).ravel()
+        r0 = r_before.ravel()
+        clus = np.repeat(segk, r_before.shape[1]) if r_before.ndim == 2 else segk
+        den = float(D @ D)
+        K = int(len(np.unique(clus)))
+        if den > 0 and K >= 2:
+            beta = float(D @ r0) / den
+            sc = np.bincount(clus, weights=D * (r0 - beta * D))
+            var = K / (K - 1) * float(sc @ sc) / den ** 2
+            zs.append((beta - 0.5) / np.sqrt(var) if var > 0 else (np.inf if beta > 0.5 else -np.inf))
     return max(zs)
 
 
-def _z_two(z_one: float) -> float:
-    """The level z_one (one-sided, one test) for the larger of two tests: each at half its tail probability."""
+def _z_two(z_one: float, n_tests: int = N_TESTS) -> float:
+    """The level z_one (one-sided, one test) for the largest of n_tests tests: each at 1/n_tests of its tail."""
     from scipy.stats import norm
-    return float(norm.isf(norm.sf(z_one) / 2.0))
+    return float(norm.isf(norm.sf(z_one) / n_tests))
 
 
 def _pair_structural(a: str, b: str) -> bool:
@@ -257,10 +281,15 @@ class Diagnoser:
 
     def seg_costs(self, parts, seg) -> np.ndarray:
         """Held-out cost per segment (for the paired test between two hypotheses)."""
+        r, segk = self.seg_resid(parts, seg)
+        return np.bincount(segk, weights=np.sum(r * r, axis=1), minlength=len(seg))
+
+    def seg_resid(self, parts, seg):
+        """(weighted residuals (R, nch), segment index of each row) of this hypothesis on these segments."""
         eng = self.engine
         r = eng.residuals([build_case(parts, eng.ctx)], seg)[0].reshape(-1, len(eng.channels))
         _, segk = eng._rows(seg)
-        return np.bincount(segk, weights=np.sum(r * r, axis=1), minlength=len(seg))
+        return r, segk
 
     def fr_spectra(self, parts, seg):
         """Per-segment spectra for the frequency-response test: (S (K, F, nch) of the nominal prediction,
@@ -378,10 +407,12 @@ class Diagnoser:
             fits = []
             seg_cost: dict = {}
             fr_R: dict = {}
-            seg_cur = self.seg_costs(accepted, self.test)
+            r_cur, segk_t = self.seg_resid(accepted, self.test)
+            seg_cur = np.bincount(segk_t, weights=np.sum(r_cur * r_cur, axis=1), minlength=len(self.test))
             for gain_a, cand, parts_a in keep:
                 parts, res = self.fit_candidate(accepted, cand, self.train, warm=parts_a)
-                sc = self.seg_costs(parts, self.test)
+                r_c, _ = self.seg_resid(parts, self.test)
+                sc = np.bincount(segk_t, weights=np.sum(r_c * r_c, axis=1), minlength=len(self.test))
                 S_fr, R_fr = self.fr_spectra(parts, self.test)
                 fr_R[cand.name] = R_fr
                 j_test = float(sc.sum())
@@ -395,7 +426,7 @@ class Diagnoser:
                                        tuple(p.unit for p in cand.params), res.theta[-cand.n_params:],
                                        res.ci95[-cand.n_params:], res.cost, j_test, gain, score, k_eff,
                                        res.n_eval, fr_misfit=self.fr_misfit_of(S_fr, R_fr), at_bound=bound,
-                                       evidence_z=_evidence_z(seg_cur, sc)),
+                                       evidence_z=_evidence_z(seg_cur, sc, r_cur, r_c, segk_t)),
                              parts, res))
             fits.sort(key=lambda f: -f[0].score)
             ranked = [f[0] for f in fits]
