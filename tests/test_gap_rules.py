@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from heli_sitl.gap import diagnose as dmod  # noqa: E402
 from heli_sitl.gap.data import GapData  # noqa: E402
 from heli_sitl.gap.diagnose import Diagnoser  # noqa: E402
-from heli_sitl.gap.generator import generate  # noqa: E402
+from heli_sitl.testing.generator import generate  # noqa: E402
 from heli_sitl.logs.flightlog import read_flight_log  # noqa: E402
 from heli_sitl.params import load_params  # noqa: E402
 
@@ -110,3 +110,34 @@ def test_a_lag_of_the_cyclic_servos_alone_is_named_in_truth2_free_flight(tmp_pat
     assert f.candidate in ("servo_lag1_cyclic", "servo_slew_cyclic"), f.candidate
     assert abs(float(f.theta[0]) - 1e-3 * g.truth["cyclic_lag"]["tau_ms"]) < 0.005, (f.theta, g.truth)
     assert _bounded(dg) == []
+
+
+def test_the_low_snr_reading_credits_only_a_no_effect_with_a_larger_stated_size():
+    """bench_gap's low-SNR reading (benchmarks/truth2/lowsnr.py): a "no effect" on a 40 ms delay log counts only
+    when the stated detectable delay is above 40 ms; never an "unexplained", a wrong name, or an effect without a
+    stated size of its form."""
+    from benchmarks.truth2.lowsnr import credited, true_sizes
+    base = {"source": "truth2", "labels": ["servo_delay"], "stand": "roll", "verdict": "no effect",
+            "truth": {"servo_delay": {"delay_ms": 40.0}}, "detectable": {"servo_delay_s": 0.055}}
+    assert credited(base)
+    assert not credited({**base, "detectable": {"servo_delay_s": 0.035}})
+    assert not credited({**base, "detectable": {}})
+    assert not credited({**base, "verdict": "unexplained"})
+    assert not credited({**base, "verdict": "effect"})
+    assert not credited({**base, "labels": []})
+    # an inertia scaled by 0.7 is a factor 1.43: the stated (up or down) change must exceed 43 %, per axis in free
+    # flight
+    inert = {"source": "truth2", "labels": ["inertia"], "stand": "free", "verdict": "no effect",
+             "truth": {"inertia": {"scale": 0.7, "which": "iyy"}},
+             "detectable": {"inertia_change": 0.2, "inertia_change_yy": 0.5}}
+    assert true_sizes("truth2", "inertia", inert["truth"], "free") == {"inertia_change_yy": pytest.approx(3 / 7)}
+    assert credited(inert)
+    assert not credited({**inert, "detectable": {"inertia_change": 0.5, "inertia_change_yy": 0.4}})
+    # heli_sitl's generator: latency in seconds, the inertia factor on all three axes
+    assert true_sizes("heli", "sensor_latency", {"sensor_latency": {"latency_s": 0.05}}, "free") == {
+        "servo_delay_s": 0.05}
+    assert true_sizes("heli", "param_off", {"param_off": {"inertia_factor": 1.4}}, "pitch") == {
+        "inertia_change": pytest.approx(0.4)}
+    # no stated size of the form: no credit
+    assert true_sizes("truth2", "servo_2nd", {"servo_2nd": {"wn_rad_s": 30.0, "zeta": 0.6}}, "roll") == {}
+    assert true_sizes("truth2", "wind", {"wind": {"wind_n": 2.0}}, "free") == {}
