@@ -275,35 +275,31 @@ class SocketTransport:
                 self._tap(f, True)
 
     def _send_tcp(self, s: socket.socket, buf: bytes) -> bool:
-        try:
-            n = s.send(buf)
-        except (BlockingIOError, InterruptedError):
-            n = 0
-        except OSError:
-            return False
-        if n == len(buf):                    # the usual case: all of it at once
-            return True
-        view = memoryview(buf)[n:]
+        view = None         # a memoryview only when the first send was partial (the usual case sends it all)
         deadline = None
-        while view:
+        while True:
             try:
-                n = s.send(view)
+                n = s.send(buf if view is None else view)
             except (BlockingIOError, InterruptedError):
                 n = 0
             except OSError:
                 return False
+            if view is None:
+                if n == len(buf):
+                    return True
+                view = memoryview(buf)
             view = view[n:]
-            if view:
-                if deadline is None:
-                    deadline = self.clock() + self.send_timeout_s
-                rem = deadline - self.clock()
-                if rem <= 0:
-                    return False
-                try:
-                    select.select([], [s], [], rem)
-                except (OSError, ValueError):
-                    return False
-        return True
+            if not view:
+                return True
+            if deadline is None:
+                deadline = self.clock() + self.send_timeout_s
+            rem = deadline - self.clock()
+            if rem <= 0:
+                return False
+            try:
+                select.select([], [s], [], rem)
+            except (OSError, ValueError):
+                return False
 
     def disconnect_peer(self) -> None:
         """Forget the current peer (TCP: close the connection)."""
