@@ -193,3 +193,31 @@ def test_thrust_slope_from_model_matches_momentum_theory():
     pilot = Pilot(P, opt, trim=trim)
     xs = fly(sim, pilot, ground_state(P, opt), 8.0, [(0.0, dict(pos_ned=(0.0, 0.0, -1.0), psi=0.0))])
     assert -xs[-1, S["z"]] == pytest.approx(1.0, abs=0.05)
+
+
+def test_on_a_rig_without_ground_the_pilot_holds_a_low_height_instead_of_landing():
+    """Pilot(ground=False) (a stand: nothing below): a target 0.1 m above z = 0, under the skids' resting
+    height, is held; the default pilot reads it as a landing and cuts the collective."""
+    from heli_sitl.runner import fly as run
+
+    class Source:
+        def __init__(self, pilot):
+            self.pilot = pilot
+
+        def command(self, k, t_s, x):
+            return self.pilot.command(t_s, x)
+
+    opt = SimOptions(flybar="averaged", stand="heave")
+    trim = hover_trim(P, opt, z=-0.6)
+    ends = {}
+    for ground in (True, False):
+        pilot = Pilot(P, opt, trim=trim, ground=ground)
+        pilot.set_target(alt_m=0.1)
+        sim = Simulator(P, opt)
+        sim.reset(trim.state)
+        f = run(sim, Source(pilot), 8 * 50, 5)                 # 8 s at 50 Hz
+        ends[ground] = (-sim.state[S["z"]], f.delta[-1, 0])
+    print(f"height after 8 s: ground=False {ends[False][0]:.3f} m, ground=True {ends[True][0]:.3f} m "
+          f"(collective {ends[True][1]:.3f} rad)")
+    assert abs(ends[False][0] - 0.1) < 0.02
+    assert ends[True][1] == pytest.approx(pilot.gains.collective_min_rad) and ends[True][0] < 0.0

@@ -513,3 +513,21 @@ def test_cli_replay_actuator_options(tmp_path, capsys):
     assert cli_main(["replay", str(tmp_path / "s.tlog"), "--servo-pwm", "px4", "--actuator-map",
                      str(tmp_path / "bad.toml")]) == 2
     assert "bad.toml: missing section '[px4]'" in capsys.readouterr().err
+
+
+def test_the_schedule_kind_says_where_delta_came_from(tmp_path):
+    """The replay command picks the governor for an autopilot's outputs from the schedule's kind (not from
+    the text of its source)."""
+    from heli_sitl.replay import ScheduleKind
+    t_us = np.arange(10) * 20_000
+    pwm = np.full((10, 14), 1500.0)
+    write_dataflash_rc(tmp_path / "rc.bin", t_us, rcin_us=pwm[:, :8], rcou_us=pwm)
+    write_ulog_rc(tmp_path / "a.ulg", t_us, actuator_outputs=np.zeros((10, 8)))
+    kinds = {"rc": load_schedule(tmp_path / "rc.bin", source="rc").kind,
+             "servo": load_schedule(tmp_path / "rc.bin", source="actuators").kind,
+             "px4": load_schedule(tmp_path / "a.ulg").kind}
+    write_flight_log(tmp_path / "d.csv", t_us * 1e-6, {c: np.zeros(10) for c in DELTA_COLS})
+    kinds["delta"] = load_schedule(tmp_path / "d.csv").kind
+    assert kinds == {"rc": ScheduleKind.RC, "servo": ScheduleKind.ARDUPILOT_SWASH, "px4": ScheduleKind.PX4_MIXER,
+                     "delta": ScheduleKind.DELTA}
+    assert [k.from_autopilot for k in kinds.values()] == [False, True, True, False]

@@ -56,7 +56,8 @@ def main(args) -> int:
         else:
             params = load_params(args.params)
         stand = args.stand or meta.get("stand", "free")
-        rotor = args.rotor if args.rotor != "auto" else ("governor" if ("mixer" in sched.source or "swashplate" in sched.source) else "constant")
+        # an autopilot's throttle output is a rotor-speed command: the governor model follows it
+        rotor = args.rotor if args.rotor != "auto" else ("governor" if sched.kind.from_autopilot else "constant")
         options = SimOptions(flybar=args.flybar, inflow=args.inflow, stand=stand, rotor=rotor)
         x0 = initial_state(sched, params, options, args.initial)
         bar = None if args.no_progress or sched.duration_s < 5.0 else ProgressBar()
