@@ -211,11 +211,3 @@ class Chain(Effect):
         for e in self.effects:
             u = e.push(u)
         return u
-
-    def apply(self, u, rest=None):
-        u = np.asarray(u, dtype=float)
-        self.reset(rest)
-        out = np.empty_like(u)
-        for n in range(len(u)):
-            out[n] = self.push(u[n])
-        return out

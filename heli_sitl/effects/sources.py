@@ -17,25 +17,22 @@ from heli_sitl.effects.core import Chain, Delay, Effect, Offset
 from heli_sitl.effects.arrays import state_columns
 
 
-class ServoEffects:
-    """command(k, t, x) = effects(source.command(k, t, x)), the effects advancing one sample per frame."""
-
+class _Wrapper:
     def __init__(self, source, effects: Effect | list[Effect]):
         self.source = source
         self.effects = effects if isinstance(effects, Effect) else Chain(effects)
         self.effects.reset()
+
+
+class ServoEffects(_Wrapper):
+    """command(k, t, x) = effects(source.command(k, t, x)), the effects advancing one sample per frame."""
 
     def command(self, k: int, t_s: float, x: np.ndarray) -> np.ndarray:
         return self.effects.push(self.source.command(k, t_s, x))
 
 
-class SensedState:
+class SensedState(_Wrapper):
     """command(k, t, x) = source.command(k, t, effects(x)): the source flies on the sensed state."""
-
-    def __init__(self, source, effects: Effect | list[Effect]):
-        self.source = source
-        self.effects = effects if isinstance(effects, Effect) else Chain(effects)
-        self.effects.reset()
 
     def command(self, k: int, t_s: float, x: np.ndarray) -> np.ndarray:
         return self.source.command(k, t_s, self.effects.push(x))
