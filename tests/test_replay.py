@@ -531,3 +531,11 @@ def test_the_schedule_kind_says_where_delta_came_from(tmp_path):
     assert kinds == {"rc": ScheduleKind.RC, "servo": ScheduleKind.ARDUPILOT_SWASH, "px4": ScheduleKind.PX4_MIXER,
                      "delta": ScheduleKind.DELTA}
     assert [k.from_autopilot for k in kinds.values()] == [False, True, True, False]
+
+
+def test_stream_kinds_are_an_enum():
+    from heli_sitl.logs.streams import InputStream, StreamKind
+    s = InputStream("px4_pwm_us", [0.0, 0.02], np.zeros((2, 8)))
+    assert s.kind is StreamKind.PX4_PWM_US and s.kind == "px4_pwm_us" and s.cleaned().kind is StreamKind.PX4_PWM_US
+    with pytest.raises(ValueError, match="unknown kind 'pwm'"):
+        InputStream("pwm", [0.0], np.zeros((1, 8)))

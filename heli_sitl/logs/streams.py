@@ -17,11 +17,23 @@ elsewhere.
 """
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 import numpy as np
 
-KINDS = ("rc_us", "rc_override_us", "actuator_norm", "servo_us", "px4_pwm_us", "delta")
+
+class StreamKind(enum.StrEnum):
+    """What a stream's values are (the table above); equal to its name as text."""
+    RC_US = "rc_us"
+    RC_OVERRIDE_US = "rc_override_us"
+    ACTUATOR_NORM = "actuator_norm"
+    SERVO_US = "servo_us"
+    PX4_PWM_US = "px4_pwm_us"
+    DELTA = "delta"
+
+
+KINDS = tuple(StreamKind)
 
 
 class LogFormatError(ValueError):
@@ -30,7 +42,7 @@ class LogFormatError(ValueError):
 
 @dataclass
 class InputStream:
-    kind: str
+    kind: StreamKind           # or its text ("rc_us"), turned into the member
     t_s: np.ndarray            # (N,) strictly increasing after :meth:`cleaned`
     values: np.ndarray         # (N, k)
     source: str = ""           # e.g. "RC_CHANNELS", "RCIN"
@@ -41,6 +53,7 @@ class InputStream:
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"InputStream: unknown kind {self.kind!r}")
+        self.kind = StreamKind(self.kind)
         self.t_s = np.asarray(self.t_s, dtype=float).reshape(-1)
         self.values = np.asarray(self.values, dtype=float).reshape(len(self.t_s), -1)
         if self.armed is not None:

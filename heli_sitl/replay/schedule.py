@@ -11,7 +11,7 @@ from typing import Literal
 import numpy as np
 
 from heli_sitl.logs.flightlog import THROTTLE_COL, FlightLogError, read_flight_log
-from heli_sitl.logs.streams import InputStream, LogFormatError
+from heli_sitl.logs.streams import InputStream, LogFormatError, StreamKind
 from heli_sitl.swashplate import SWASH_KINDS, ArduPilotSwash, MixerConfigError, Px4HeliMixer, load_px4_mixer
 
 SOURCES = ("auto", "delta", "rc", "actuators")
@@ -226,9 +226,9 @@ def schedule_from_streams(streams: dict[str, InputStream], path, source: Source 
         if act is None:
             raise ReplayError(f"{path}: no actuator outputs in the log (HIL_ACTUATOR_CONTROLS, SERVO_OUTPUT_RAW, "
                               "RCOU, actuator_outputs)")
-        if act.kind == "actuator_norm":
+        if act.kind is StreamKind.ACTUATOR_NORM:
             return _px4_schedule(act, px4_mixer(actuator_map), path, pwm=False)
-        if act.kind == "px4_pwm_us" or servo_pwm == "px4":
+        if act.kind is StreamKind.PX4_PWM_US or servo_pwm == "px4":
             return _px4_schedule(act, px4_mixer(actuator_map), path, pwm=True)
         return _ardupilot_schedule(act, ardupilot_swash(swash), path)
     if rc is None:
