@@ -159,3 +159,19 @@ def test_effect_text_form():
                      ("delay=nan", "finite"), ("delay=-0.1", ">= 0")):
         with pytest.raises(ValueError, match=why):
             parse_effect(bad)
+
+
+def test_the_mean_output_equals_the_gap_engines_servo_filters():
+    """Two implementations of a servo seen by an RK4 step: the effects' output="mean" and the gap engine's
+    lfilter on zoh_mean_tf (heli_sitl.gap.engine) agree on a random walk of commands."""
+    from scipy import signal
+
+    from heli_sitl.gap.engine import zoh_mean_tf
+    u = np.cumsum(np.random.default_rng(1).normal(0.0, 1e-3, (2000, 4)), axis=0)
+    for num, den, ours in (([25.0], [1.0, 25.0], lagged(u, DT, 0.04, output="mean")),
+                           ([400.0], [1.0, 28.0, 400.0], servo2(u, DT, 20.0, 0.7, output="mean"))):
+        b, a = zoh_mean_tf(num, den, DT)
+        theirs, _ = signal.lfilter(b, a, u, axis=0, zi=signal.lfilter_zi(b, a)[:, None] * u[0][None, :])
+        err = np.abs(ours - theirs).max()
+        print(f"{len(den) - 1}-pole servo, mean over the step: max difference {err:.1e}")
+        assert err < 1e-13
