@@ -43,10 +43,17 @@ class TruthEffect:
 
     def reset(self, p, h, delta0, y0):
         self.p, self.h = p, h
+        self._servo = self.servo(h)
+        if self._servo is not None:
+            self._servo.reset(delta0)         # at rest at the first command
+
+    def servo(self, h):
+        """A streaming effect (heli_sitl.effects) between the command and the model, one push per RK4 step."""
+        return None
 
     def command(self, d):
         """Commanded delta (4,) -> the delta the model sees, one RK4 step."""
-        return d
+        return d if self._servo is None else self._servo.push(d)
 
     def external(self, x, y):
         """Extra body force and moment (3,), (3,) from the state and the previous step's outputs."""
@@ -76,13 +83,8 @@ class PadeDelay(TruthEffect):
         super().__init__(rng)
         self.tau = float(rng.uniform(0.04, 0.08))
 
-    def reset(self, p, h, delta0, y0):
-        super().reset(p, h, delta0, y0)
-        self.f = LinearFilter(*_pade2(self.tau), h)
-        self.f.reset(delta0)
-
-    def command(self, d):
-        return self.f.push(d)
+    def servo(self, h):
+        return LinearFilter(*_pade2(self.tau), h)
 
     def describe(self):
         return {"delay_s": self.tau, "form": "pade2"}
@@ -97,13 +99,8 @@ class SlewServo(TruthEffect):
         self.wc = float(rng.uniform(12.0, 22.0))     # rad/s
         self.slew = np.array([0.5, 0.03, 0.03, 0.8])  # per second: rad, m, m, rad
 
-    def reset(self, p, h, delta0, y0):
-        super().reset(p, h, delta0, y0)
-        self.f = Chain([servo_second_order(self.wc, 1.0 / math.sqrt(2.0), h), RateLimit(self.slew, h)])
-        self.f.reset(delta0)
-
-    def command(self, d):
-        return self.f.push(d)
+    def servo(self, h):
+        return Chain([servo_second_order(self.wc, 1.0 / math.sqrt(2.0), h), RateLimit(self.slew, h)])
 
     def describe(self):
         return {"cutoff_rad_s": self.wc, "form": "butterworth2+slew"}
@@ -274,12 +271,8 @@ class Offset(TruthEffect):
         self.off = np.array([0.0, sgn() * rng.uniform(3e-4, 6e-4), sgn() * rng.uniform(3e-4, 6e-4),
                              sgn() * rng.uniform(0.01, 0.02)])
 
-    def reset(self, p, h, delta0, y0):
-        super().reset(p, h, delta0, y0)
-        self.f = OffsetEffect(self.off)
-
-    def command(self, d):
-        return self.f.push(d)
+    def servo(self, h):
+        return OffsetEffect(self.off)
 
     def describe(self):
         return {"offset": self.off.tolist()}
