@@ -1,5 +1,5 @@
 """The withheld effects of the benchmark generator, written apart from the candidate library and, where physics
-allows, in other functional forms (issue 6, point 6):
+allows, in other functional forms (so that a diagnosis cannot succeed by matching the same code):
 
 | label               | generator form                                            | candidate form (candidates.py)     |
 |---------------------|-----------------------------------------------------------|------------------------------------|
