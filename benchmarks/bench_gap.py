@@ -1,6 +1,6 @@
 """Withheld-effect benchmark of the gap diagnosis (issue 6, point 6; docs/gap.md).
 
-Flies the model with none, one or two withheld effects (heli_sitl.gap.generator: forms written apart from the
+Flies the model with none, one or two withheld effects (heli_sitl.testing.generator: forms written apart from the
 candidate library) on stands and in free flight under the built-in pilot, with sensor noise, writes flight-log v1
 files, diagnoses each with the effects withheld, and prints:
   the confusion matrix (true effect x first named effect), top-1 accuracy over single-effect logs, the rate at
@@ -17,7 +17,7 @@ effect, the ambiguity is flagged (it always is: groups are built from flagged ti
 Subsets: --source, --noise, --only (effect labels; 'none'), --stand and --seed (seed numbers within the half)
 filter the jobs, so one kind of log can be re-run alone (e.g. --source heli --noise high --stand free --seed 0).
 
-Two truth sources: heli_sitl.gap.generator (heli_sitl's own model with withheld effects) and benchmarks.truth2
+Two truth sources: heli_sitl.testing.generator (heli_sitl's own model with withheld effects) and benchmarks.truth2
 (the paper written apart, other model forms and effect forms). Seeds are split: the tuning half (seeds 0..) is the
 only one thresholds may be tuned on; the report half (seeds 1000..) gives the quoted figures (docs/gap.md).
 """

@@ -39,7 +39,7 @@ def make_logs(folder: Path) -> list[Path]:
             from benchmarks.truth2 import generate as generate2
             g = generate2(list(effects), stand=stand, seed=seed, duration_s=dur, noise="low")
         else:
-            from heli_sitl.gap.generator import generate
+            from heli_sitl.testing.generator import generate
             g = generate(list(effects), stand=stand, seed=seed, duration_s=dur)
         out.append(g.write(path))
     return out
