@@ -35,8 +35,8 @@ kernel queues the owner's packets apart from everyone else's: a flood from other
 the owner's packets out of a full receive buffer (a lost packet stalls ArduPilot 1 s, then it resends). The
 listening socket keeps the strangers: while the owner flies, it is read at most every ``stranger_period_s`` for
 at most ``max_poll_s`` (20 ms and 0.1 ms: 0.5 % of the time at most, whatever comes; reading them only counts
-them), the datagrams read are counted, and the kernel drops what overflows its buffer (counted from the socket's SO_MEMINFO where Linux has
-it, ``rx_refused_dropped``). SO_REUSEADDR is set on the two sockets only while the owner's socket binds, so no
+them), the datagrams read are counted, and the kernel drops what overflows its buffer (counted from the
+socket's SO_MEMINFO where Linux has it, ``rx_refused_dropped``). SO_REUSEADDR is set on the two sockets only while the owner's socket binds, so no
 other process can bind the port. Where the second bind fails, one socket serves all (the owner's packets
 then compete with a flood for the buffer).
 
@@ -368,6 +368,17 @@ class ArduPilotJsonBridge:
         c = self.counters
         state = "lockstep" if self._lockstep else ("seen" if self.peer else "waiting")
         return {"link": state, "rx": c.rx_packets, "tx": c.tx_replies, "rejects": c.rejects}
+
+    # ------------------------------------------------------------------------------- recording
+    def tap_channels(self) -> tuple[str, ...]:
+        """The channels a recording declares up front (the first 8 servo outputs; :meth:`tap` gives 16)."""
+        return tuple(f"actuators/servo{i + 1}_us" for i in range(8))
+
+    def tap(self, frame: Frame) -> dict:
+        """ArduPilot's servo outputs (us) behind this frame's command, while they drive the model."""
+        if frame.command.source != self.name or self._pwm is None:
+            return {}
+        return {f"actuators/servo{i + 1}_us": v for i, v in enumerate(self._pwm[:16].tolist())}
 
     # -------------------------------------------------------------------------------- outgoing
     def _send(self, data: bytes) -> None:

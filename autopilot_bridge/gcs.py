@@ -249,6 +249,18 @@ class GcsBridge:
         """The live RC channels (18,) in us (NaN = never set), or None when expired / never received."""
         return self._pwm.copy() if self._fresh(t_s) else None
 
+    # ------------------------------------------------------------------------------- recording
+    def tap_channels(self) -> tuple[str, ...]:
+        """The channels a recording declares up front (RC 1-8; :meth:`tap` gives every channel set)."""
+        return tuple(f"rc/ch{i + 1}_us" for i in range(8))
+
+    def tap(self, frame: Frame) -> dict:
+        """The live RC channels (us) at this frame, those that were ever set; nothing once RC expired."""
+        pwm = self.rc_pwm(frame.t_s)
+        if pwm is None:
+            return {}
+        return {f"rc/ch{i + 1}_us": v for i, v in enumerate(pwm.tolist()) if v == v}
+
     # --------------------------------------------------------------------------- loop protocol
     def command(self, t_s: float) -> Command | None:
         if self.rc_input is None or self._rc_t is None:

@@ -344,6 +344,32 @@ class Px4HilBridge:
         self.counters.loss_failsafes += 1
         return None
 
+    # ------------------------------------------------------------------------------- recording
+    def tap_channels(self) -> tuple[str, ...]:
+        """The channels :meth:`tap` gives: ``actuators/N`` for the outputs the mixer reads (all 16 for a mixer
+        that does not name them), ``actuators/armed``."""
+        return tuple(n for _, n in self._tap_outputs()) + ("actuators/armed",)
+
+    def _tap_outputs(self) -> list[tuple[int, str]]:
+        cached = getattr(self, "_tap_cache", None)
+        if cached is None or cached[0] is not self.mixer:
+            m = self.mixer
+            used = tuple(range(16))
+            if m is not None and hasattr(m, "ch_motor1"):
+                used = tuple(sorted({int(m.ch_motor1), int(m.ch_tail), *(int(c) for c in m.ch_swash)}))
+            cached = self._tap_cache = (m, [(i, f"actuators/{i}") for i in used])
+        return cached[1]
+
+    def tap(self, frame: Frame) -> dict:
+        """PX4's outputs behind this frame's command (HIL_ACTUATOR_CONTROLS after the bridge's clipping), while
+        they drive the model."""
+        c = self.hil.controls
+        if frame.command.source != self.name or c is None:
+            return {}
+        out = {name: c[i] for i, name in self._tap_outputs()}
+        out["actuators/armed"] = 1.0 if frame.command.armed else 0.0
+        return out
+
     def status(self) -> dict:
         lc = self.link.counters
         if self.link.connected:

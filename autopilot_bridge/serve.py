@@ -12,10 +12,21 @@ Recording (docs/bridge.md): ``--tlog FILE`` writes every MAVLink frame the sim s
 links (PX4 HIL, GCS) into one .tlog (:class:`TlogTap`); ``--rrd FILE`` writes the run to a Rerun recording
 (:class:`RunRecorder` through heli_sitl.recording.Recorder): state, outputs, delta, RC PWM, sensor outputs,
 autopilot actuator outputs and link counters.
+
+Composition (docs/bridge.md, "How serve is put together"): ``ServeConfig.from_args`` turns the parsed command line
+into one typed, checked configuration (instance offsets applied, defaults resolved); :func:`build` composes the
+simulator, sensors, bridges, loop and recordings from it. Each bridge offers its recorded channels through a
+public tap (``tap_channels()``, ``tap(frame)``), so the recorder needs nothing else of it.
+
+Logging: the long-running part reports through the ``heli_sitl`` loggers (``heli_sitl.serve``): a link that
+comes up or is lost, refused peers, rejected input, RC failsafes, real-time overruns, as they happen
+(:class:`EventLog`, checked every 0.25 s of wall time). ``-v`` adds debug records, ``-q`` keeps warnings only,
+``-qq`` errors only; the status line and the exit counters are the command's output and stay as they are.
 """
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
 import signal
@@ -23,6 +34,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable, Literal
 
 import numpy as np
 
@@ -30,6 +42,7 @@ from heli_sitl.basics import DEFAULT_HOME
 from heli_sitl.model import CHOICES, SimOptions
 from heli_sitl.resources import data_path
 from heli_sitl.swashplate import SWASH_KINDS
+from heli_sitl.verbosity import add_verbosity, log_level, setup_logging
 
 DEFAULT_MIXER = data_path("params/px4_heli.toml")
 DEFAULT_RC_MAP = data_path("params/rc/mode2.toml")
@@ -39,10 +52,18 @@ DEFAULT_ARDUPILOT_PARAMS = data_path("params/ardupilot/heli.parm")
 DEFAULT_SENSOR_HZ = {"ardupilot": 1000.0}
 DEFAULT_SENSOR_HZ_OTHER = 250.0
 
+Autopilot = Literal["px4", "ardupilot", "none"]
+Pacing = Literal["realtime", "lockstep", "afap"]
+AUTOPILOTS: tuple[Autopilot, ...] = ("px4", "ardupilot", "none")
+PACINGS: tuple[Pacing, ...] = ("realtime", "lockstep", "afap")
+RC_FAILSAFES = ("hold", "neutral", "collective_down")
+
+LOG = logging.getLogger("heli_sitl.serve")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from heli_sitl.safeio import non_negative_rate, positive_seconds
-    p.add_argument("--autopilot", choices=("px4", "ardupilot", "none"), default="none")
+    p.add_argument("--autopilot", choices=AUTOPILOTS, default="none")
     p.add_argument("--gcs", default="udpout:127.0.0.1:14550",
                    help="ground-station link URI (udpin/udpout/tcpin/tcp:HOST:PORT) or 'none'")
     p.add_argument("--gcs-sysid", type=int, default=1, help="system id of the sim's telemetry (default 1)")
@@ -73,9 +94,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="ArduPilot swashplate type, overriding the parameter file's H_SW_TYPE")
     p.add_argument("--params", default=None, help="airframe params TOML (default params/ikarus_eco.toml)")
     p.add_argument("--rc-map", default=str(DEFAULT_RC_MAP))
-    p.add_argument("--rc-failsafe", choices=("hold", "neutral", "collective_down"), default="collective_down")
+    p.add_argument("--rc-failsafe", choices=RC_FAILSAFES, default="collective_down")
     p.add_argument("--rc-timeout", type=positive_seconds, default=0.5, help="RC loss failsafe after this many s")
-    p.add_argument("--pacing", choices=("realtime", "lockstep", "afap"), default=None,
+    p.add_argument("--pacing", choices=PACINGS, default=None,
                    help="default: lockstep with an autopilot, realtime without")
     p.add_argument("--speed", type=float, default=None, help="real-time factor for pacing (default 1 / as fast "
                    "as the autopilot answers in lockstep)")
@@ -105,10 +126,94 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=0,
                    help="run the loop under SCHED_FIFO with this priority (Linux, root or CAP_SYS_NICE); "
                         "keeps real-time jitter low on a busy machine")
+    add_verbosity(p)
 
 
 class ServeError(ValueError):
     pass
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """Everything `serve` composes, typed and checked. :meth:`from_args` builds it from the parsed command line:
+    the instance offsets applied (autopilot_bridge.instance), the defaults that depend on other choices resolved
+    (pacing, sensor rate, inflow), the home and the files checked. Paths stay paths; the files are read by
+    :func:`build`."""
+    autopilot: Autopilot = "none"
+    gcs: str | None = "udpout:127.0.0.1:14550"     # None: no ground-station link
+    gcs_sysid: int = 1
+    instance: int = 0
+    rc_sysids: tuple[int, ...] = (255,)
+    gcs_peer_sysids: tuple[int, ...] | None = None
+    px4: str = "tcpin:127.0.0.1:4560"
+    px4_takeover: bool = False
+    px4_mixer: Path = DEFAULT_MIXER
+    px4_loss_hold_s: float = 1.0
+    ardupilot_host: str = "127.0.0.1"
+    ardupilot_port: int = 9002
+    ardupilot_params: Path = DEFAULT_ARDUPILOT_PARAMS
+    swash: str | None = None
+    params: Path | None = None                      # None: the shipped airframe
+    rc_map: Path = DEFAULT_RC_MAP
+    rc_failsafe: str = "collective_down"
+    rc_timeout_s: float = 0.5
+    pacing: Pacing = "realtime"
+    speed: float | None = None
+    sensor_hz: float = DEFAULT_SENSOR_HZ_OTHER
+    gps_hz: float = 10.0
+    telemetry_hz: float = 20.0
+    flybar: str = SimOptions.flybar
+    inflow: str = "descent"
+    sensor_profile: str = "jmavsim"
+    seed: int = 0
+    home: tuple[float, float, float] = tuple(DEFAULT_HOME)
+    signing_key: Path | None = None
+    duration_s: float | None = None
+    status_hz: float = 2.0
+    tlog: Path | None = None
+    rrd: Path | None = None
+    rt_priority: int = 0
+    log_level: int = logging.INFO
+
+    @classmethod
+    def from_args(cls, args) -> "ServeConfig":
+        """The configuration of parsed ``serve`` arguments; a bad value is a ServeError naming the flag."""
+        from autopilot_bridge.instance import apply_instance
+        from autopilot_bridge.link import is_loopback
+        args = argparse.Namespace(**vars(args))     # apply_instance rewrites ports: leave the caller's alone
+        apply_instance(args)
+        hold = float(args.px4_loss_hold)
+        if args.autopilot == "px4" and not (math.isfinite(hold) and 0.0 <= hold <= 60.0):
+            raise ServeError(f"--px4-loss-hold {hold}: expected 0 to 60 s")
+        host = args.ardupilot_host
+        if args.autopilot == "ardupilot" and not is_loopback(host) and not args.ardupilot_allow_remote:
+            raise ServeError(f"--ardupilot-host {host}: ArduPilot's JSON interface has no authentication; add "
+                             "--ardupilot-allow-remote to listen beyond loopback anyway")
+        tlog, rrd = (Path(p) if p is not None else None for p in (getattr(args, "tlog", None),
+                                                                  getattr(args, "rrd", None)))
+        for opt, path in (("--tlog", tlog), ("--rrd", rrd)):
+            if path is not None and not path.resolve().parent.is_dir():
+                raise ServeError(f"{opt} {path}: folder {path.resolve().parent} does not exist")
+        if tlog is not None and rrd is not None and tlog.resolve() == rrd.resolve():
+            raise ServeError(f"--tlog and --rrd name the same file {tlog}")
+        gcs = args.gcs if args.gcs and args.gcs != "none" else None
+        return cls(
+            autopilot=args.autopilot, gcs=gcs, gcs_sysid=int(args.gcs_sysid), instance=int(args.instance or 0),
+            rc_sysids=tuple(args.rc_sysid or (255,)),
+            gcs_peer_sysids=tuple(args.gcs_peer_sysid) if getattr(args, "gcs_peer_sysid", None) else None,
+            px4=args.px4, px4_takeover=bool(getattr(args, "px4_takeover", False)), px4_mixer=Path(args.px4_mixer),
+            px4_loss_hold_s=hold, ardupilot_host=host, ardupilot_port=int(args.ardupilot_port),
+            ardupilot_params=Path(getattr(args, "ardupilot_params", None) or DEFAULT_ARDUPILOT_PARAMS),
+            swash=getattr(args, "swash", None), params=Path(args.params) if args.params else None,
+            rc_map=Path(args.rc_map), rc_failsafe=args.rc_failsafe, rc_timeout_s=float(args.rc_timeout),
+            pacing=args.pacing or ("lockstep" if args.autopilot != "none" else "realtime"), speed=args.speed,
+            sensor_hz=sensor_rate_hz(args), gps_hz=float(args.gps_hz), telemetry_hz=float(args.telemetry_hz),
+            flybar=args.flybar, inflow=serve_inflow(args), sensor_profile=args.sensor_profile,
+            seed=int(args.seed), home=_home(args.home),
+            signing_key=Path(args.signing_key) if args.signing_key else None, duration_s=args.duration,
+            status_hz=float(args.status_hz), tlog=tlog, rrd=rrd, rt_priority=int(args.rt_priority),
+            log_level=log_level(getattr(args, "verbose", 0) + getattr(args, "top_verbose", 0),
+                                getattr(args, "quiet", 0) + getattr(args, "top_quiet", 0)))
 
 
 def sensor_rate_hz(args) -> float:
@@ -205,10 +310,11 @@ class RunRecorder:
     Per frame: state, model outputs and the delta in force (the Recorder's own entities), and the extra channels
     ``commands/throttle``; the IMU as sent (``sensors/accel_{x,y,z}_m_s2``, ``sensors/gyro_{x,y,z}_rad_s``,
     ``sensors/mag_{x,y,z}_gauss``); ``baro/abs_pressure_hpa``, ``baro/pressure_alt_m``; on GPS frames
-    ``gps/lat_deg``, ``gps/lon_deg``, ``gps/alt_m``, ``gps/v{n,e,d}_m_s``, ``gps/fix_type``; the autopilot's
-    outputs while they drive the model (PX4: ``actuators/N`` = HIL_ACTUATOR_CONTROLS.controls[N] after the
-    bridge's clipping, for the channels the mixer reads, and ``actuators/armed``; ArduPilot:
-    ``actuators/servoN_us``, N = 1..16); the ground station's live RC ``rc/chN_us``. On the first frame and
+    ``gps/lat_deg``, ``gps/lon_deg``, ``gps/alt_m``, ``gps/v{n,e,d}_m_s``, ``gps/fix_type``; and what each
+    participant's public tap gives (``tap(frame)``, its names declared up front by ``tap_channels()``): the
+    autopilot's outputs while they drive the model (PX4: ``actuators/N`` = HIL_ACTUATOR_CONTROLS.controls[N] after
+    the bridge's clipping, for the channels the mixer reads, and ``actuators/armed``; ArduPilot:
+    ``actuators/servoN_us``, N = 1..16), the ground station's live RC ``rc/chN_us``. On the first frame and
     then ``counters_hz`` (2 Hz, the status line's rate) of sim time: ``link/<participant>/<counter>`` for
     LINK_COUNTERS and BRIDGE_COUNTERS (e.g. ``link/px4/rx_rejects``, ``link/px4/actuator_rejected``).
 
@@ -216,22 +322,13 @@ class RunRecorder:
     count, sets the cost; hence the curated set (docs/bridge.md has the figures).
     """
 
-    def __init__(self, recorder, participants, extra: dict, counters_hz: float = 2.0):
+    def __init__(self, recorder, participants, extra: dict | None = None, counters_hz: float = 2.0):
         self.rec = recorder
         self.participants = list(participants)
-        self.px4 = extra.get("px4")
-        self.ardupilot = extra.get("ardupilot")
-        self.gcs = extra.get("gcs")
         self.frames = 0
         self._counters_us = round(1e6 / counters_hz)
         self._next_counters_us = 0           # the first frame, then every 1 / counters_hz of sim time
-        used = tuple(range(16))
-        mixer = getattr(self.px4, "mixer", None)
-        if mixer is not None and hasattr(mixer, "ch_motor1"):
-            used = tuple(sorted({int(mixer.ch_motor1), int(mixer.ch_tail), *(int(c) for c in mixer.ch_swash)}))
-        self._act = [(i, f"actuators/{i}") for i in used]
-        self._servo = [f"actuators/servo{i + 1}_us" for i in range(16)]
-        self._rc = [f"rc/ch{i + 1}_us" for i in range(18)]
+        self._taps = [p for p in self.participants if callable(getattr(p, "tap", None))]
         self._counters = []
         for p in self.participants:
             lk = getattr(p, "link", None)
@@ -242,12 +339,8 @@ class RunRecorder:
                 self._counters += [(f"link/{p.name}/{k}", c, k) for k in BRIDGE_COUNTERS.get(p.name, ())
                                    if hasattr(c, k)]
         names = ["commands/throttle"] + [f"gps/{n}" for n in ("lat_deg", "lon_deg", "alt_m")]
-        if self.px4 is not None:
-            names += [n for _, n in self._act] + ["actuators/armed"]
-        if self.ardupilot is not None:
-            names += self._servo[:8]
-        if self.gcs is not None:
-            names += self._rc[:8]
+        for p in self._taps:
+            names += list(p.tap_channels())
         self._declare(names)
 
     def _declare(self, names) -> None:
@@ -273,23 +366,8 @@ class RunRecorder:
             ex["gps/lat_deg"], ex["gps/lon_deg"], ex["gps/alt_m"] = gps.lat_deg, gps.lon_deg, gps.alt_m
             ex["gps/vn_m_s"], ex["gps/ve_m_s"], ex["gps/vd_m_s"] = gps.v_ned.tolist()
             ex["gps/fix_type"] = gps.fix_type
-        px4 = self.px4
-        if px4 is not None and cmd.source == "px4" and px4.hil.controls is not None:
-            c = px4.hil.controls
-            for i, name in self._act:
-                ex[name] = c[i]
-            ex["actuators/armed"] = 1.0 if cmd.armed else 0.0
-        ap = self.ardupilot
-        if ap is not None and cmd.source == "ardupilot" and ap.servo_pwm is not None:
-            for name, v in zip(self._servo, ap.servo_pwm[:16].tolist()):
-                ex[name] = v
-        gcs = self.gcs
-        if gcs is not None:
-            pwm = gcs.rc_pwm(frame.t_s)
-            if pwm is not None:
-                for name, v in zip(self._rc, pwm.tolist()):
-                    if v == v:
-                        ex[name] = v
+        for p in self._taps:                 # each bridge's own channels (autopilot outputs, RC)
+            ex.update(p.tap(frame))
         if frame.time_usec >= self._next_counters_us:
             while self._next_counters_us <= frame.time_usec:
                 self._next_counters_us += self._counters_us
@@ -317,6 +395,7 @@ class Served:
     extra: dict = field(default_factory=dict)
     tlog: TlogTap | None = None
     recorder: RunRecorder | None = None
+    config: ServeConfig | None = None
 
     def close(self) -> None:
         try:
@@ -333,58 +412,49 @@ class Served:
                 self.recorder.close()
 
 
-def build(args, *, clock=None, wall_clock=time.time) -> Served:
-    """Compose the simulator, sensors, bridges, loop and recordings from parsed arguments. On an error nothing
-    stays open (links closed, no recording file created)."""
+def build(config, *, clock=None, wall_clock: Callable[[], float] = time.time) -> Served:
+    """Compose the simulator, sensors, bridges, loop and recordings from a :class:`ServeConfig` (or parsed
+    arguments, turned into one). On an error nothing stays open (links closed, no recording file created)."""
     from autopilot_bridge.link import load_signing_key
+    from heli_sitl.compile_notice import compiling
     from heli_sitl.loop import LoopRates
-    from heli_sitl.model import SimOptions
     from heli_sitl.params import load_params
     from heli_sitl.rc import load_rc_map
-    from heli_sitl.compile_notice import compiling
     from heli_sitl.sensors import SensorSuite
     from heli_sitl.sim import Simulator
 
-    from autopilot_bridge.instance import apply_instance
-    apply_instance(args)
-    home = _home(args.home)
-    key = load_signing_key(args.signing_key) if args.signing_key else None
-    tlog_path, rrd_path = getattr(args, "tlog", None), getattr(args, "rrd", None)
-    for opt, path in (("--tlog", tlog_path), ("--rrd", rrd_path)):
-        if path is not None and not Path(path).resolve().parent.is_dir():
-            raise ServeError(f"{opt} {path}: folder {Path(path).resolve().parent} does not exist")
-    if tlog_path is not None and rrd_path is not None and Path(tlog_path).resolve() == Path(rrd_path).resolve():
-        raise ServeError(f"--tlog and --rrd name the same file {tlog_path}")
+    cfg = config if isinstance(config, ServeConfig) else ServeConfig.from_args(config)
+    key = load_signing_key(str(cfg.signing_key)) if cfg.signing_key is not None else None
     epoch_s = wall_clock()   # sim time 0 in wall time: HIL_GPS time_usec and the .tlog timestamps
-    params = load_params(args.params) if args.params else load_params()
-    options = SimOptions(flybar=args.flybar, inflow=serve_inflow(args), rotor="governor")
+    params = load_params(cfg.params) if cfg.params is not None else load_params()
+    options = SimOptions(flybar=cfg.flybar, inflow=cfg.inflow, rotor="governor")
     sim = Simulator(params, options)
     sim.reset()
-    sensor_hz = sensor_rate_hz(args)
-    rates = LoopRates(sensor_hz=sensor_hz, gps_hz=args.gps_hz, telemetry_hz=args.telemetry_hz)
-    sensors = SensorSuite(args.sensor_profile, rng=np.random.default_rng(args.seed), home=home,
-                          imu_rate_hz=sensor_hz, gps_rate_hz=args.gps_hz)
-    rc_map = load_rc_map(args.rc_map)
-    participants, links = [], []
-    extra: dict = {}
+    rates = LoopRates(sensor_hz=cfg.sensor_hz, gps_hz=cfg.gps_hz, telemetry_hz=cfg.telemetry_hz)
+    sensors = SensorSuite(cfg.sensor_profile, rng=np.random.default_rng(cfg.seed), home=cfg.home,
+                          imu_rate_hz=cfg.sensor_hz, gps_rate_hz=cfg.gps_hz)
+    rc_map = load_rc_map(str(cfg.rc_map))
+    served = Served(None, sim, [], config=cfg)
     try:
-        served = _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clock, clock, params,
-                              participants, links, extra, tlog_path, rrd_path)
+        gcs = _open_gcs(cfg, served, key, wall_clock, rc_map, params)
+        if cfg.autopilot == "px4":
+            _open_px4(cfg, served, key, wall_clock, epoch_s, gcs)
+        elif cfg.autopilot == "ardupilot":
+            _open_ardupilot(cfg, served)
+        if gcs is not None:
+            served.participants.append(gcs)
+        served.loop = _make_loop(cfg, sim, sensors, rates, served.participants, clock)
+        _attach_recordings(cfg, served, epoch_s, params)
     except BaseException:
-        for p in participants:
-            c = getattr(p, "close", None)
-            if c is not None:
-                c()
-        for link in links:
-            link.close()
+        served.close()
         raise
     try:    # the first start of a fresh checkout compiles here (after every argument check), on throwaway objects
         with compiling("the helicopter model"):
             warm = Simulator(params, options)
             warm.reset()
             out = warm.step(np.zeros(4), n=1, throttle=0.0)
-            SensorSuite("ideal", rng=np.random.default_rng(0), home=home).imu(0.0, out.state, out)
-            if args.autopilot == "px4":
+            SensorSuite("ideal", rng=np.random.default_rng(0), home=cfg.home).imu(0.0, out.state, out)
+            if cfg.autopilot == "px4":
                 from autopilot_bridge.px4_hil import warm_up
                 warm_up()
     except BaseException:
@@ -402,70 +472,65 @@ def _open_link(flag: str, uri: str, **kw):
         raise ServeError(f"{flag} {uri}: {exc.strerror or exc}") from None
 
 
-def _build_links(args, sim, sensors, rates, rc_map, home, key, epoch_s, wall_clock, clock, params,
-                 participants, links, extra, tlog_path, rrd_path) -> Served:
+def _open_gcs(cfg: ServeConfig, served: Served, key, wall_clock, rc_map, params):
+    """The ground-station link and bridge (None with ``--gcs none``); its RC flies the model without an
+    autopilot."""
     from autopilot_bridge.gcs import GcsBridge
-    from heli_sitl.loop import SitlLoop
     from heli_sitl.rc import RcInput
-    gcs = None
-    if args.gcs and args.gcs != "none":
-        gl = _open_link("--gcs", args.gcs, system_id=args.gcs_sysid, component_id=1, signing_key=key,
-                        wall_clock=wall_clock, name="gcs", peer_sysids=getattr(args, "gcs_peer_sysid", None))
-        links.append(gl)
-        rc_input = RcInput(rc_map, timeout_s=args.rc_timeout, failsafe=args.rc_failsafe) \
-            if args.autopilot == "none" else None
-        gcs = GcsBridge(gl, rc_map=rc_map, rc_input=rc_input, home=home,
-                        rc_sysids=tuple(args.rc_sysid or (255,)), params=params)
-        extra["gcs"] = gcs
-    if args.autopilot == "px4":
-        from autopilot_bridge.px4_hil import Px4HilBridge
-        from autopilot_bridge.swashplate import load_px4_mixer
-        hold = args.px4_loss_hold
-        if not (math.isfinite(hold) and 0.0 <= hold <= 60.0):
-            raise ServeError(f"--px4-loss-hold {hold}: expected 0 to 60 s")
-        pl = _open_link("--px4", args.px4, system_id=getattr(args, "instance", 0) + 1,
-                        component_id=51, signing_key=key, wall_clock=wall_clock,
-                        name="px4", takeover=getattr(args, "px4_takeover", False))
-        links.append(pl)
-        mixer = load_px4_mixer(args.px4_mixer)
-        px4 = Px4HilBridge(pl, mixer, home=home, rc_source=(gcs.rc_pwm if gcs is not None else None),
-                           unix_epoch_s=epoch_s, loss_hold_s=args.px4_loss_hold,
-                           lockstep_pacing=(args.pacing or "lockstep") == "lockstep")
-        participants.append(px4)
-        extra["px4"] = px4
-    elif args.autopilot == "ardupilot":
-        from autopilot_bridge.ardupilot_json import ArduPilotJsonBridge
-        from autopilot_bridge.link import is_loopback
-        host = args.ardupilot_host
-        if not is_loopback(host) and not getattr(args, "ardupilot_allow_remote", False):
-            raise ServeError(f"--ardupilot-host {host}: ArduPilot's JSON interface has no authentication; add "
-                             "--ardupilot-allow-remote to listen beyond loopback anyway")
-        ap = ArduPilotJsonBridge(ardupilot_swash(args), host=host, port=args.ardupilot_port, allow_remote=True)
-        participants.append(ap)
-        extra["ardupilot"] = ap
-    if gcs is not None:
-        participants.append(gcs)
-    pacing = args.pacing or ("lockstep" if args.autopilot != "none" else "realtime")
-    loop = SitlLoop(sim, sensors, participants, rates=rates, pacing=pacing, speed=args.speed, clock=clock)
-    served = Served(loop, sim, participants, links, extra)
-    try:
-        if tlog_path is not None:
-            served.tlog = TlogTap(tlog_path, loop, round(epoch_s * 1e6))
-            for link in links:
-                link.tap = served.tlog
-            loop.frame_hooks.append(served.tlog.on_frame)
-        if rrd_path is not None:
-            from heli_sitl.recording import Recorder
-            # blocks of 0.5 s of sim time but at most 0.25 s of wall time (a SIGKILL loses at most that): in
-            # real time the wall bound applies, in a fast lockstep run the blocks (and sends) are fewer
-            served.recorder = RunRecorder(Recorder(rrd_path, params=params, block_s=0.5, block_wall_s=0.25),
-                                          participants, extra)
-            loop.frame_hooks.append(served.recorder)
-    except BaseException:
-        if served.tlog is not None:
-            served.tlog.close()
-        raise
-    return served
+    if cfg.gcs is None:
+        return None
+    gl = _open_link("--gcs", cfg.gcs, system_id=cfg.gcs_sysid, component_id=1, signing_key=key,
+                    wall_clock=wall_clock, name="gcs", peer_sysids=cfg.gcs_peer_sysids)
+    served.links.append(gl)
+    rc_input = RcInput(rc_map, timeout_s=cfg.rc_timeout_s, failsafe=cfg.rc_failsafe) \
+        if cfg.autopilot == "none" else None
+    gcs = GcsBridge(gl, rc_map=rc_map, rc_input=rc_input, home=cfg.home, rc_sysids=cfg.rc_sysids, params=params)
+    served.extra["gcs"] = gcs
+    return gcs
+
+
+def _open_px4(cfg: ServeConfig, served: Served, key, wall_clock, epoch_s: float, gcs) -> None:
+    from autopilot_bridge.px4_hil import Px4HilBridge
+    from autopilot_bridge.swashplate import load_px4_mixer
+    pl = _open_link("--px4", cfg.px4, system_id=cfg.instance + 1, component_id=51, signing_key=key,
+                    wall_clock=wall_clock, name="px4", takeover=cfg.px4_takeover)
+    served.links.append(pl)
+    mixer = load_px4_mixer(str(cfg.px4_mixer))
+    px4 = Px4HilBridge(pl, mixer, home=cfg.home, rc_source=(gcs.rc_pwm if gcs is not None else None),
+                       unix_epoch_s=epoch_s, loss_hold_s=cfg.px4_loss_hold_s,
+                       lockstep_pacing=cfg.pacing == "lockstep")
+    served.participants.append(px4)
+    served.extra["px4"] = px4
+
+
+def _open_ardupilot(cfg: ServeConfig, served: Served) -> None:
+    from autopilot_bridge.ardupilot_json import ArduPilotJsonBridge
+    ap = ArduPilotJsonBridge(ardupilot_swash(cfg), host=cfg.ardupilot_host, port=cfg.ardupilot_port,
+                             allow_remote=True)      # from_args checked --ardupilot-allow-remote
+    served.participants.append(ap)
+    served.extra["ardupilot"] = ap
+
+
+def _make_loop(cfg: ServeConfig, sim, sensors, rates, participants, clock):
+    from heli_sitl.loop import SitlLoop
+    return SitlLoop(sim, sensors, participants, rates=rates, pacing=cfg.pacing, speed=cfg.speed, clock=clock)
+
+
+def _attach_recordings(cfg: ServeConfig, served: Served, epoch_s: float, params) -> None:
+    """--tlog: a tap on every MAVLink link; --rrd: a frame hook. Both after everything else is open."""
+    loop = served.loop
+    if cfg.tlog is not None:
+        served.tlog = TlogTap(cfg.tlog, loop, round(epoch_s * 1e6))
+        for link in served.links:
+            link.tap = served.tlog
+        loop.frame_hooks.append(served.tlog.on_frame)
+    if cfg.rrd is not None:
+        from heli_sitl.recording import Recorder
+        # blocks of 0.5 s of sim time but at most 0.25 s of wall time (a SIGKILL loses at most that): in
+        # real time the wall bound applies, in a fast lockstep run the blocks (and sends) are fewer
+        served.recorder = RunRecorder(Recorder(cfg.rrd, params=params, block_s=0.5, block_wall_s=0.25),
+                                      served.participants)
+        loop.frame_hooks.append(served.recorder)
 
 
 def jitter_text(loop) -> str:
@@ -520,23 +585,122 @@ class StatusLine:
             self.out.flush()
 
 
+@dataclass(frozen=True)
+class Watch:
+    """One counter :class:`EventLog` follows: ``attr`` of the participant's ``counters`` (``on="bridge"``) or of
+    its link's (``on="link"``); a rise is logged at ``level`` as ``"<participant>: <text>"`` (``{n}``: by how
+    much, ``{total}``: the count so far)."""
+    attr: str
+    level: int
+    text: str
+    on: Literal["bridge", "link"] = "bridge"
+
+
+WATCHES: tuple[Watch, ...] = (
+    Watch("connects", logging.INFO, "connected ({total} so far)", "link"),
+    Watch("disconnects", logging.WARNING, "disconnected", "link"),
+    Watch("refused_peers", logging.WARNING, "refused {n} connection(s) of another client (the first keeps the port)",
+          "link"),
+    Watch("rx_foreign", logging.WARNING, "ignored {n} datagram(s) from other addresses than its peer", "link"),
+    Watch("rx_flood_dropped", logging.WARNING, "dropped {n} datagram(s) of a flood unread", "link"),
+    Watch("rx_bad_crc", logging.WARNING, "{n} frame(s) with a bad CRC", "link"),
+    Watch("rx_bad_signature", logging.WARNING, "{n} frame(s) unsigned or wrongly signed (refused)", "link"),
+    Watch("rx_bad_timestamp", logging.WARNING, "{n} signed frame(s) with a replayed or out-of-range timestamp",
+          "link"),
+    Watch("reconnects", logging.WARNING, "PX4 reconnected ({total} so far)"),
+    Watch("loss_holds", logging.WARNING, "PX4 lost in flight: holding its last command (--px4-loss-hold)"),
+    Watch("loss_failsafes", logging.WARNING, "PX4 still lost: the default command (motor off)"),
+    Watch("actuator_rejected", logging.WARNING, "{n} HIL_ACTUATOR_CONTROLS rejected (wrong length, non-finite)"),
+    Watch("actuator_clamped", logging.WARNING, "{n} actuator control(s) outside -1..1 clamped"),
+    Watch("lost", logging.WARNING, "ArduPilot silent for 1 s: lockstep released, real time until it returns"),
+    Watch("peer_changes", logging.WARNING, "a new ArduPilot address took the port over (the old one was lost)"),
+    Watch("rx_restarts", logging.INFO, "ArduPilot restarted (its frame count went back)"),
+    Watch("rx_refused_peer", logging.WARNING, "refused {n} servo packet(s) from other local sockets"),
+    Watch("rx_refused_dropped", logging.WARNING, "the kernel dropped {n} datagram(s) of other local sockets"),
+    Watch("rx_bad_size", logging.WARNING, "{n} datagram(s) of a wrong size"),
+    Watch("rx_bad_magic", logging.WARNING, "{n} datagram(s) with a wrong magic number"),
+    Watch("rx_bad_pwm", logging.WARNING, "{n} servo packet(s) the swashplate could not map"),
+    Watch("servo_clamped", logging.WARNING, "{n} servo pulse(s) outside SERVOn_MIN..MAX clamped"),
+    Watch("rc_wrong_sender", logging.WARNING, "{n} RC message(s) from a system id not accepted (--rc-sysid)"),
+    Watch("rc_expired", logging.WARNING, "RC lost: failsafe ({total} so far)"),
+)
+
+
+class EventLog:
+    """serve's warnings as they happen: every ``period_s`` of wall time (the loop's clock; after frames and
+    during lockstep waits) it compares the :data:`WATCHES` counters of each participant with their last values
+    and logs each rise as one record of the ``heli_sitl.serve`` logger, and the loop's real-time overruns."""
+
+    def __init__(self, served: Served, period_s: float = 0.25, logger: logging.Logger = LOG):
+        self.s = served
+        self.period_s = float(period_s)
+        self.log = logger
+        self.clock = served.loop.clock
+        self._next = None
+        self._last: dict = {}
+        self._items = []
+        for p in served.participants:
+            for w in WATCHES:
+                obj = getattr(getattr(p, "link", None), "counters", None) if w.on == "link" else \
+                    getattr(p, "counters", None)
+                if obj is not None and hasattr(obj, w.attr):
+                    self._items.append((p.name, obj, w))
+                    self._last[(p.name, w.attr, w.on)] = getattr(obj, w.attr)
+        self._overruns = served.loop.stats.overruns
+
+    def check(self, _frame=None) -> None:
+        now = self.clock.now()
+        if self._next is not None and now < self._next:
+            return
+        self._next = now + self.period_s
+        for name, obj, w in self._items:
+            k = (name, w.attr, w.on)
+            v = getattr(obj, w.attr)
+            n = v - self._last[k]
+            if n > 0:
+                self._last[k] = v
+                self.log.log(w.level, f"{name}: " + w.text.format(n=n, total=v))
+        st = self.s.loop.stats
+        if st.overruns > self._overruns:
+            self.log.warning(f"loop: {st.overruns - self._overruns} overrun(s): a frame more than "
+                             f"{self.s.loop.max_lag_s:g} s late, the real-time schedule restarted "
+                             f"({st.lost_s:.3f} s lost so far)")
+            self._overruns = st.overruns
+
+
+def _chain(*fns):
+    fns = [f for f in fns if f is not None]
+    if len(fns) == 1:
+        return fns[0]
+
+    def both(*a):
+        for f in fns:
+            f(*a)
+    return both
+
+
 def main(args) -> int:
     from autopilot_bridge.link import LinkError
+    status_on = getattr(args, "status_hz", 0) > 0
+    setup_logging(log_level(getattr(args, "verbose", 0) + getattr(args, "top_verbose", 0),
+                            getattr(args, "quiet", 0) + getattr(args, "top_quiet", 0)),
+                  prog="heli-sitl serve", status_line=status_on)
     try:
-        served = build(args)
+        cfg = ServeConfig.from_args(args)
+        served = build(cfg)
     except (LinkError, ServeError, ValueError, OSError) as exc:
         print(f"heli-sitl serve: {exc}", file=sys.stderr)
         return 2
     loop = served.loop
-    if args.rt_priority > 0:
+    if cfg.rt_priority > 0:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.rt_priority))
         except (PermissionError, AttributeError, OSError) as exc:
-            print(f"heli-sitl serve: --rt-priority refused ({exc}); using the default scheduler", file=sys.stderr)
-    status = StatusLine(served, args.status_hz) if args.status_hz > 0 else None
-    if status is not None:
-        loop.on_frame = status.maybe_print
-        loop.on_wait = status.maybe_print
+            LOG.warning(f"--rt-priority refused ({exc}); using the default scheduler")
+    status = StatusLine(served, cfg.status_hz) if cfg.status_hz > 0 else None
+    events = EventLog(served)
+    loop.on_frame = _chain(status.maybe_print if status is not None else None, events.check)
+    loop.on_wait = _chain(status.maybe_print if status is not None else None, events.check)
 
     def _stop(signum, _frame):
         loop.stop()
@@ -545,15 +709,17 @@ def main(args) -> int:
 
     old = signal.signal(signal.SIGTERM, _stop)
     old_int = signal.signal(signal.SIGINT, _stop)
-    print(f"heli-sitl serve: autopilot={args.autopilot} gcs={args.gcs} pacing={loop.pacing} "
+    print(f"heli-sitl serve: autopilot={cfg.autopilot} gcs={cfg.gcs or 'none'} pacing={loop.pacing} "
           f"frame {loop.frame_us} us x {loop.substeps} physics steps", file=sys.stderr)
     try:
-        loop.run(args.duration)
+        loop.run(cfg.duration_s)
     except KeyboardInterrupt:
         pass
     finally:
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)
+        events._next = None
+        events.check()                       # what happened since the last check, before the summary
         st = loop.stats
         print(f"\nheli-sitl serve: stopped at t = {loop.t_us * 1e-6:.3f} s after {st.frames} frames "
               f"({st.lockstep_frames} lockstep)", file=sys.stderr)

@@ -24,7 +24,9 @@ COMMANDS = {
 
 
 def build_parser(available_only: bool = True) -> argparse.ArgumentParser:
+    from heli_sitl.verbosity import add_verbosity
     parser = argparse.ArgumentParser(prog="heli-sitl", description=__doc__.splitlines()[0])
+    add_verbosity(parser, dest_prefix="top_")     # heli-sitl -v COMMAND ...: the heli_sitl loggers' level
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         try:
@@ -45,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_module", None):
         parser.print_help()
         return 2
+    from heli_sitl.verbosity import log_level, setup_logging
+    setup_logging(log_level(args.top_verbose, args.top_quiet), prog=f"heli-sitl {args.command}")
     try:
         return int(args._module.main(args) or 0)
     except KeyboardInterrupt:

@@ -7,16 +7,19 @@ uint64 timestamp us), then messages ``uint16 size, uint8 type, payload``: 'B' fl
 data (msg_id, packed fields, little endian, first field ``uint64_t timestamp``).
 
 Streams: ``input_rc.values[0..17]`` (us; channels >= channel_count are absent) -> rc_us;
-``actuator_outputs.output[0..15]`` (instance 0) -> px4_pwm_us when the values look like PWM (any > 100: a real
-vehicle's PWM outputs), else actuator_norm (PX4 SITL's normalised outputs).
+``actuator_outputs.output[0..15]`` (instance 0) -> px4_pwm_us or actuator_norm. The ULog does not say which unit
+the output driver wrote (a real vehicle's PWM driver: us; PX4 SITL: normalised -1..1), so the caller may say
+(``actuator_units="us"`` or ``"norm"``); with ``"auto"`` (the default) the values decide: any above 100 is a
+pulse width, since no normalised output exceeds 1, and the stream's notes say which was taken and why.
 """
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
-from heli_sitl.logs.streams import InputStream, LogFormatError
+from heli_sitl.logs.streams import InputStream, LogFormatError, StreamKind
 
 MAGIC = b"ULog\x01\x12\x35"
 _TYPES = {"uint8_t": "B", "int8_t": "b", "uint16_t": "H", "int16_t": "h", "uint32_t": "I", "int32_t": "i",
@@ -26,9 +29,14 @@ INPUT_RC_FIELDS = [("uint64_t", "timestamp", 1), ("uint64_t", "timestamp_last_si
 ACTUATOR_OUTPUTS_FIELDS = [("uint64_t", "timestamp", 1), ("uint32_t", "noutputs", 1), ("float", "output", 16)]
 
 
-def ulog_input_streams(path) -> dict[str, InputStream]:
-    """input_rc -> rc_us; actuator_outputs (instance 0) -> px4_pwm_us or actuator_norm. Times relative to the first
-    row of either."""
+ActuatorUnits = Literal["auto", "us", "norm"]
+
+
+def ulog_input_streams(path, actuator_units: ActuatorUnits = "auto") -> dict[str, InputStream]:
+    """input_rc -> rc_us; actuator_outputs (instance 0) -> px4_pwm_us (``actuator_units="us"``) or actuator_norm
+    (``"norm"``; ``"auto"``: see the module docstring). Times relative to the first row of either."""
+    if actuator_units not in ("auto", "us", "norm"):
+        raise ValueError(f"actuator_units {actuator_units!r}: expected 'auto', 'us' or 'norm'")
     path = Path(path)
     try:
         with open(path, "rb") as fh:
@@ -74,9 +82,16 @@ def ulog_input_streams(path) -> dict[str, InputStream]:
         if "noutputs" in d:
             no = d["noutputs"].astype(int)
             vals[np.arange(n)[None, :] >= no[:, None]] = np.nan
-        kind = "px4_pwm_us" if np.nanmax(np.abs(vals)) > 100.0 else "actuator_norm"
+        act_notes = list(notes)
+        if actuator_units == "auto":
+            top = float(np.nanmax(np.abs(vals))) if np.isfinite(vals).any() else 0.0
+            actuator_units = "us" if top > 100.0 else "norm"
+            what = "pulse widths (us)" if actuator_units == "us" else "normalised outputs"
+            act_notes.append(f"{path}: actuator_outputs taken as {what}: the largest |value| is {top:g} "
+                             f"({'>' if actuator_units == 'us' else '<='} 100)")
+        kind = StreamKind.PX4_PWM_US if actuator_units == "us" else StreamKind.ACTUATOR_NORM
         out[kind] = InputStream(kind, (d["timestamp"].astype(np.int64) - t0) * 1e-6, vals, "actuator_outputs",
-                                notes=list(notes)).cleaned()
+                                notes=act_notes).cleaned()
     return out
 
 
