@@ -126,6 +126,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=0,
                    help="run the loop under SCHED_FIFO with this priority (Linux, root or CAP_SYS_NICE); "
                         "keeps real-time jitter low on a busy machine")
+    p.add_argument("--effect", action="append", default=None, metavar="KIND[@GROUPS]=VALUE",
+                   help="a servo effect between the autopilot (or RC) and the model, repeatable, applied in order: "
+                        "delay=S (transport delay), lag=TAU, servo2=WN,ZETA, slew=RATE, offset=VALUE; @GROUPS "
+                        "limits it to collective, cyclic, tail ('+'-joined), e.g. delay@cyclic=0.04 "
+                        "(docs/bridge.md)")
     add_verbosity(p)
 
 
@@ -174,6 +179,7 @@ class ServeConfig:
     rrd: Path | None = None
     rt_priority: int = 0
     log_level: int = logging.INFO
+    effects: tuple = ()                             # heli_sitl.effects.EffectSpec, servo side, in order
 
     @classmethod
     def from_args(cls, args) -> "ServeConfig":
@@ -197,6 +203,7 @@ class ServeConfig:
         if tlog is not None and rrd is not None and tlog.resolve() == rrd.resolve():
             raise ServeError(f"--tlog and --rrd name the same file {tlog}")
         gcs = args.gcs if args.gcs and args.gcs != "none" else None
+        effects = servo_effects(getattr(args, "effect", None) or ())
         return cls(
             autopilot=args.autopilot, gcs=gcs, gcs_sysid=int(args.gcs_sysid), instance=int(args.instance or 0),
             rc_sysids=tuple(args.rc_sysid or (255,)),
@@ -213,7 +220,48 @@ class ServeConfig:
             signing_key=Path(args.signing_key) if args.signing_key else None, duration_s=args.duration,
             status_hz=float(args.status_hz), tlog=tlog, rrd=rrd, rt_priority=int(args.rt_priority),
             log_level=log_level(getattr(args, "verbose", 0) + getattr(args, "top_verbose", 0),
-                                getattr(args, "quiet", 0) + getattr(args, "top_quiet", 0)))
+                                getattr(args, "quiet", 0) + getattr(args, "top_quiet", 0)),
+            effects=effects)
+
+
+def servo_effects(texts) -> tuple:
+    """``--effect`` texts -> EffectSpecs (heli_sitl.effects.parse_effect); a bad one is a ServeError of one line.
+    Sensor effects (latency, bias) are refused: serve's sensors are its sensor profile (--sensor-profile), and
+    what the autopilot reads is built from the state in several places (IMU, GPS, the ArduPilot JSON)."""
+    from heli_sitl.effects import parse_effect
+    out = []
+    for text in texts:
+        try:
+            spec = parse_effect(text)
+        except ValueError as exc:
+            raise ServeError(f"--effect: {exc}") from None
+        if spec.side != "command":
+            raise ServeError(f"--effect {text!r}: {spec.kind.value} is a sensor effect; serve applies servo "
+                             "effects only (delay, lag, servo2, slew, offset)")
+        out.append(spec)
+    return tuple(out)
+
+
+def effect_text(spec) -> str:
+    """An EffectSpec in the --effect form (``delay@cyclic=0.04``)."""
+    where = "@" + "+".join(spec.where) if spec.where else ""
+    return f"{spec.kind.value}{where}=" + ",".join(f"{v:g}" for v in spec.values)
+
+
+class CommandEffects:
+    """The servo effects of ``--effect`` on the command in force, one sample per loop frame (a SitlLoop
+    ``command_effects``): the model gets ``effects(delta)``; throttle, source and armed pass unchanged. The
+    effects start at rest at the first command."""
+
+    def __init__(self, specs, frame_s: float):
+        from heli_sitl.effects import Chain
+        self.specs = tuple(specs)
+        self.chain = Chain([spec.build(frame_s) for spec in self.specs])
+        self.chain.reset()
+
+    def __call__(self, cmd):
+        from heli_sitl.loop import Command
+        return Command(self.chain.push(cmd.delta), cmd.throttle, cmd.source, cmd.armed)
 
 
 def sensor_rate_hz(args) -> float:
@@ -513,7 +561,10 @@ def _open_ardupilot(cfg: ServeConfig, served: Served) -> None:
 
 def _make_loop(cfg: ServeConfig, sim, sensors, rates, participants, clock):
     from heli_sitl.loop import SitlLoop
-    return SitlLoop(sim, sensors, participants, rates=rates, pacing=cfg.pacing, speed=cfg.speed, clock=clock)
+    loop = SitlLoop(sim, sensors, participants, rates=rates, pacing=cfg.pacing, speed=cfg.speed, clock=clock)
+    if cfg.effects:
+        loop.command_effects = CommandEffects(cfg.effects, loop.frame_us * 1e-6)
+    return loop
 
 
 def _attach_recordings(cfg: ServeConfig, served: Served, epoch_s: float, params) -> None:
@@ -710,7 +761,8 @@ def main(args) -> int:
     old = signal.signal(signal.SIGTERM, _stop)
     old_int = signal.signal(signal.SIGINT, _stop)
     print(f"heli-sitl serve: autopilot={cfg.autopilot} gcs={cfg.gcs or 'none'} pacing={loop.pacing} "
-          f"frame {loop.frame_us} us x {loop.substeps} physics steps", file=sys.stderr)
+          f"frame {loop.frame_us} us x {loop.substeps} physics steps"
+          + (" effects " + " ".join(effect_text(e) for e in cfg.effects) if cfg.effects else ""), file=sys.stderr)
     try:
         loop.run(cfg.duration_s)
     except KeyboardInterrupt:

@@ -324,6 +324,8 @@ class SitlLoop:
         self.on_frame = on_frame
         self.on_wait: Callable[[], None] | None = None   # called every wait slice of a lockstep wait (status)
         self.frame_hooks: list[Callable[[Frame], None]] = []   # recorders: called after on_frame, every frame
+        # the command in force -> what the model gets, once a frame (serve --effect: servo delay, lag, ...)
+        self.command_effects: Callable[[Command], Command] | None = None
 
         # integer microsecond timeline: no float drift in schedules
         self.frame_us = round(1e6 / rates.sensor_hz)
@@ -447,6 +449,8 @@ class SitlLoop:
             lockstep = self._lockstep_active()  # a disconnect during the wait ends lockstep
         t_cmd = self.t_us * 1e-6
         cmd = self._choose_command(t_cmd)
+        if self.command_effects is not None:
+            cmd = self.command_effects(cmd)
         self.last_command = cmd
         self.k += 1
         t_us = self.t_us
