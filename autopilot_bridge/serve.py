@@ -34,7 +34,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Literal
+from typing import TYPE_CHECKING, Callable, Literal
 
 import numpy as np
 
@@ -43,6 +43,9 @@ from heli_sitl.model import CHOICES, SimOptions
 from heli_sitl.resources import data_path
 from heli_sitl.swashplate import SWASH_KINDS
 from heli_sitl.verbosity import add_verbosity, log_level, setup_logging
+
+if TYPE_CHECKING:
+    from heli_sitl.effects import EffectSpec
 
 DEFAULT_MIXER = data_path("params/px4_heli.toml")
 DEFAULT_RC_MAP = data_path("params/rc/mode2.toml")
@@ -179,7 +182,7 @@ class ServeConfig:
     rrd: Path | None = None
     rt_priority: int = 0
     log_level: int = logging.INFO
-    effects: tuple = ()                             # heli_sitl.effects.EffectSpec, servo side, in order
+    effects: tuple[EffectSpec, ...] = ()            # servo effects (--effect), in order
 
     @classmethod
     def from_args(cls, args) -> "ServeConfig":
@@ -700,10 +703,15 @@ class EventLog:
         self._overruns = served.loop.stats.overruns
 
     def check(self, _frame=None) -> None:
+        """Log what rose since the last look, at most every ``period_s`` (a loop ``on_frame`` / ``on_wait``)."""
         now = self.clock.now()
         if self._next is not None and now < self._next:
             return
         self._next = now + self.period_s
+        self.flush()
+
+    def flush(self) -> None:
+        """Log what rose since the last look, now (at the end of a run, before the summary)."""
         for name, obj, w in self._items:
             k = (name, w.attr, w.on)
             v = getattr(obj, w.attr)
@@ -770,8 +778,7 @@ def main(args) -> int:
     finally:
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGINT, old_int)
-        events._next = None
-        events.check()                       # what happened since the last check, before the summary
+        events.flush()                       # what happened since the last check, before the summary
         st = loop.stats
         print(f"\nheli-sitl serve: stopped at t = {loop.t_us * 1e-6:.3f} s after {st.frames} frames "
               f"({st.lockstep_frames} lockstep)", file=sys.stderr)
