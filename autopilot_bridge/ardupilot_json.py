@@ -59,7 +59,7 @@ from typing import Callable
 
 import numpy as np
 
-from autopilot_bridge.link import LinkError, is_loopback
+from autopilot_bridge.uri import LinkError, is_loopback
 from heli_sitl.frames import quat_from_euler
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import S

@@ -188,7 +188,7 @@ class ServeConfig:
     def from_args(cls, args) -> "ServeConfig":
         """The configuration of parsed ``serve`` arguments; a bad value is a ServeError naming the flag."""
         from autopilot_bridge.instance import apply_instance
-        from autopilot_bridge.link import is_loopback
+        from autopilot_bridge.uri import is_loopback
         args = argparse.Namespace(**vars(args))     # apply_instance rewrites ports: leave the caller's alone
         apply_instance(args)
         hold = float(args.px4_loss_hold)
@@ -466,7 +466,7 @@ class Served:
 def build(config, *, clock=None, wall_clock: Callable[[], float] = time.time) -> Served:
     """Compose the simulator, sensors, bridges, loop and recordings from a :class:`ServeConfig` (or parsed
     arguments, turned into one). On an error nothing stays open (links closed, no recording file created)."""
-    from autopilot_bridge.link import load_signing_key
+    from autopilot_bridge.signing import load_signing_key
     from heli_sitl.compile_notice import compiling
     from heli_sitl.loop import LoopRates
     from heli_sitl.params import load_params
@@ -739,7 +739,7 @@ def _chain(*fns):
 
 
 def main(args) -> int:
-    from autopilot_bridge.link import LinkError
+    from autopilot_bridge.uri import LinkError
     status_on = getattr(args, "status_hz", 0) > 0
     setup_logging(log_level(getattr(args, "verbose", 0) + getattr(args, "top_verbose", 0),
                             getattr(args, "quiet", 0) + getattr(args, "top_quiet", 0)),
