@@ -141,3 +141,21 @@ def test_the_low_snr_reading_credits_only_a_no_effect_with_a_larger_stated_size(
     # no stated size of the form: no credit
     assert true_sizes("truth2", "servo_2nd", {"servo_2nd": {"wn_rad_s": 30.0, "zeta": 0.6}}, "roll") == {}
     assert true_sizes("truth2", "wind", {"wind": {"wind_n": 2.0}}, "free") == {}
+
+
+@pytest.mark.slow
+def test_detectable_sizes_per_inertia_axis_dead_zone_and_wind(tmp_path):
+    """The stated detectable sizes of a truth2 effect-free free-flight log (tuning seed 5): one inertia axis alone
+    is a smaller change than all three together, so its detectable factor is at least as large; the dead zones
+    and the steady wind are stated inside their ladders."""
+    from benchmarks.truth2 import generate as generate2
+    g = generate2([], stand="free", seed=5, duration_s=40.0, noise="low")
+    d = Diagnoser(GapData.from_log(read_flight_log(g.write(tmp_path / "free.csv"))), P)
+    det = d.detectable(d.cost([], d.test))
+    assert {"servo_delay_s", "servo_lag_s", "inertia_change", "inertia_change_xx", "inertia_change_yy",
+            "inertia_change_zz", "deadband_cyclic_m", "deadband_tail_rad", "wind_m_s"} <= set(det), det
+    for ax in ("xx", "yy", "zz"):
+        assert det[f"inertia_change_{ax}"] >= det["inertia_change"], det
+    assert 0.0 < det["wind_m_s"] < 15.0
+    assert 0.0 < det["deadband_cyclic_m"] < 1.5e-3 and 0.0 < det["deadband_tail_rad"] < 0.064
+    assert 0.0 < det["servo_delay_s"] < 0.05, det
