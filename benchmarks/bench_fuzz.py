@@ -426,11 +426,12 @@ def ardupilot_peer(port: int, warm_s: float, flood_s: float, started, result, ta
             return
 
 
-def ardupilot_flooder(port: int | None, seconds: float, seed: int, n_strangers: int = 4) -> None:
+def ardupilot_flooder(port: int | None, seconds: float, seed: int, go=None, n_strangers: int = 4) -> None:
     """Every hostile pattern at once from ``n_strangers`` other local sockets: random, 0xFD and 0xFE runs of
     servo-packet size, 1 kB and 65,507 B, and valid servo packets with random pulses and rising frame counts.
     ``port`` None: the same flood into a socket of its own that nobody reads (the control: the same load on the
-    machine, nothing for the port)."""
+    machine, nothing for the port). ``go``: an Event to wait for (the process is started beforehand, so the
+    flood begins within milliseconds of the signal, not after a process start)."""
     rng = np.random.default_rng(seed)
     socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n_strangers)]
     sink = None
@@ -442,6 +443,8 @@ def ardupilot_flooder(port: int | None, seconds: float, seed: int, n_strangers: 
     junk = [rng.bytes(40), b"\xfd" * 40, b"\xfe" * 40, rng.bytes(1000), b"\xfd" * 1000, b"\xfe" * 1000,
             rng.bytes(DGRAM), b"\xfd" * DGRAM, b"\xfe" * DGRAM]
     dest = ("127.0.0.1", port)
+    if go is not None:
+        go.wait()
     t_end = time.monotonic() + seconds
     i = 0
     while time.monotonic() < t_end:
@@ -467,8 +470,10 @@ def ardupilot_flood_lag(seconds: float, warm_s: float = 5.0, control: bool = Fal
     ctx = mp.get_context("spawn")
     started, result = ctx.Event(), ctx.Queue()
     peer = ctx.Process(target=ardupilot_peer, args=(br.local_port, warm_s, seconds, started, result))
+    go = ctx.Event()
+    flood = ctx.Process(target=ardupilot_flooder, args=(None if control else br.local_port, seconds, 11, go))
+    flood.start()                 # started now, waiting for go: the flood starts when the peer's quiet part ends
     peer.start()
-    flood = None
     t0 = time.monotonic()
     res = None
     marks = {}                    # phase -> (wall, this process's CPU): the sim's share of the CPU per phase
@@ -477,21 +482,19 @@ def ardupilot_flood_lag(seconds: float, warm_s: float = 5.0, control: bool = Fal
             s.loop.run(max_frames=50)
             if "quiet" not in marks and br.counters.tx_replies:
                 marks["quiet"] = (time.monotonic(), time.process_time())
-            if flood is None and started.is_set():
+            if not go.is_set() and started.is_set():
                 marks["flood"] = (time.monotonic(), time.process_time())
-                flood = ctx.Process(target=ardupilot_flooder,
-                                    args=(None if control else br.local_port, seconds, 11))
-                flood.start()
-            if flood is not None and "after" not in marks and not flood.is_alive():
+                go.set()
+            if go.is_set() and "after" not in marks and not flood.is_alive():
                 marks["after"] = (time.monotonic(), time.process_time())
             try:
                 res = result.get_nowait()
             except Exception:  # noqa: BLE001 - queue.Empty
                 pass
     finally:
+        go.set()                  # a stalled run still lets the flooder end
         peer.join(5)
-        if flood is not None:
-            flood.join(seconds + 10)
+        flood.join(seconds + 10)
         c = br.counters
         s.close()
     if res is None:
