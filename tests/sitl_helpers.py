@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import subprocess
 import threading
 import traceback
 
@@ -39,3 +40,20 @@ class ClientThread(threading.Thread):
         assert not self.is_alive(), "client thread did not finish"
         assert self.error is None, self.error
         return self.result
+
+
+def process_output(proc: subprocess.Popen, timeout: float = 10.0) -> str:
+    """The rest of a child's stdout once it exits by itself within `timeout` s, or after it is killed."""
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out
+
+
+def reap(proc: subprocess.Popen) -> None:
+    """Kill a child that is still running and collect it (a test's `finally`)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from heli_sitl.sim import hover_trim  # noqa: E402
 from heli_sitl.state import S  # noqa: E402
-from sitl_helpers import build  # noqa: E402
+from sitl_helpers import build, process_output, reap  # noqa: E402
 
 pytestmark = pytest.mark.network
 
@@ -209,15 +209,9 @@ def test_mavproxy_headless_detects_a_helicopter(tmp_path):
         s.loop.run(until=lambda f: time.monotonic() - t0 > 1.5)
         proc.stdin.write("exit\n")
         proc.stdin.flush()
-        try:
-            out, _ = proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = process_output(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        reap(proc)
         s.close()
     assert "Detected vehicle 1:1" in out, out
     assert "online system 1" in out, out

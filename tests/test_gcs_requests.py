@@ -12,7 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heli_sitl.params import FIELDS, load_params  # noqa: E402
-from sitl_helpers import build  # noqa: E402
+from sitl_helpers import build, process_output, reap  # noqa: E402
 from test_gcs import GcsClient, _mavproxy, gcs_served, run_until_peer_speaks  # noqa: E402
 
 pytestmark = pytest.mark.network
@@ -142,15 +142,9 @@ def test_mavproxy_gets_parameters_after_ftp_refusal_and_sees_no_fence_breach(tmp
         proc.stdin.flush()
         t0 = time.monotonic()
         s.loop.run(until=lambda f: time.monotonic() - t0 > 0.5)
-        try:
-            out, _ = proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = process_output(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        reap(proc)
         s.close()
     gc = s.extra["gcs"].counters
     assert f"Received {len(FIELDS)} parameters" in out, out
