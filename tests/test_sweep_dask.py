@@ -67,16 +67,22 @@ def test_killed_worker_loses_only_its_chunk(client, plan_samples):
     plan, s = plan_samples
     ref = run_in_process(plan, s, chunk=8, method="lhs", seed=5)
     killed = {}
+    delivered = []
 
-    def kill_one(_):
+    def kill_one(res):
+        delivered.append(res.start)
         # after the first chunk is back: SIGKILL a worker while it flies a chunk (its nanny restarts it)
         if killed:
             return
         for addr, keys in client.processing().items():
             if keys:
+                # what the worker holds at the kill: the chunk it flies, and any result it finished that the
+                # client has not gathered yet (as_completed fetches results one after the other, so a result
+                # can still sit in the dying worker's memory; Dask then flies it again, as it must)
+                held = set(keys) | set(client.has_what().get(addr, ()))
                 pid = client.run(os.getpid, workers=[addr])[addr]
                 os.kill(pid, signal.SIGKILL)
-                killed.update(pid=pid, keys=set(keys))
+                killed.update(pid=pid, keys=set(keys), held=held, delivered=set(delivered))
                 return
 
     res = run_on_dask(client, plan, s, chunk=3, method="lhs", seed=5, progress=kill_one)   # 8 chunks
@@ -87,12 +93,17 @@ def test_killed_worker_loses_only_its_chunk(client, plan_samples):
     mine = {k: v for k, v in counts.items() if k.startswith(tag)}
     assert len(mine) == 8
     again = {k for k, v in mine.items() if v > 1}
-    # only the chunk in flight was flown again (worker-saturation 1: a worker holds one chunk). Which one is not
-    # compared with killed["keys"]: client.processing() is the scheduler's view, which can still show the chunk
-    # the worker had just finished when the kill lands on the next one.
-    assert len(again) == 1
-    start = int(next(iter(again)).rsplit("-", 1)[1])
-    assert res.workers[start].split(":")[-1] != str(killed["pid"])  # it came back from a live worker
+    starts_again = {int(k.rsplit("-", 1)[1]) for k in again}
+    # something was lost and flown again, but never a result the client already had
+    assert again and not starts_again & killed["delivered"], (again, killed)
+    # and only what the dead worker held: worker-saturation 1 gives a worker one chunk at a time, so that is its
+    # chunk in flight plus finished results not yet gathered; +1 because the scheduler's view (client.processing)
+    # can lag by one chunk when the kill lands just after the worker reported one and began the next
+    held = {k for k in killed["held"] if k.startswith(tag)}
+    assert len(again) <= len(held) + 1, (again, held)
+    assert len(again) < len(mine) // 2
+    for start in starts_again:
+        assert res.workers[start].split(":")[-1] != str(killed["pid"])  # it came back from a live worker
 
 
 def _numba_threads(i):
