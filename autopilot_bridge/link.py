@@ -167,6 +167,7 @@ class MavLink(SocketTransport):
         self._rx_view = memoryview(self._rx_buf)
         self._rx_arr = np.frombuffer(self._rx_buf, np.uint8)
         self.fast_scan: Callable | None = None
+        self._rx_have = 0       # bytes already in the receive buffer (read by autopilot_bridge.px4_frames)
         self.signing = SigningState(signing_key, wall_clock) if signing_key is not None else None
         self.mav = self._new_codec()         # the encoder (sequence numbers, outgoing signature): one per link
         self._decoder = mavlink2.MAVLink(None)   # decodes frames the link has checked (keyless, stateless)

@@ -41,7 +41,7 @@ from typing import Callable
 
 import numpy as np
 
-from autopilot_bridge import px4_kernels as kernels
+from autopilot_bridge import px4_frames, px4_kernels as kernels
 from autopilot_bridge.px4_kernels import _geodetic, _pose, _quat_from_euler  # noqa: F401 (the compiled pose)
 from autopilot_bridge.link import MavLink, Packer, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
 from heli_sitl.basics import DEFAULT_HOME
@@ -214,6 +214,9 @@ class Px4HilBridge:
         self._tx_hdr = np.zeros(kernels.N_HDR, np.int64)
         self._tx_hdr[kernels.X_PHI:] = (_PHI, _P, _X, _VX, _SF[0])
         self._geo = np.concatenate([self._geodetic.o, self._geodetic.r])
+        # whole steady lockstep frames in one compiled call (SitlLoop.run decides when; px4_frames)
+        px4_frames.warm_up()
+        self.frame_kernel = px4_frames.FrameKernel(self)
 
     # --------------------------------------------------------------------------------- incoming
     def _check_generation(self) -> None:

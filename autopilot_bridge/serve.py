@@ -703,7 +703,7 @@ class EventLog:
         self._overruns = served.loop.stats.overruns
 
     def check(self, _frame=None) -> None:
-        """Log what rose since the last look, at most every ``period_s`` (a loop ``on_frame`` / ``on_wait``)."""
+        """Log what rose since the last look, at most every ``period_s`` (a loop ``on_checkpoint`` / ``on_wait``)."""
         now = self.clock.now()
         if self._next is not None and now < self._next:
             return
@@ -758,7 +758,8 @@ def main(args) -> int:
             LOG.warning(f"--rt-priority refused ({exc}); using the default scheduler")
     status = StatusLine(served, cfg.status_hz) if cfg.status_hz > 0 else None
     events = EventLog(served)
-    loop.on_frame = _chain(status.maybe_print if status is not None else None, events.check)
+    # rate-limited by the wall clock: at the loop's checkpoints (not every frame, so the compiled frames run)
+    loop.on_checkpoint = _chain(status.maybe_print if status is not None else None, events.check)
     loop.on_wait = _chain(status.maybe_print if status is not None else None, events.check)
 
     def _stop(signum, _frame):

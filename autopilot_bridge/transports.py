@@ -224,7 +224,7 @@ class SocketTransport:
         # into one preallocated buffer: recv_into, no bytes object per read unless the generic framing needs one
         mv = self._rx_view
         budget = min(self.max_rx_bytes, len(mv))
-        n = 0
+        n, self._rx_have = self._rx_have, 0      # bytes the compiled frame loop read and left to this framing
         eof = False
         while n < budget:
             want = budget - n

@@ -1,7 +1,10 @@
-"""Lockstep speed: steps/s of the SITL loop with the PX4 test autopilot over TCP (issue 3 benchmark), and the
-cost of a frame beside the cost of its physics (issue 10).
+"""Lockstep speed: steps/s of the SITL loop with the PX4 test autopilot over TCP, and the cost of a frame beside
+the cost of its physics (target: a 4 ms frame's sensors, encoding and I/O within 3x its physics).
 
-The sim (`serve` composition, PX4 bridge, lockstep, as fast as the autopilot answers) runs in this process;
+The sim (`serve` composition, PX4 bridge, lockstep, as fast as the autopilot answers, run by SitlLoop.run as
+`heli-sitl serve` runs it: the compiled frame loop of autopilot_bridge.px4_frames where it applies) runs in
+this process; the measurement reads the loop only at its checkpoints and its command log, so it does not force
+frames into Python;
 tests/px4_test_autopilot.py flies takeoff / hover / landing in a separate process, as PX4 would. Prints the
 median over repeats of lockstep steps/s and the real-time factor at 250 Hz (target >= 20x), and the same with
 the autopilot in a thread of this process (one core, GIL shared) for comparison.
@@ -11,8 +14,15 @@ calls, Python) per lockstep frame, beside the physics of the same frames: after 
 ``substeps`` RK4 steps (integrate.rk4_hold, what Simulator.step runs) of every measured frame again, from the
 state at the first measured frame with each frame's command, in one compiled loop timed with perf_counter
 (median of 5; it must end in the run's state bit for bit, which it prints). Target: frame <= 3x physics.
+Beside it: the share of frames the compiled loop ran, and the syscall floor: the sim's side of one frame's
+system calls (send the frame's bytes, recv the answer's, one poll) on a bare loopback TCP connection with no
+other work, in compiled code; the frame cost is printed with and without it.
 
     .venv/bin/python benchmarks/bench_lockstep.py [--repeats 3] [--hover-s 10] [--flybar rotating] [--cpu 1]
+        [--python-frames] [--no-thread]
+
+``--python-frames`` also runs every frame in Python (SitlLoop.compiled_frames False), interleaved with the
+compiled runs, so the checked path's cost is measured in the same minutes.
 
 ``--cpu N`` runs the sim and the autopilot on one CPU (affinity, inherited by the autopilot process). Lockstep
 alternates the two, so they never need two cores; on an idle machine the scheduler otherwise wakes each on the
@@ -36,6 +46,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import numpy as np  # noqa: E402
 
+from autopilot_bridge.px4_frames import _now, _poll, _recv, _send  # noqa: E402
 from heli_sitl.integrate import rk4_hold  # noqa: E402
 from heli_sitl.jit import njit  # noqa: E402
 from heli_sitl.state import N_OUT  # noqa: E402
@@ -74,28 +85,41 @@ def physics_of(start, cmds, loop) -> tuple[float, np.ndarray]:
     return statistics.median(times) / len(cmds), x
 
 
-def one_run(hover_s: float, flybar: str, in_thread: bool):
-    """-> (lockstep steps/s by wall clock, steps, sim CPU us/step, autopilot CPU us/step (process mode),
-    physics us/step, the replayed physics ends in the run's state bit for bit)."""
+def one_run(hover_s: float, flybar: str, in_thread: bool, compiled: bool = True):
+    """-> dict: lockstep steps/s by wall clock, steps, sim CPU us/step, autopilot CPU us/step (process mode),
+    physics us/step, whether the replayed physics ends in the run's state bit for bit, and the compiled frame
+    loop's share (frames, us per frame inside its recv and send calls).
+
+    The sim is serve's composition (sitl_helpers.build = serve.build) run by SitlLoop.run as `heli-sitl serve`
+    runs it: the measurement reads the loop at its checkpoints (SitlLoop.on_checkpoint, where serve's status
+    line and event log sit) and its command log, so nothing here needs every frame in Python."""
     s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none", "--flybar", flybar)
+    s.loop.compiled_frames = compiled
     port = s.extra["px4"].link.local_port
     px4 = s.extra["px4"]
     sim = s.sim
     marks = {}
     cmds: list = []
+    s.loop.command_log = cmds
+    kern = getattr(px4, "frame_kernel", None)
 
-    def on_frame(f):
-        if px4.holds_clock():
-            if "t0" not in marks:
-                marks["t0"], marks["k0"], marks["c0"] = time.perf_counter(), f.k, time.process_time()
-                marks["start"] = (sim._x.copy(), sim._aux.copy(), sim)
-                return
-            cmds.append((f.command.delta, f.command.throttle))
-            if f.k % 256 == 0:      # CPU time is a system call: read it now and then, not every frame
-                marks["t1"], marks["k1"], marks["c1"] = time.perf_counter(), f.k, time.process_time()
-                marks["x1"], marks["n1"] = sim._x.copy(), len(cmds)
+    def checkpoint(f):
+        if f.k % 64 == 0 and not alive():
+            s.loop.stop()
+        if f.t_s > 600:
+            s.loop.stop()
+        if not px4.holds_clock():
+            return
+        if "t0" not in marks:
+            marks["t0"], marks["k0"], marks["c0"] = time.perf_counter(), f.k, time.process_time()
+            marks["start"] = (sim._x.copy(), sim._aux.copy(), sim, len(cmds))
+            marks["kf0"], marks["ks0"] = (kern.frames, kern.syscall_ns) if kern is not None else (0, 0)
+            return
+        # CPU time is a system call: read it at the checkpoints (every GPS frame at most)
+        marks["t1"], marks["k1"], marks["c1"] = time.perf_counter(), f.k, time.process_time()
+        marks["x1"], marks["n1"] = sim._x.copy(), len(cmds)
+        marks["kf1"], marks["ks1"] = (kern.frames, kern.syscall_ns) if kern is not None else (0, 0)
 
-    s.loop.on_frame = on_frame
     if in_thread:
         ap = Px4TestAutopilot(port, plan=Plan(hover_s=hover_s))
         ap.connect()
@@ -106,9 +130,12 @@ def one_run(hover_s: float, flybar: str, in_thread: bool):
         proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "tests", "px4_test_autopilot.py"),
                                  "--port", str(port), "--hover-s", str(hover_s)], stdout=subprocess.DEVNULL)
         alive = lambda: proc.poll() is None  # noqa: E731
+    s.loop.on_checkpoint = checkpoint
+    if not hasattr(s.loop, "on_checkpoint"):      # the tree before the compiled frame loop: every frame
+        s.loop.on_frame = checkpoint
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     try:
-        s.loop.run(until=lambda f: (f.k % 64 == 0 and not alive()) or f.t_s > 600)
+        s.loop.run()
     finally:
         s.close()
         if not in_thread:
@@ -117,9 +144,70 @@ def one_run(hover_s: float, flybar: str, in_thread: bool):
     n = marks["k1"] - marks["k0"]
     cpu_sim = (marks["c1"] - marks["c0"]) / n * 1e6
     cpu_ap = ((ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)) / max(s.loop.stats.frames, 1) * 1e6
-    phys_s, x_end = physics_of(marks["start"], cmds[:marks["n1"]], s.loop)
-    same = bool(np.array_equal(x_end, marks["x1"]))
-    return n / (marks["t1"] - marks["t0"]), n, cpu_sim, cpu_ap, phys_s * 1e6, same
+    x0, aux0, _, n0 = marks["start"]
+    phys_s, x_end = physics_of((x0, aux0, sim), cmds[n0:marks["n1"]], s.loop)
+    kf = marks["kf1"] - marks["kf0"]
+    return dict(rate=n / (marks["t1"] - marks["t0"]), n=n, cpu=cpu_sim, ap=cpu_ap, phys=phys_s * 1e6,
+                same=bool(np.array_equal(x_end, marks["x1"])), compiled_share=kf / n,
+                sys_us=(marks["ks1"] - marks["ks0"]) / kf * 1e-3 if kf else float("nan"),
+                tx_b=px4.link.counters.tx_bytes / max(px4.counters.sensors_sent, 1),      # bytes a frame
+                rx_b=px4.link.counters.rx_bytes / max(px4.counters.actuator_msgs, 1))
+
+
+@njit(cache=True, nogil=True)
+def _bare_round_trips(a, b, n, tx, rx, ntx, nrx, ts):
+    """n frames' worth of the sim's system calls on a loopback TCP pair (a: the sim's end, b: the peer's),
+    nothing else: send ntx bytes on a, the peer reads them and sends nrx bytes back, poll(a, 0), recv on a.
+    -> (ns in a's send + recv, ns in a's poll), the peer's calls not counted."""
+    pfd = np.zeros(2, np.int32)
+    pfd[0] = a
+    sr = 0
+    pl = 0
+    for _ in range(n):
+        t0 = _now(ts)
+        _send(a, tx.ctypes.data, ntx, 0x4000)
+        t1 = _now(ts)
+        got = 0
+        while got < ntx:
+            k = _recv(b, rx.ctypes.data, rx.size, 0)
+            if k <= 0:
+                return -1, -1
+            got += k
+        _send(b, tx.ctypes.data, nrx, 0x4000)
+        t2 = _now(ts)
+        pfd[1] = 1
+        _poll(pfd.ctypes.data, 1, 0)
+        t3 = _now(ts)
+        got = 0
+        while got < nrx:
+            k = _recv(a, rx.ctypes.data, rx.size, 0x40)
+            if k <= 0:
+                return -1, -1
+            got += k
+        t4 = _now(ts)
+        sr += int(((t1 - t0) + (t4 - t3)) * 1e9)
+        pl += int((t3 - t2) * 1e9)
+    return sr, pl
+
+
+def bare_syscalls_us(ntx: int, nrx: int, n: int = 20000) -> tuple[float, float]:
+    """(us per frame in the sim's send + recv, in its poll) on a bare loopback TCP connection (median of 5)."""
+    import socket
+    ls = socket.socket()
+    ls.bind(("127.0.0.1", 0))
+    ls.listen(1)
+    a = socket.create_connection(ls.getsockname())
+    b, _ = ls.accept()
+    for sk in (a, b):
+        sk.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    tx, rx, ts = np.zeros(4096, np.uint8), np.zeros(65536, np.uint8), np.zeros(2, np.int64)
+    try:
+        _bare_round_trips(a.fileno(), b.fileno(), 200, tx, rx, ntx, nrx, ts)
+        res = [_bare_round_trips(a.fileno(), b.fileno(), n, tx, rx, ntx, nrx, ts) for _ in range(5)]
+    finally:
+        for sk in (a, b, ls):
+            sk.close()
+    return statistics.median(r[0] for r in res) / n * 1e-3, statistics.median(r[1] for r in res) / n * 1e-3
 
 
 def main(argv=None) -> int:
@@ -131,6 +219,10 @@ def main(argv=None) -> int:
                     help="sim and autopilot under SCHED_FIFO 10 (root): measures the code, not the other load")
     ap.add_argument("--cpu", type=int, default=None,
                     help="pin the sim and the autopilot to this one CPU (sched_setaffinity, inherited)")
+    ap.add_argument("--python-frames", action="store_true",
+                    help="also run every frame in Python (SitlLoop.compiled_frames False), interleaved with the "
+                         "compiled runs: the checked path's cost in the same minutes")
+    ap.add_argument("--no-thread", action="store_true", help="skip the autopilot-in-a-thread runs")
     a = ap.parse_args(argv)
     if a.cpu is not None:
         os.sched_setaffinity(0, {a.cpu})
@@ -143,33 +235,52 @@ def main(argv=None) -> int:
     probe = build("--autopilot", "none", "--gcs", "none", "--flybar", a.flybar)
     s_sub = probe.loop.substeps
     probe.close()
+    loads = [os.getloadavg()[0]]
+    modes = [("compiled frames", True)] + ([("every frame in Python", False)] if a.python_frames else [])
+    runs: dict = {}
     for label, in_thread in (("autopilot in another process", False), ("autopilot in a thread (same process)", True)):
-        rates, cpus, aps, physs, n, same = [], [], [], [], 0, []
+        if in_thread and a.no_thread:
+            continue
         for _ in range(a.repeats):
-            r, n, c, apc, ph, eq = one_run(a.hover_s, a.flybar, in_thread)
-            rates.append(r)
-            cpus.append(c)
-            aps.append(apc)
-            physs.append(ph)
-            same.append(eq)
-        med = statistics.median(rates)
-        print(f"lockstep, {label}, flybar={a.flybar}: median {med:,.0f} steps/s over {a.repeats} runs of "
-              f"{n} steps = {med / 250:.1f}x real time at 250 Hz (min {min(rates):,.0f}, max {max(rates):,.0f})")
-        if in_thread:
-            print(f"  CPU per step, sim + autopilot (one process): {statistics.median(cpus):.0f} us")
-        else:
-            c, apc = statistics.median(cpus), statistics.median(aps)
-            print(f"  CPU per step: sim {c:.0f} us, autopilot {apc:.0f} us")
-            ratios = [ci / pi for ci, pi in zip(cpus, physs)]
-            print(f"  frame cost: {c:.1f} us CPU per {1000 / 250:.0f} ms frame beside {statistics.median(physs):.1f} us "
-                  f"of physics ({s_sub} RK4 steps) = {statistics.median(ratios):.2f}x physics (median of "
-                  f"{a.repeats}; target <= 3x)")
+            for mode, compiled in modes:          # interleaved: the same minutes for both
+                runs.setdefault((label, mode), []).append(one_run(a.hover_s, a.flybar, in_thread, compiled))
+                loads.append(os.getloadavg()[0])
+        for mode, compiled in modes:
+            rs = runs[(label, mode)]
+            med = statistics.median(r["rate"] for r in rs)
+            print(f"lockstep, {label}, {mode}, flybar={a.flybar}: median {med:,.0f} steps/s over {a.repeats} runs of "
+                  f"{rs[-1]['n']} steps = {med / 250:.1f}x real time at 250 Hz (min {min(r['rate'] for r in rs):,.0f}, "
+                  f"max {max(r['rate'] for r in rs):,.0f})")
+            cpu = statistics.median(r["cpu"] for r in rs)
+            if in_thread:
+                print(f"  CPU per step, sim + autopilot (one process): {cpu:.0f} us")
+                continue
+            phys = statistics.median(r["phys"] for r in rs)
+            print(f"  CPU per step: sim {cpu:.0f} us, autopilot {statistics.median(r['ap'] for r in rs):.0f} us")
+            ratio = statistics.median(r["cpu"] / r["phys"] for r in rs)
+            print(f"  frame cost: {cpu:.1f} us CPU per {1000 / 250:.0f} ms frame beside {phys:.1f} us of physics "
+                  f"({s_sub} RK4 steps) = {ratio:.2f}x physics (median of {a.repeats}; target <= 3x; per run "
+                  + ", ".join(f"{r['cpu']:.1f}/{r['phys']:.1f}" for r in rs) + ")")
             print(f"  physics replayed from the run's state with its commands ends in the run's state bit for bit: "
-                  f"{all(same)}")
+                  f"{all(r['same'] for r in rs)}")
+            if compiled:
+                sysc = statistics.median(r["sys_us"] for r in rs)
+                share = statistics.median(r["compiled_share"] for r in rs)
+                tx_b, rx_b = rs[-1]["tx_b"], rs[-1]["rx_b"]
+                bare, bare_poll = bare_syscalls_us(int(round(tx_b)), int(round(rx_b)))
+                print(f"  {share * 100:.0f} % of the frames in the compiled frame loop; wall time inside its recv + "
+                      f"send calls {sysc:.1f} us a frame (on one CPU this includes the autopilot it wakes)")
+                print(f"  bare loopback TCP, the sim's side of one frame ({int(round(tx_b))} B sent, "
+                      f"{int(round(rx_b))} B received, no other work): send + recv {bare:.1f} us, poll {bare_poll:.1f} us"
+                      f" = {(bare + bare_poll) / phys:.2f}x physics")
+                floor = bare + bare_poll
+                print(f"  syscall floor (bare send + recv + poll) {floor:.1f} us = {floor / phys:.2f}x physics; frame "
+                      f"cost without it: {cpu - floor:.1f} us = {(cpu - floor) / phys:.2f}x physics")
     sched = "SCHED_FIFO 10" if a.fifo and os.sched_getscheduler(0) == os.SCHED_FIFO else "default scheduler"
     aff = sorted(os.sched_getaffinity(0))
     sched += f", CPUs {aff}" if len(aff) < (os.cpu_count() or 1) else ", any CPU"
-    print(f"  {sched}; load average while measuring: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"  {sched}; load average (1 min) while measuring: median {statistics.median(loads):.1f} "
+          f"({min(loads):.1f}-{max(loads):.1f}) on {os.cpu_count()} CPUs")
     return 0
 
 

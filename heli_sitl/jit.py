@@ -80,31 +80,39 @@ def _imported_files(root: Path, name: str, f: Path) -> frozenset[Path]:
     for m in mods:
         parts = m.split(".")
         for k in range(1, len(parts) + 1):     # the packages it passes through run their __init__.py
-            g = _module_file(root, name, ".".join(parts[:k]))
-            if g is not None:
-                out.add(g.resolve())
+            for r, n in _ROOTS.items():        # in any registered package (one may call another's kernels)
+                g = _module_file(r, n, ".".join(parts[:k]))
+                if g is not None:
+                    out.add(g.resolve())
     return frozenset(out)
 
 
-@lru_cache(maxsize=None)
-def source_stamp(py_file: str | Path) -> str:
-    """sha256 of ``py_file`` and of the package modules it imports, transitively (names and bytes)."""
-    where = _package_of(py_file)
-    start = Path(py_file).resolve()
-    if where is None:
-        return hashlib.sha256(start.read_bytes()).hexdigest()
-    root, name = where
+def closure(py_file: str | Path) -> frozenset[Path]:
+    """``py_file`` and the files of registered packages it imports, transitively (what its stamp covers)."""
     seen: set[Path] = set()
-    todo = [start]
+    todo = [Path(py_file).resolve()]
     while todo:
         f = todo.pop()
         if f in seen:
             continue
         seen.add(f)
-        todo.extend(_imported_files(root, name, f) - seen)
+        where = _package_of(f)
+        if where is not None:
+            todo.extend(_imported_files(where[0], where[1], f) - seen)
+    return frozenset(seen)
+
+
+@lru_cache(maxsize=None)
+def source_stamp(py_file: str | Path) -> str:
+    """sha256 of ``py_file`` and of the registered packages' modules it imports, transitively (names and bytes)."""
+    where = _package_of(py_file)
+    start = Path(py_file).resolve()
+    if where is None:
+        return hashlib.sha256(start.read_bytes()).hexdigest()
     h = hashlib.sha256()
-    for f in sorted(seen):
-        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
+    for f in sorted(closure(start)):
+        r, n = _package_of(f)
+        h.update((n + "/" + str(f.relative_to(r))).encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()
 
 

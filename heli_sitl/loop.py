@@ -326,6 +326,14 @@ class SitlLoop:
         self.frame_hooks: list[Callable[[Frame], None]] = []   # recorders: called after on_frame, every frame
         # the command in force -> what the model gets, once a frame (serve --effect: servo delay, lag, ...)
         self.command_effects: Callable[[Command], Command] | None = None
+        # called after the frames Python runs: every frame on the checked path; with a participant's compiled
+        # frame loop (below) at least on every GPS frame and after every wait slice. For callbacks that are
+        # rate-limited anyway (serve's status line and event log) and for stopping a run (stop()).
+        self.on_checkpoint: Callable[[Frame], None] | None = None
+        # (delta, throttle) of every frame appended here when it is a list (benchmarks, tests); both paths
+        self.command_log: list | None = None
+        # a participant's compiled frame loop may run the steady lockstep frames (see run()); False: never
+        self.compiled_frames = True
 
         # integer microsecond timeline: no float drift in schedules
         self.frame_us = round(1e6 / rates.sensor_hz)
@@ -479,6 +487,10 @@ class SitlLoop:
             self.on_frame(frame)
         for hook in self.frame_hooks:
             hook(frame)
+        if self.command_log is not None:
+            self.command_log.append((np.array(cmd.delta, dtype=float), float(cmd.throttle)))
+        if self.on_checkpoint is not None:
+            self.on_checkpoint(frame)
         st = self.stats
         st.frames += 1
         st.sim_t_s = t_s - self.t0_us * 1e-6
@@ -502,9 +514,40 @@ class SitlLoop:
         sim._t += self.substeps * sim.dt
         return StepOutput(sim._t, sim._x.copy(), y), sens.imu_sample(r)
 
+    def _frame_kernel(self, until):
+        """The participant's compiled frame loop (``frame_kernel``: autopilot_bridge.px4_frames.FrameKernel) when
+        the loop's side allows it: lockstep as fast as the autopilot answers, one participant, no per-frame
+        Python (on_frame, frame_hooks, until, command_effects), the package's own Simulator and SensorSuite
+        (fused step), the real monotonic clock (its waits are timed with the same clock). Else None."""
+        if not (self.compiled_frames and self.pacing == "lockstep" and self.speed is None
+                and len(self.participants) == 1 and until is None and self.on_frame is None
+                and not self.frame_hooks and self.command_effects is None and type(self.clock) is MonotonicClock
+                and _fusable(self.sim, self.sensors)):
+            return None
+        return getattr(self.participants[0], "frame_kernel", None)
+
+    def _compiled_frames(self, kernel, end_k: int | None, left: int | None) -> int:
+        """Run the frames up to the next one Python must run (a GPS frame, the run's end; the kernel stops
+        before the participant's own) in the participant's kernel; returns how many it ran (0: none)."""
+        if not kernel.ready():
+            return 0
+        m = (self._next_gps_us - self.t_us) // self.frame_us - 1      # frames before the next GPS frame
+        if end_k is not None:
+            m = min(m, end_k - self.k)
+        if left is not None:
+            m = min(m, left)
+        m = kernel.frames_before_heartbeat(self, int(m))
+        if m < 1:
+            return 0
+        return kernel.run(self, m)
+
     def run(self, duration_s: float | None = None, *, max_frames: int | None = None,
             until: Callable[[Frame], bool] | None = None) -> LoopStats:
-        """Run until ``duration_s`` of sim time, ``max_frames`` frames, ``until(frame)`` is True, or stop()."""
+        """Run until ``duration_s`` of sim time, ``max_frames`` frames, ``until(frame)`` is True, or stop().
+
+        Steady lockstep frames run in the participant's compiled frame loop when it has one and nothing needs
+        every frame in Python (see _frame_kernel): the same frames, bytes, states, draws and counters as
+        step_frame gives (tests/test_px4_frames.py); every frame that does something else runs in step_frame."""
         self._stop = False
         end_k = None
         if duration_s is not None:
@@ -512,12 +555,17 @@ class SitlLoop:
         n0 = self.k
         w0 = self.clock.now()
         wall0 = self.stats.wall_s
+        kernel = self._frame_kernel(until)
         try:
             while not self._stop:
                 if end_k is not None and self.k >= end_k:
                     break
                 if max_frames is not None and self.k - n0 >= max_frames:
                     break
+                if kernel is not None and self._lockstep_active():
+                    if self._compiled_frames(kernel, end_k, None if max_frames is None
+                                             else max_frames - (self.k - n0)):
+                        continue
                 f = self.step_frame()
                 if f is None:
                     break

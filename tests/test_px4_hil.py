@@ -167,15 +167,12 @@ def test_takeoff_hover_land_over_socket_and_clock_rule():
     assert px4.counters.actuator_rejected == 0 and s.links[0].counters.rx_rejects == 0
 
 
-def test_slow_autopilot_makes_the_sim_wait():
-    s = px4_served()
+def test_slow_autopilot_makes_the_sim_wait(compiled):
+    s = _served(compiled)
     try:
         ap = Px4TestAutopilot(s.links[0].local_port, answer_delay_s=0.01, max_sensors=80, boot_reads=0)
         ap.connect()
-        th = ClientThread(lambda: ap.run(until_landed=False, timeout_s=30))
-        th.start()
-        s.loop.run(until=lambda f: not th.is_alive() or f.t_s > 10.0)
-        lg = th.join_checked(10)
+        lg = _fly_client(s, ap, wall_s=30.0, sim_s=10.0)
         st = s.loop.stats
     finally:
         s.close()
@@ -186,28 +183,51 @@ def test_slow_autopilot_makes_the_sim_wait():
 
 
 def _fly_client(s, ap, wall_s: float = 15.0, sim_s: float = 60.0):
-    """Serve ap (a Px4TestAutopilot) until it stops; a watchdog stops a deadlocked loop after wall_s."""
+    """Serve ap (a Px4TestAutopilot) until it stops; a watchdog stops a deadlocked loop after wall_s. The stop
+    is checked at the loop's checkpoints (every frame on the Python path, every GPS frame with the compiled
+    frame loop), so the compiled frames run when the loop allows them (the ``compiled`` fixture)."""
     th = ClientThread(lambda: ap.run(until_landed=False, timeout_s=wall_s + 5))
     th.start()
     dog = threading.Timer(wall_s, s.loop.stop)
     dog.start()
+    s.loop.on_checkpoint = lambda f: s.loop.stop() if not th.is_alive() or f.t_s > sim_s else None
     try:
-        s.loop.run(until=lambda f: not th.is_alive() or f.t_s > sim_s)
+        s.loop.run()
     finally:
         dog.cancel()
+        s.loop.on_checkpoint = None
     ap.stop()
     return th.join_checked(wall_s + 10)
 
 
-def test_boot_reads_without_answering_then_answers_each():
+@pytest.fixture(params=[True, False], ids=["compiled-frames", "python-frames"])
+def compiled(request):
+    """Run a test with the compiled PX4 frame loop allowed and with every frame in Python."""
+    return request.param
+
+
+def _served(compiled: bool, *extra):
+    s = px4_served(*extra)
+    s.loop.compiled_frames = compiled
+    return s
+
+
+def _check_kernel(s, compiled: bool) -> None:
+    """The compiled frame loop ran frames when allowed, none when not."""
+    n = s.extra["px4"].frame_kernel.frames
+    assert (n > 50) if compiled else (n == 0), n
+
+
+def test_boot_reads_without_answering_then_answers_each(compiled):
     """Issue 10: PX4 reads sensors while it boots before its first answer. A client that reads 20 HIL_SENSOR
     without answering, then answers each one, must not deadlock the lockstep (it did: 21 sent, 1 answer)."""
-    s = px4_served()
+    s = _served(compiled)
     try:
         ap = Px4TestAutopilot(s.links[0].local_port, boot_reads=20, answer_newest=False, max_sensors=400)
         ap.connect()
         lg = _fly_client(s, ap)
         px4, st = s.extra["px4"], s.loop.stats
+        _check_kernel(s, compiled)
     finally:
         s.close()
     assert lg.sensors == 400 and lg.answers == 380 and lg.boot_unanswered == 20
@@ -215,17 +235,18 @@ def test_boot_reads_without_answering_then_answers_each():
     assert 379 <= px4.counters.actuator_msgs <= 380
 
 
-def test_boot_stall_backlog_answers_the_newest_and_drains():
+def test_boot_stall_backlog_answers_the_newest_and_drains(compiled):
     """PX4 boots, stalls 0.1 s (the sim sends ~25 sensors meanwhile, in real time), then reads them all at once
     and answers only the newest, as PX4 does. The sim steps on the answer to its newest sensor (answers to older
     ones do not step) and from then on sends exactly one sensor per answer: the backlog does not stay in
     flight."""
-    s = px4_served()
+    s = _served(compiled)
     try:
         ap = Px4TestAutopilot(s.links[0].local_port, boot_reads=45, boot_stall_s=0.1, max_sensors=600)
         ap.connect()
         lg = _fly_client(s, ap)
         px4, st = s.extra["px4"], s.loop.stats
+        _check_kernel(s, compiled)
     finally:
         s.close()
     assert lg.sensors == 600 and lg.boot_unanswered == 45
@@ -236,9 +257,9 @@ def test_boot_stall_backlog_answers_the_newest_and_drains():
     assert st.lockstep_frames >= lg.answers - 5 and lg.step_violations == 0
 
 
-def test_px4_restart_reconnects_without_restarting_the_sim():
+def test_px4_restart_reconnects_without_restarting_the_sim(compiled):
     """Two PX4 boots in a row (each reads 45 sensors before answering, as PX4 after a restart)."""
-    s = px4_served()
+    s = _served(compiled)
     try:
         port = s.links[0].local_port
         px4 = s.extra["px4"]
@@ -252,6 +273,7 @@ def test_px4_restart_reconnects_without_restarting_the_sim():
             assert not px4.holds_clock()
         t_end = s.loop.t_us
         lockstep = s.loop.stats.lockstep_frames
+        _check_kernel(s, compiled)
     finally:
         s.close()
     first, second = logs

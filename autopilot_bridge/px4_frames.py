@@ -1,0 +1,409 @@
+"""The PX4 lockstep frame loop, compiled: whole steady-state frames (read the answer, mix, step, sense, encode,
+send) in one ``nogil`` numba call that makes its own system calls (libc ``recv``, ``send``, ``poll``), with the
+Python loop (heli_sitl.loop.SitlLoop with autopilot_bridge.px4_hil.Px4HilBridge) as the checked reference.
+
+What runs here is the arithmetic of the per-frame kernels the Python path already uses (px4_kernels
+.scan_actuators, .mix_px4, .encode_state_sensor; heli_sitl.loop._step_sense), in the order the Python path runs
+them, and the Python path's bookkeeping on plain integers: the bridge's answer rule (stale, unsolicited, the
+clamp count), its counters, the link's counters and MAVLink sequence, the loop's frame count and statistics,
+the random draws. :class:`FrameKernel` hands every one of them back to the Python objects after each call, so
+the next Python frame starts from exactly the state the Python path would have left.
+
+It runs only frames the Python path would run the same way, and returns to Python for anything else, before
+that thing has changed any state:
+
+- a frame with GPS, HEARTBEAT or RC_CHANNELS (the batch ends before it);
+- a read that is not only whole, valid, in-range HIL_ACTUATOR_CONTROLS frames (a reject, a clamp to NaN, any
+  other message, a partial frame, a full receive buffer): the bytes stay in the link's receive buffer and the
+  Python poll frames them (``link._rx_have``);
+- the end of the connection, a socket error, a client knocking on the listener, a wait longer than one wait
+  slice of the loop (its ``on_wait`` and ``stop()`` keep working), a send that did not take the whole frame
+  (the Python send path finishes it with its timeout and counts), a non-finite command.
+
+SitlLoop decides whether a frame may be compiled at all (SitlLoop.run: lockstep as fast as the autopilot
+answers, no per-frame Python callback, the package's own Simulator and SensorSuite, the real monotonic clock);
+:meth:`FrameKernel.ready` adds the bridge's conditions (an unsigned TCP link without a tap, the compiled mixer,
+no RC source, lockstep held, controls in force). tests/test_px4_frames.py runs the same sessions with the
+compiled loop on and off and compares every byte sent, the states and every counter.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import types
+
+from autopilot_bridge import px4_kernels as K
+from heli_sitl.jit import njit
+from heli_sitl.loop import Command, Frame, _step_sense
+from heli_sitl.sensors import N_IMU_OUT
+from heli_sitl.sim import StepOutput
+from heli_sitl.state import N_OUT
+
+# libc, by symbol name (resolved when the code is linked, so the compiled code can be cached)
+_recv = types.ExternalFunction("recv", types.intp(types.int32, types.voidptr, types.uintp, types.int32))
+_send = types.ExternalFunction("send", types.intp(types.int32, types.voidptr, types.uintp, types.int32))
+_poll = types.ExternalFunction("poll", types.int32(types.voidptr, types.uint64, types.int32))
+_clock_gettime = types.ExternalFunction("clock_gettime", types.int32(types.int32, types.voidptr))
+CLOCK_MONOTONIC = 1             # what time.perf_counter (heli_sitl.loop.MonotonicClock) reads on Linux
+MSG_DONTWAIT, MSG_NOSIGNAL = 0x40, 0x4000
+POLLIN, POLLERR, POLLHUP, POLLNVAL = 0x1, 0x8, 0x10, 0x20
+
+# the integer state handed in and back (int64 array st)
+(S_K, S_T0_US, S_FRAME_US, S_SEQ, S_ANSWER_IN, S_FIRST_US, S_LAST_US, S_MODE, S_NEXT_STATE_US, S_STATE_IV,
+ S_ACT_MSGS, S_CLAMPED, S_STALE, S_UNSOL, S_N_ANSWERS, S_N_SENT, S_STEPS_ON_ANSWER, S_SENSORS_SENT, S_STATE_SENT,
+ S_RX_BYTES, S_RX_MSGS, S_TX_MSGS, S_TX_BYTES, S_PKTS, S_PKT_BYTES, S_DONE, S_EVENT, S_HAVE, S_SENT, S_END,
+ S_FD, S_LISTEN_FD, S_BUDGET, S_SLICE_MS, S_RECORDS, S_SYS_NS, S_SYSCALLS, N_ST) = range(38)
+# floats (float64 array fl)
+F_T, F_DT, F_WAIT, F_MAX_WAIT, N_FL = 0, 1, 2, 3, 4
+# events (st[S_EVENT]): why the call returned to Python
+EV_DONE, EV_RX, EV_TIMEOUT, EV_LISTEN, EV_SOCKET, EV_SEND, EV_NONFINITE = 0, 1, 2, 3, 4, 5, 6
+EVENTS = ("done", "read for the Python framing", "wait slice over", "client knocking", "socket error or end",
+          "send incomplete", "non-finite command")
+
+
+@njit(cache=True, nogil=True)
+def _now(ts) -> float:
+    _clock_gettime(CLOCK_MONOTONIC, ts.ctypes.data)
+    return ts[0] + ts[1] * 1e-9
+
+
+@njit(cache=True, nogil=True)
+def _read(st, rx, rec_i, rec_ctrl, ctrl, ts) -> int:
+    """One non-blocking recv into rx and, when it brought only whole valid HIL_ACTUATOR_CONTROLS frames, the
+    bridge's rule on each (Px4HilBridge._on_actuators on the compiled scanner's records). -> 0 nothing read,
+    1 frames taken, -1 hand the read to Python (st[S_HAVE] = its length; nothing counted)."""
+    t0 = _now(ts)
+    n = _recv(st[S_FD], rx.ctypes.data, st[S_BUDGET], MSG_DONTWAIT)
+    st[S_SYS_NS] += int((_now(ts) - t0) * 1e9)
+    st[S_SYSCALLS] += 1
+    if n < 0:
+        return 0                    # nothing there (or an error, which the next poll reports as POLLERR)
+    if n == 0 or n >= st[S_BUDGET]:
+        st[S_HAVE] = n              # the end of the stream, or more than one read's worth: the Python poll
+        return -1
+    k = K.scan_actuators(rx, n, rec_i, rec_ctrl)
+    if k == 0 or rec_i[k - 1, 5] != n:
+        st[S_HAVE] = n
+        return -1
+    for j in range(k):
+        if rec_i[j, 3] != 0:        # a non-finite control: rejected and counted by the Python path
+            st[S_HAVE] = n
+            return -1
+    st[S_RX_BYTES] += n
+    st[S_RX_MSGS] += k
+    for j in range(k):
+        st[S_CLAMPED] += rec_i[j, 2]
+        st[S_ACT_MSGS] += 1
+        st[S_N_ANSWERS] += 1
+        t = rec_i[j, 6]
+        if st[S_FIRST_US] <= t and t < st[S_LAST_US]:
+            st[S_STALE] += 1
+        elif st[S_ANSWER_IN]:
+            st[S_UNSOL] += 1
+        else:
+            st[S_ANSWER_IN] = 1
+        for c in range(16):
+            ctrl[c] = rec_ctrl[j, c]
+        st[S_MODE] = rec_i[j, 0]
+    st[S_RECORDS] += k
+    return 1
+
+
+@njit(cache=True, nogil=True)
+def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1, w1, pv, opt, aux, nsub, noise,
+               cfg, y, r, geo, hdr, tx) -> None:
+    """Up to m lockstep frames as SitlLoop.step_frame runs them with the PX4 bridge (poll, wait for the answer,
+    command, step + IMU, HIL_STATE_QUATERNION at its interval and HIL_SENSOR in one send). cmds[j] = frame j's
+    (delta, throttle); noise[j] its IMU draws. st[S_DONE] = frames completed, st[S_EVENT] why it stopped."""
+    ts = np.zeros(2, np.int64)
+    pfd = np.zeros(4, np.int32)     # struct pollfd[2]: the connection, the listener
+    pfd[0] = st[S_FD]
+    pfd[1] = POLLIN
+    pfd[2] = st[S_LISTEN_FD]
+    pfd[3] = POLLIN
+    nfd = 2 if st[S_LISTEN_FD] >= 0 else 1
+    st[S_DONE] = 0
+    st[S_EVENT] = EV_DONE
+    for j in range(m):
+        # SitlLoop._poll then ._wait_answers: read until the answer to the newest sensor is in. The poll comes
+        # first: right after the last send the answer is seldom there yet, and poll + recv is one system call
+        # fewer than recv (nothing), poll, recv; when it is there, poll returns at once (the same bytes read)
+        waited = False
+        w0 = _now(ts)
+        while st[S_ANSWER_IN] == 0:
+            waited = True
+            pfd[1] = POLLIN
+            pfd[3] = POLLIN
+            k = _poll(pfd.ctypes.data, nfd, st[S_SLICE_MS])
+            w = _now(ts) - w0
+            if k == 0:
+                fl[F_WAIT] += w
+                fl[F_MAX_WAIT] = max(fl[F_MAX_WAIT], w)
+                st[S_EVENT] = EV_TIMEOUT
+                return
+            if k < 0 or (pfd[1] >> 16) & (POLLERR | POLLHUP | POLLNVAL):
+                fl[F_WAIT] += w
+                st[S_EVENT] = EV_SOCKET
+                return
+            if nfd == 2 and (pfd[3] >> 16) != 0:
+                fl[F_WAIT] += w
+                st[S_EVENT] = EV_LISTEN
+                return
+            got = _read(st, rx, rec_i, rec_ctrl, ctrl, ts)
+            if got <= 0:
+                fl[F_WAIT] += _now(ts) - w0
+                st[S_EVENT] = EV_RX if got < 0 else EV_SOCKET
+                return
+        if waited:
+            w = _now(ts) - w0
+            fl[F_WAIT] += w
+            fl[F_MAX_WAIT] = max(fl[F_MAX_WAIT], w)
+        # Px4HilBridge.command: the mixer and the arming rule
+        K.mix_px4(ctrl, (st[S_MODE] & 128) != 0, mi, mf, u)
+        ok = True
+        for i in range(5):
+            ok &= np.isfinite(u[i])
+        if not ok:
+            st[S_EVENT] = EV_NONFINITE
+            return
+        for i in range(5):
+            cmds[j, i] = u[i]
+        # SitlLoop._step_sense
+        st[S_K] += 1
+        t_us = st[S_T0_US] + st[S_K] * st[S_FRAME_US]
+        _step_sense(u[:4], u[4], x, u1, d1, w1, pv, opt, aux, fl[F_DT], nsub, y, noise[j], cfg, r)
+        fl[F_T] += nsub * fl[F_DT]
+        # Px4HilBridge.publish: HIL_STATE_QUATERNION when due, HIL_SENSOR, one write
+        on = st[S_STATE_IV] > 0 and t_us >= st[S_NEXT_STATE_US]
+        if on:
+            st[S_NEXT_STATE_US] = max(st[S_NEXT_STATE_US] + st[S_STATE_IV], t_us)
+        hdr[K.H_TIME] = t_us
+        hdr[K.H_SEQ] = st[S_SEQ]
+        hdr[K.H_STATE_ON] = 1 if on else 0
+        end = K.encode_state_sensor(x, y, r, geo, hdr, tx)
+        nmsg = 2 if on else 1
+        a = hdr[K.H_STATE_END]
+        st[S_SEQ] = (st[S_SEQ] + nmsg) % 256
+        st[S_PKTS] += nmsg
+        st[S_PKT_BYTES] += end
+        if on:
+            st[S_STATE_SENT] += 1
+        t0 = _now(ts)
+        sent = _send(st[S_FD], tx.ctypes.data, end, MSG_DONTWAIT | MSG_NOSIGNAL)
+        st[S_SYS_NS] += int((_now(ts) - t0) * 1e9)
+        st[S_SYSCALLS] += 1
+        if sent != end:
+            st[S_SENT] = max(sent, 0)   # the Python send path finishes the write (FrameKernel._finish_send)
+            st[S_END] = end
+            st[S_HAVE] = a              # where HIL_SENSOR starts: 0 when it is the only message
+            st[S_DONE] = j
+            st[S_EVENT] = EV_SEND
+            return
+        st[S_TX_MSGS] += nmsg
+        st[S_TX_BYTES] += end
+        st[S_SENSORS_SENT] += 1
+        st[S_LAST_US] = t_us
+        st[S_N_SENT] += 1
+        if st[S_ANSWER_IN]:
+            st[S_STEPS_ON_ANSWER] += 1
+        st[S_ANSWER_IN] = 0
+        st[S_DONE] = j + 1
+
+
+class FrameKernel:
+    """run_frames for one Px4HilBridge: its scratch arrays, its conditions, and the hand-back of the state."""
+
+    def __init__(self, bridge):
+        self.bridge = bridge
+        self.st = np.zeros(N_ST, np.int64)
+        self.fl = np.zeros(N_FL)
+        self.ctrl = np.zeros(16)
+        self.y = np.empty(N_OUT)
+        self.r = np.empty(N_IMU_OUT)
+        self._cmds = np.zeros((0, 5))
+        self.calls = 0
+        self.frames = 0
+        self.events = [0] * len(EVENTS)
+        self.syscall_ns = 0          # wall time inside the compiled loop's recv and send calls (not poll)
+        self.syscalls = 0
+
+    def ready(self) -> bool:
+        """The bridge's side of the conditions: lockstep held on an unsigned TCP link without a tap, the
+        compiled scanner and mixer, no RC source, controls in force, nothing pending in the framing."""
+        b = self.bridge
+        link = b.link
+        h = b.hil
+        return (b._mix is not None and b.rc_source is None and link.fast_scan == b._scan and link.signing is None
+                and link.tap is None and link._stream and not link._closed and link._peer.sock is not None
+                and not link._pending and not link._rx_have and h.lockstep and h.controls is not None
+                and h.first_sensor_usec >= 0 and h.generation == link.generation)
+
+    def frames_before_heartbeat(self, loop, m: int) -> int:
+        """How many of the next m frames come before the one that sends HEARTBEAT (RateLimiter.due)."""
+        hb = self.bridge._hb
+        if hb.period_s <= 0:
+            return m
+        if hb.next_t < 0:
+            return 0
+        t_us, f_us = loop.t_us, loop.frame_us
+        for j in range(1, m + 1):
+            if (t_us + j * f_us) * 1e-6 + 1e-9 >= hb.next_t:
+                return j - 1
+        return m
+
+    def run(self, loop, m: int) -> int:
+        """Up to m frames of loop (SitlLoop) compiled; returns the frames done (their state handed back)."""
+        b = self.bridge
+        link, h, mav, sim, sens = b.link, b.hil, b.link.mav, loop.sim, loop.sensors
+        st, fl = self.st, self.fl
+        st[:] = 0
+        st[S_K], st[S_T0_US], st[S_FRAME_US] = loop.k, loop.t0_us, loop.frame_us
+        st[S_SEQ], st[S_ANSWER_IN], st[S_FIRST_US], st[S_LAST_US] = mav.seq, h.answer_in, h.first_sensor_usec, \
+            h.last_sensor_usec
+        st[S_MODE], st[S_NEXT_STATE_US], st[S_STATE_IV] = h.mode, h.next_state_us, h.state_interval_us
+        st[S_FD] = link._peer.sock.fileno()
+        st[S_LISTEN_FD] = link._listen.fileno() if link._listen is not None else -1
+        st[S_BUDGET] = min(link.max_rx_bytes, len(link._rx_view))
+        st[S_SLICE_MS] = max(1, int(np.ceil(loop.wait_slice_s * 1000.0)))
+        fl[F_T], fl[F_DT], fl[F_WAIT], fl[F_MAX_WAIT] = sim._t, sim.dt, 0.0, loop.stats.max_wait_s
+        self.ctrl[:] = h.controls
+        hdr = b._tx_hdr
+        hdr[K.H_SYS], hdr[K.H_COMP], hdr[K.H_FIELDS] = mav.srcSystem, mav.srcComponent, b.fields_updated
+        if self._cmds.shape[0] < m:
+            self._cmds = np.zeros((m, 5))
+        rng = sens.rng
+        rng_state = rng.bit_generator.state
+        noise = rng.standard_normal((m, 10))
+        mi, mf = b._mix
+        run_frames(m, st, fl, link._rx_arr, b._rec_i, b._rec_ctrl, self.ctrl, mi, mf, b._u, self._cmds, sim._x,
+                   sim._u1, sim._d1, sim._w1, sim._pv, sim._opt, sim._aux, loop.substeps, noise, sens._imu_cfg,
+                   self.y, self.r, b._geo, hdr, b._tx)
+        done, ev = int(st[S_DONE]), int(st[S_EVENT])
+        stepped = done + (1 if ev == EV_SEND else 0)     # a frame whose send is left to Python has stepped
+        if stepped < m:
+            rng.bit_generator.state = rng_state          # exactly the draws of the frames that stepped
+            if stepped:
+                rng.standard_normal((stepped, 10))
+        self.calls += 1
+        self.frames += done
+        self.events[ev] += 1
+        self.syscall_ns += int(st[S_SYS_NS])
+        self.syscalls += int(st[S_SYSCALLS])
+        self._hand_back(loop, stepped)
+        if ev == EV_RX:
+            link._rx_have = int(st[S_HAVE])
+        elif ev == EV_SEND:
+            self._finish_send(loop)
+        return stepped
+
+    def _hand_back(self, loop, stepped: int) -> None:
+        """Every counter, sequence number and state the compiled frames moved, onto the Python objects."""
+        b = self.bridge
+        st, fl, link, h, c, lc, mav = self.st, self.fl, b.link, b.hil, b.counters, b.link.counters, b.link.mav
+        if st[S_RECORDS]:
+            h.controls = self.ctrl.copy()
+            h.mode = int(st[S_MODE])
+        h.answer_in = bool(st[S_ANSWER_IN])
+        h.n_answers += int(st[S_N_ANSWERS])
+        h.n_sent += int(st[S_N_SENT])
+        h.steps_on_answer += int(st[S_STEPS_ON_ANSWER])
+        h.last_sensor_usec = int(st[S_LAST_US])
+        h.next_state_us = int(st[S_NEXT_STATE_US])
+        c.actuator_msgs += int(st[S_ACT_MSGS])
+        c.actuator_clamped += int(st[S_CLAMPED])
+        c.actuator_stale += int(st[S_STALE])
+        c.actuator_unsolicited += int(st[S_UNSOL])
+        c.sensors_sent += int(st[S_SENSORS_SENT])
+        c.state_sent += int(st[S_STATE_SENT])
+        lc.rx_bytes += int(st[S_RX_BYTES])
+        lc.rx_msgs += int(st[S_RX_MSGS])
+        lc.tx_msgs += int(st[S_TX_MSGS])
+        lc.tx_bytes += int(st[S_TX_BYTES])
+        mav.seq = int(st[S_SEQ])
+        mav.total_packets_sent += int(st[S_PKTS])
+        mav.total_bytes_sent += int(st[S_PKT_BYTES])
+        stats = loop.stats
+        stats.wait_s += float(fl[F_WAIT])
+        stats.max_wait_s = float(fl[F_MAX_WAIT])
+        if stepped == 0:
+            return
+        sim = loop.sim
+        sim._t = float(fl[F_T])
+        loop.k = int(st[S_K])
+        done = int(st[S_DONE])
+        stats.frames += done
+        stats.lockstep_frames += done
+        t_us = loop.t_us
+        t_s = t_us * 1e-6
+        if done:
+            stats.sim_t_s = t_s - loop.t0_us * 1e-6
+        tel = False                                      # the telemetry schedule over the frames passed
+        for tk in range(t_us - (stepped - 1) * loop.frame_us, t_us + 1, loop.frame_us):
+            tel = tk >= loop._next_tel_us
+            while loop._next_tel_us <= tk:
+                loop._next_tel_us += loop.tel_us
+        last = self._cmds[stepped - 1]
+        armed = bool(h.mode & 128)
+        cmd = Command(last[:4].copy(), float(last[4]), "px4", armed)
+        b._last_cmd, b._lost_t = cmd, None
+        loop.last_command = cmd
+        if loop.command_log is not None:
+            cm = self._cmds[:stepped]
+            loop.command_log.extend((cm[j, :4].copy(), float(cm[j, 4])) for j in range(stepped))
+        imu = loop.sensors.imu_sample(self.r.copy())
+        step = StepOutput(sim._t, sim._x.copy(), self.y.copy())
+        loop.last_frame = Frame(loop.k, t_s, t_us, step.state, step, imu, None, tel, cmd)
+
+    def _finish_send(self, loop) -> None:
+        """The frame whose send the kernel could not complete: the rest of the write as the Python send path
+        does it (its timeout, its drop of the peer), then the bridge's and the loop's bookkeeping of the frame."""
+        b = self.bridge
+        st, link, h, c = self.st, b.link, b.hil, b.counters
+        end, sent, a = int(st[S_END]), int(st[S_SENT]), int(st[S_HAVE])
+        buf = bytes(b._tx[:end])
+        nmsg = 2 if a > 0 else 1
+        s = link._peer.sock
+        ok = s is not None and link._send_tcp(s, buf[sent:]) if sent < end else True
+        lc = link.counters
+        if not ok:
+            lc.tx_dropped += nmsg
+            link._drop_peer()
+        else:
+            lc.tx_msgs += nmsg
+            lc.tx_bytes += end
+        if ok and link.connected:
+            c.sensors_sent += 1
+            h.last_sensor_usec = loop.t_us
+            h.n_sent += 1
+            if h.answer_in:
+                h.steps_on_answer += 1
+            h.answer_in = False
+        else:
+            h.lockstep = False
+        st_ = loop.stats
+        st_.frames += 1
+        st_.sim_t_s = loop.t_us * 1e-6 - loop.t0_us * 1e-6
+        st_.lockstep_frames += 1
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) run_frames, once a process."""
+    if _WARM:
+        return
+    from heli_sitl.compile_notice import compiling
+    from heli_sitl.params import load_params
+    from heli_sitl.sensors import SensorSuite
+    from heli_sitl.sim import Simulator
+    with compiling("the PX4 frame loop"):
+        sim = Simulator(load_params())
+        sens = SensorSuite("ideal", rng=np.random.default_rng(0))
+        st = np.zeros(N_ST, np.int64)
+        st[S_FD] = st[S_LISTEN_FD] = -1
+        run_frames(0, st, np.zeros(N_FL), np.zeros(64, np.uint8), np.zeros((K.MAX_RECORDS, 7), np.int64),
+                   np.zeros((K.MAX_RECORDS, 16)), np.zeros(16), np.zeros(K.N_MIX_I, np.int64), np.ones(K.N_MIX_F),
+                   np.zeros(5), np.zeros((1, 5)), sim._x, sim._u1, sim._d1, sim._w1, sim._pv, sim._opt, sim._aux, 1,
+                   np.zeros((1, 10)), sens._imu_cfg, np.empty(N_OUT), np.empty(N_IMU_OUT), np.zeros(12),
+                   np.zeros(K.N_HDR, np.int64), np.zeros(K.TX_BYTES, np.uint8))
+    _WARM.append(True)
+
+
+_WARM: list = []

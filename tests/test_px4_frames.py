@@ -1,0 +1,148 @@
+"""The compiled PX4 frame loop (autopilot_bridge.px4_frames) against the checked Python loop: the same lockstep
+session over a real socket, run once with the compiled frames on and once off, sends the same bytes, ends in the
+same state, random generator, counters, sequence numbers and loop statistics, and gives the same command every
+frame; the client also sends what the kernel must hand back to Python (a rejected answer, a HEARTBEAT, garbage,
+a stale answer, a SET_MESSAGE_INTERVAL, answers read together). The boot, restart and skipped-sensor tests of
+the PX4-faithful test autopilot run both ways in tests/test_px4_hil.py."""
+from __future__ import annotations
+
+import math
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from autopilot_bridge import px4_frames as F
+from heli_sitl import jit
+from heli_sitl.loop import MonotonicClock
+from px4_test_autopilot import pack_actuator_controls, read_plain_frames
+from pymavlink.dialects.v20 import common as mavlink2
+from sitl_helpers import build
+
+pytestmark = pytest.mark.network
+
+FRAMES = 1500
+
+
+def _client(sock: socket.socket, got: bytearray, ready: threading.Event) -> None:
+    """A strict lockstep peer: answers each HIL_SENSOR with controls that are a function of it (so any
+    difference in what the sim sends shows in the flight), and now and then sends something else first."""
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    buf = bytearray()
+    n = 0
+
+    def send(b: bytes) -> None:
+        sock.sendall(b)
+        mav.seq = (mav.seq + 1) % 256
+
+    send(pack_actuator_controls(mav, 0, [0.0] * 16, 1, 1))  # before the sim's first poll: lockstep from frame 1
+    ready.set()
+    while True:
+        try:
+            data = sock.recv(65536)
+        except OSError:
+            return
+        if not data:
+            return
+        got += data
+        buf += data
+        while len(buf) >= 12:
+            msgs, used = read_plain_frames(bytes(buf))
+            if not used:
+                if len(buf) < 12 + buf[1]:
+                    break
+                del buf[:12 + buf[1] + (13 if buf[2] & 1 else 0)]     # HEARTBEAT, HIL_GPS, COMMAND_ACK
+                continue
+            del buf[:used]
+            for m in msgs:
+                if m.get_type() != "HIL_SENSOR":
+                    continue
+                n += 1
+                t = m.time_usec
+                ctrl = [min(1.0, 0.2 + n / 500), 0.3, 0.01 * (m.zacc + 9.8), -0.02 + 1e-3 * m.xgyro,
+                        1.4 if n % 3 else 0.9] + [0.0] * 10 + [-3.0 if n % 11 == 0 else 0.0]
+                mode = 129 if n > 40 else 1
+                if n % 97 == 0:            # a stale answer first (an older sensor's stamp): controls, no step
+                    send(pack_actuator_controls(mav, t - 4000, ctrl, mode, 1))
+                if n % 131 == 0:           # a rejected one (a NaN control): the Python framing counts it
+                    send(pack_actuator_controls(mav, t, [math.nan] + ctrl[1:], mode, 1))
+                if n % 151 == 0:
+                    send(mav.heartbeat_encode(mavlink2.MAV_TYPE_GENERIC, mavlink2.MAV_AUTOPILOT_PX4, 0, 0,
+                                              0).pack(mav))
+                if n == 400:               # HIL_STATE_QUATERNION every frame from here (an ack comes back)
+                    send(mav.command_long_encode(0, 0, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                 mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 4000, 0, 0, 0, 0,
+                                                 0).pack(mav))
+                junk = b"\x00garbage\xfd\x03" if n % 173 == 0 else b""   # garbage and a false frame start
+                if n % 59 == 0:            # the answer and a second one in one write: one step, one unsolicited
+                    sock.sendall(junk + pack_actuator_controls(mav, t, ctrl, mode, 1)
+                                 + pack_actuator_controls(mav.__class__(None, 1, 1), t, ctrl, mode, 1))
+                    mav.seq = (mav.seq + 1) % 256
+                else:
+                    sock.sendall(junk + pack_actuator_controls(mav, t, ctrl, mode, 1))
+                    mav.seq = (mav.seq + 1) % 256
+
+
+def _session(compiled: bool):
+    s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none")
+    s.loop.compiled_frames = compiled
+    px4 = s.extra["px4"]
+    log: list = []
+    s.loop.command_log = log
+    c = socket.create_connection(("127.0.0.1", px4.link.local_port), timeout=10.0)
+    c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    got = bytearray()
+    ready = threading.Event()
+    th = threading.Thread(target=_client, args=(c, got, ready), daemon=True)
+    th.start()
+    try:
+        assert ready.wait(10)
+        assert type(s.loop.clock) is MonotonicClock
+        s.loop.run(max_frames=FRAMES)
+        assert s.loop.stats.lockstep_frames == FRAMES      # every frame stepped on an answer
+        st = s.loop.stats
+        out = dict(state=s.sim.state.tobytes(), t=s.sim.t, k=s.loop.k, rng=s.loop.sensors.rng.bit_generator.state,
+                   bridge=px4.counters.as_dict(), link={k: v for k, v in px4.link.counters.as_dict().items()},
+                   seq=(px4.link.mav.seq, px4.link.mav.total_packets_sent, px4.link.mav.total_bytes_sent),
+                   hil={k: (v.tobytes() if isinstance(v, np.ndarray) else v) for k, v in px4.hil.__dict__.items()
+                        if k != "msgs"},
+                   stats=(st.frames, st.lockstep_frames, st.sim_t_s), last=s.loop.last_command,
+                   frame=s.loop.last_frame, cmds=[(d.tobytes(), th_) for d, th_ in log],
+                   kernel=(px4.frame_kernel.frames, list(px4.frame_kernel.events)))
+    finally:
+        s.close()
+        th.join(10)
+        c.close()
+    out["bytes"] = bytes(got)
+    return out
+
+
+def test_compiled_frames_equal_the_python_loop_bit_for_bit():
+    a, b = _session(True), _session(False)
+    assert b["kernel"][0] == 0                             # off: every frame in Python
+    frames, events = a["kernel"]
+    assert frames >= 0.6 * FRAMES, a["kernel"]             # on: most frames compiled ...
+    assert events[F.EV_RX] >= 10                           # ... and the odd reads handed to the Python framing
+    # what the client got, byte for byte (HIL_SENSOR, HIL_STATE_QUATERNION, HIL_GPS, HEARTBEAT, COMMAND_ACK)
+    assert len(a["bytes"]) > FRAMES * 60 and a["bytes"] == b["bytes"]
+    for key in ("state", "t", "k", "rng", "bridge", "link", "seq", "hil", "stats", "cmds"):
+        assert a[key] == b[key], key
+    la, lb = a["last"], b["last"]
+    assert (la.delta.tobytes(), la.throttle, la.source, la.armed) == (lb.delta.tobytes(), lb.throttle, lb.source,
+                                                                    lb.armed)
+    fa, fb = a["frame"], b["frame"]
+    assert (fa.k, fa.time_usec, fa.telemetry, fa.state.tobytes(), fa.step.out.tobytes(), fa.imu.values.tobytes()) \
+        == (fb.k, fb.time_usec, fb.telemetry, fb.state.tobytes(), fb.step.out.tobytes(), fb.imu.values.tobytes())
+    c = a["bridge"]
+    assert c["actuator_stale"] >= 10 and c["actuator_rejected"] >= 8 and c["actuator_unsolicited"] >= 20
+    assert c["actuator_clamped"] > 100 and c["gps_sent"] >= 50
+    assert a["link"]["rx_garbage"] >= 5 and a["hil"]["state_interval_us"] == 4000
+
+
+def test_frame_loop_cache_follows_the_physics_sources():
+    """run_frames inlines heli_sitl's integrator and IMU: its cache stamp covers their files (heli_sitl.jit with
+    autopilot_bridge registered), so an edit of the physics recompiles it instead of running the old one."""
+    files = {p.relative_to(jit.Path(F.__file__).resolve().parent.parent).as_posix() for p in jit.closure(F.__file__)}
+    assert {"heli_sitl/integrate.py", "heli_sitl/sensors.py", "heli_sitl/loop.py", "heli_sitl/model.py",
+            "autopilot_bridge/px4_kernels.py"} <= files
