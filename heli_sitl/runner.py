@@ -14,6 +14,8 @@ through :func:`fly` (missions, replay, the stand sessions, the gap benchmark's g
   :class:`Diverged` at the first non-finite state; optionally record every step, pace on a clock
   (``heli_sitl.loop.MonotonicClock``) and report progress.
 * :func:`zoh_index`: the zero-order-hold rule that maps model step times onto command rows, written once.
+* :func:`in_window`, :func:`window_rows`: the window rule (a check's window, a scored segment of a log):
+  bounds, not holds; a sample on a bound is inside, up to WINDOW_EDGE_S.
 """
 from __future__ import annotations
 
@@ -63,6 +65,46 @@ def zoh_active(t_steps, t_start: float, t_end: float, dt: float):
     """
     t = np.asarray(t_steps) + ZOH_TOLERANCE * dt
     return (t >= t_start) & (t < t_end)
+
+
+# A window (a check's [t0, t1], a log segment's rows) is a pair of bounds, not a hold: a sample whose time lies
+# on a bound belongs to the window at a closed bound and not at an open one, and a sample time within
+# WINDOW_EDGE_S of a bound counts as on it. Sample times are k * dt or a log's times in floating point, a few ulps
+# from the exact value; 1 ns is far above that and far below any sample interval (>= 0.1 ms here). A bound is in
+# seconds, so the edge is too (unlike ZOH_TOLERANCE, a fraction of the model step).
+WINDOW_EDGE_S = 1e-9
+
+
+def in_window(t, lo: float, hi: float):
+    """Where the sample times t lie in the closed window lo <= t <= hi (each bound up to WINDOW_EDGE_S).
+
+    >>> t = np.arange(5) * 0.1                  # t[3] is 0.30000000000000004: on the bound 0.3, so inside
+    >>> in_window(t, 0.1, 0.3).tolist()
+    [False, True, True, True, False]
+    >>> in_window(np.array([0.1 - 2e-9, 0.1, 0.3 + 2e-9]), 0.1, 0.3).tolist()
+    [False, True, False]
+    """
+    t = np.asarray(t)
+    return (t >= lo - WINDOW_EDGE_S) & (t <= hi + WINDOW_EDGE_S)
+
+
+def window_rows(t, lo, hi, *, open_lo: bool = False):
+    """Row range ``(a, b)`` (a slice a:b) of the sorted sample times t in the window from lo to hi: closed
+    (lo <= t <= hi), or open below (lo < t <= hi: the rows after lo) with ``open_lo``; each bound up to
+    WINDOW_EDGE_S. lo and hi may be arrays (one window each).
+
+    >>> t = np.arange(6) * 0.1
+    >>> window_rows(t, 0.1, 0.3), window_rows(t, 0.1, 0.3, open_lo=True)
+    ((1, 4), (2, 4))
+    """
+    if open_lo:
+        a = np.searchsorted(t, lo + WINDOW_EDGE_S, side="right")
+    else:
+        a = np.searchsorted(t, lo - WINDOW_EDGE_S)
+    b = np.searchsorted(t, hi + WINDOW_EDGE_S, side="right")
+    if np.ndim(a) == 0:
+        return int(a), int(b)
+    return a, b
 
 
 class CommandSource(Protocol):

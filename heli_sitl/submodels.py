@@ -12,23 +12,28 @@ tests/test_submodels.py checks each one against `heli_sitl.model.derivative` wit
   command held over each step;
 * averaged flybar (tip-path plane): `flybar_quasi_steady` (the tilt at which `averaged_rates` is zero: it is affine
   in the tilt), `flybar_history` (RK4 on `averaged_rates` under sampled body rates, linearly interpolated);
-* kinematics, eq. 1: `body_rates` (Euler-angle rates -> body rates, the inverse of `euler_rates` of eq. 5).
+* kinematics, eq. 1: `body_rates` (Euler-angle rates -> body rates, the inverse of `euler_rates` of eq. 5);
+* the reduced plants of section 4, the one definition the pilot's gains, the identification (heli_sitl.sysid)
+  and the benchmark generator use: `cyclic_plant` (eq. 31: the roll or pitch moment of `rotor_moments` with the
+  averaged flybar at its quasi-steady tilt, whose K/(s (s + a)) is eq. 32) and `thrust_slopes` (eq. 20: dT/d
+  theta_o and -dT/d lambda of `thrust`), each read off the model's own law.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import signal
 
 from heli_sitl.dynamics.flybar import averaged_rates
-from heli_sitl.dynamics.main_rotor import collective_accel
+from heli_sitl.dynamics.main_rotor import collective_accel, rotor_moments, thrust
 from heli_sitl.dynamics.rotor_speed import governor_accel
 from heli_sitl.jit import njit
 from heli_sitl.params import PV
 
 __all__ = ["collective_matrices", "collective_history", "governor_history", "flybar_quasi_steady",
-           "flybar_history", "body_rates"]
+           "flybar_history", "body_rates", "CyclicPlant", "cyclic_plant", "thrust_slopes"]
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -176,3 +181,65 @@ def body_rates(phi, theta, dphi, dtheta, dpsi):
     sph, cph = np.sin(phi), np.cos(phi)
     sth, cth = np.sin(theta), np.cos(theta)
     return dphi - dpsi * sth, dtheta * cph + dpsi * sph * cth, -dtheta * sph + dpsi * cph * cth
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the reduced plants of section 4: eq. 31/32 (roll, pitch) and eq. 20 (collective), at the nominal rotor speed
+# ------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CyclicPlant:
+    """The roll moment of the model (pitch: the same linkage, with delta_theta and q) under a steady body rate,
+    per unit of each cause: M_phi = m_direct delta_phi - m_beta A - d_rotor p (section 3.6, `rotor_moments`),
+    the averaged flybar tilt A at its quasi-steady value A = -beta_per_delta delta_phi + tau p (section 4.1's
+    beta_max = (alpha1 P2/alpha2) delta_phi - tau phi_dot at xi_max = pi), which it approaches with the lag
+    ``tau``. So M_phi = m_delta delta_phi - damping p: eq. 31, and K/(s (s + a)) with K = m_delta / I,
+    a = damping / I is eq. 32. SI: N m per m of swashplate travel, N m per rad, N m s, s."""
+
+    m_direct: float         # P3 alpha3 L3 L8/L9: the Bell-Hiller mixer's direct path
+    m_beta: float           # P3 alpha3 L2 L4: per rad of flybar tilt
+    d_rotor: float          # alpha4 P3 L1 (L2 + L3) / Omega
+    beta_per_delta: float   # alpha1 P2 / alpha2: quasi-steady flybar tilt per m of cyclic
+    tau: float              # 2 Omega / (alpha2 P1): the flybar's lag, and its quasi-steady tilt per rad/s
+
+    def m_delta(self, flybar: bool = True) -> float:
+        """Control moment per m of cyclic, the flybar's share included (or not: a rotor without flybar)."""
+        return self.m_direct + self.m_beta * self.beta_per_delta if flybar else self.m_direct
+
+    @property
+    def d_flybar(self) -> float:
+        return self.m_beta * self.tau
+
+    def damping(self, flybar: bool = True) -> float:
+        """Moment per rad/s of body rate, N m s: the rotor's, and the flybar's at its quasi-steady tilt."""
+        return self.d_flybar + self.d_rotor if flybar else self.d_rotor
+
+
+def cyclic_plant(pv: np.ndarray) -> CyclicPlant:
+    """Eq. 31's coefficients read off the model's laws (`rotor_moments`, `averaged_rates`: both affine, so
+    their values at unit arguments are their coefficients) at the nominal rotor speed.
+
+    >>> from heli_sitl.params import load_params, to_vector
+    >>> c = cyclic_plant(to_vector(load_params()))
+    >>> round(c.m_delta(), 2), round(c.damping(), 4), round(c.tau, 4)      # Table III's helicopter
+    (170.09, 0.9374, 0.0824)
+    """
+    om = pv[PV["omega_nom"]]
+    rotor = (pv[PV["p3_coef"]], om, pv[PV["alpha3"]], pv[PV["alpha4"]], pv[PV["l1"]], pv[PV["l2"]], pv[PV["l3"]],
+             pv[PV["l4"]], pv[PV["l8_l9"]])
+    m_direct = rotor_moments(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, *rotor)[0]
+    m_beta = -rotor_moments(0.0, 0.0, 1.0, 0.0, 0.0, 0.0, *rotor)[0]
+    d_rotor = -rotor_moments(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, *rotor)[0]
+    _, p1c, a1, a2, p2 = _flybar_pv(pv)
+    # A_dot = r_a A + r_d delta_phi + r_p p (q = r = 0, no accelerations): A -> -(r_d delta_phi + r_p p) / r_a
+    r_a = averaged_rates(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, om, p1c, a1, a2, p2)[0]
+    r_d = averaged_rates(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, om, p1c, a1, a2, p2)[0]
+    r_p = averaged_rates(0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, om, p1c, a1, a2, p2)[0]
+    return CyclicPlant(float(m_direct), float(m_beta), float(d_rotor), float(r_d / r_a), float(-r_p / r_a))
+
+
+def thrust_slopes(pv: np.ndarray) -> tuple[float, float]:
+    """(dT/d theta_o N/rad, -dT/d lambda N) of eq. 20 at the nominal rotor speed, read off the model's `thrust`
+    (linear in both). In hover dT/d delta_o is the first times the static collective gain K4/K6 of eq. 19; the
+    thrust lost per m/s of induced velocity is the second over Omega R."""
+    tc, om, b = pv[PV["thrust_coef"]], pv[PV["omega_nom"]], pv[PV["B"]]
+    return float(thrust(tc, om, b, 1.0, 0.0)), float(-thrust(tc, om, b, 0.0, 1.0))

@@ -147,6 +147,27 @@ def test_delay_line_shifts_commands_exactly():
     assert np.array_equal(ub[:5], np.tile(ua[0], (5, 1)))
 
 
+def test_a_delay_between_samples_acts_after_the_next_whole_sample():
+    """0.15 s at 50 Hz is 7.5 pilot samples: the pilot acts on the newest command at least 0.15 s old, the one
+    8 samples back (a servo delay would interpolate); asked off its rate, a delayed pilot says so."""
+    rng = np.random.default_rng(4)
+    states = np.tile(TRIM.state, (120, 1))
+    states[:, S["theta"]] += rng.normal(0, 0.02, 120)
+    dt = 0.02
+    a = Pilot(P, AVG, trim=TRIM, gains=design_gains(P, AVG))
+    b = Pilot(P, AVG, trim=TRIM, gains=design_gains(P, AVG), delay_s=0.15)
+    ua = np.array([a.command(k * dt, states[k]) for k in range(120)])
+    ub = np.array([b.command(k * dt, states[k]) for k in range(120)])
+    assert not np.array_equal(ua[1:], ua[:-1])
+    assert np.array_equal(ub[8:], ua[:-8]) and np.array_equal(ub[:8], np.tile(ua[0], (8, 1)))
+    b.command(120 * dt, states[0])
+    with pytest.raises(ValueError, match="fixed rate"):
+        b.command(120 * dt + 0.5 * dt, states[0])
+    b.reset()                           # a new flight: a new rate
+    b.command(0.0, states[0])
+    b.command(0.004, states[1])
+
+
 def test_stick_noise_seeded_and_scaled():
     def run(seed, n=4000):
         pl = Pilot(P, AVG, trim=TRIM, stick_noise=0.1, rng=np.random.default_rng(seed))

@@ -1,5 +1,5 @@
 """heli_sitl.runner: a command source held over frames equals the same commands as a held array, bit for bit;
-divergence stops the run at the frame it happens; the one ZOH rule."""
+divergence stops the run at the frame it happens; the one ZOH rule; the one window rule."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,7 +8,8 @@ import pytest
 from heli_sitl.model import SimOptions
 from heli_sitl.params import load_params
 from heli_sitl.loop import ManualClock
-from heli_sitl.runner import Diverged, Schedule, StepDisturbances, fly, zoh_index
+from heli_sitl.runner import (WINDOW_EDGE_S, Diverged, Schedule, StepDisturbances, fly, in_window, window_rows,
+                              zoh_index)
 from heli_sitl.sim import Simulator, hover_trim, simulate
 
 P = load_params()
@@ -150,3 +151,26 @@ def test_pacing_on_the_clock():
     f = fly(sim, Schedule(np.tile(TRIM.delta, (50, 1))), 50, 5, clock=clock, speed=2.0, block_steps=25)
     assert sleeps == pytest.approx([100.0 + 25 * (i + 1) * OPT.step_s / 2.0 for i in range(10)], rel=0, abs=1e-12)
     assert f.wall_s == pytest.approx(250 * OPT.step_s / 2.0)
+
+
+def test_the_window_rule_takes_a_sample_on_a_bound_up_to_one_nanosecond():
+    t = np.arange(11) * 0.1                      # 0.1 * 3 is 0.30000000000000004, 0.1 * 7 is 0.7000000000000001
+    e = WINDOW_EDGE_S
+    # closed: both bounds' samples are in, also when the float sample time lies a few ulps outside
+    assert in_window(t, 0.3, 0.7).tolist() == [False] * 3 + [True] * 5 + [False] * 3
+    assert window_rows(t, 0.3, 0.7) == (3, 8)
+    # a sample within the edge of a bound is on it; one twice the edge away is not
+    for lo, hi, rows in ((0.3 + 0.5 * e, 0.7 - 0.5 * e, (3, 8)), (0.3 + 2 * e, 0.7 - 2 * e, (4, 7))):
+        assert window_rows(t, lo, hi) == rows
+        assert np.nonzero(in_window(t, lo, hi))[0].tolist() == list(range(*rows))
+    # open below: the rows after lo; a sample within the edge of lo is on lo, so out
+    assert window_rows(t, 0.3, 0.7, open_lo=True) == (4, 8)
+    assert window_rows(t, 0.3 - 0.5 * e, 0.7, open_lo=True) == (4, 8)
+    assert window_rows(t, 0.3 - 2 * e, 0.7, open_lo=True) == (3, 8)
+    # one window per bound pair (arrays), the same rows as one at a time
+    lo, hi = np.array([0.0, 0.25, 0.3]), np.array([0.2, 0.5, 1.0])
+    a, b = window_rows(t, lo, hi, open_lo=True)
+    assert [window_rows(t, lo[i], hi[i], open_lo=True) for i in range(3)] == list(zip(a.tolist(), b.tolist()))
+    # an empty window: no rows
+    assert window_rows(t, 0.31, 0.39) == (4, 4) and not in_window(t, 0.31, 0.39).any()
+

@@ -13,7 +13,7 @@ from heli_sitl.dynamics.rigid_body import euler_rates
 from heli_sitl.model import SimOptions, derivative
 from heli_sitl.params import load_params, to_vector
 from heli_sitl.sim import simulate
-from heli_sitl.state import S, zero_state
+from heli_sitl.state import O, S, zero_state
 
 P = load_params()
 PV = to_vector(P)
@@ -151,3 +151,63 @@ def test_body_rates_invert_the_models_euler_rates():
     for k in range(50):
         back = euler_rates(phi[k], theta[k], p[k], q[k], r[k])
         np.testing.assert_allclose(back, e[:, k], rtol=1e-12, atol=1e-12 / math.cos(theta[k]) ** 2)
+
+
+def test_the_cyclic_plant_is_the_full_models_moment_at_the_quasi_steady_flybar():
+    """eq. 31 from cyclic_plant: with the averaged flybar at its quasi-steady tilt (where the full model's flybar
+    rates vanish), the full model's roll and pitch moments (outputs m_phi, m_theta of heli_sitl.model.derivative)
+    are m_delta delta - damping rate, for random cyclic commands and body rates in hover."""
+    c = sm.cyclic_plant(PV)
+    opt = SimOptions(flybar="averaged")
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        cyc, rate = rng.uniform(-0.004, 0.004), rng.uniform(-1.0, 1.0)
+        for rates, d_cyc, out in (((rate, 0.0, 0.0), (cyc, 0.0), "m_phi"), ((0.0, rate, 0.0), (0.0, cyc), "m_theta")):
+            x = zero_state(P.omega_rad_s)
+            x[S["z"]] = -5.0
+            x[S["p"]], x[S["q"]] = rates[:2]
+            x[S["fb_a"]], x[S["fb_c"]] = sm.flybar_quasi_steady(PV, rates, (0.0, 0.0), d_cyc)
+            _, y = derivative(P, opt, x, np.array([0.0, *d_cyc, 0.0]))
+            expect = c.m_delta() * cyc - c.damping() * rate
+            assert y[O[out]] == pytest.approx(expect, rel=1e-12, abs=1e-15)
+
+
+def test_the_pilot_and_the_identification_use_the_models_eq32_and_thrust_slope():
+    """One definition: the pilot's gains (heli_sitl.pilot), the identification's eq. 31/32 (heli_sitl.sysid) and
+    the generator's inflow slope are cyclic_plant and thrust_slopes; against the closed forms the code wrote
+    beside the model before (here in the test, in the same floating-point order), the numbers are the same bit
+    for bit except the flybar lag tau = 2 Omega/(alpha2 P1), which the model computes as 2/(alpha2 p1_coef
+    Omega) (1 ulp apart here: 1.7e-16), and what depends on it (the damping a, the pilot's kd)."""
+    from heli_sitl.pilot import eq32_roll_pitch, thrust_slope
+    from heli_sitl.sysid.physical import cyclic_axis, heave_k3
+    p = P
+    c = sm.cyclic_plant(PV)
+    # the closed forms as the pilot, sysid and generator wrote them
+    om, p3 = p.omega_rad_s, p.p3_n_m
+    gain_old = p.alpha3 * p3 * p.l3_m * p.l8_m / p.l9_m
+    gain_old += p.alpha1 * p.alpha3 / p.alpha2 * p.p2_per_m * p3 * p.l2_m * p.l4_m
+    m_delta_old = p.alpha3 * p3 * p.l3_m * p.l8_m / p.l9_m + (p.alpha1 * p.alpha3 / p.alpha2) * p.p2_per_m * p3 * p.l2_m * p.l4_m
+    m_beta_old = p.alpha3 * p3 * p.l2_m * p.l4_m
+    d_rotor_old = p.alpha4 * p3 * p.l1_m * (p.l2_m + p.l3_m) / om
+    tau_old = 2.0 * om / (p.alpha2 * p.p1_per_s2)
+    slope_old = p.thrust_coef * p.omega_rad_s ** 2 * p.b_tip_loss ** 3 / 3.0 * (p.k4_per_s2 / p.k6_per_s2)
+    k3_old = (p.n_blades * p.a_per_rad * p.c_m * p.rho_kg_m3 * np.pi * p.r_m ** 3 * p.omega_rad_s ** 2
+              * p.b_tip_loss ** 3 / (6.0 * p.m_kg))
+    c_old = p.thrust_coef * p.omega_rad_s ** 2 * p.b_tip_loss ** 2 / 2.0 / (p.omega_rad_s * p.r_m)
+    assert (c.m_delta(), c.m_beta, c.d_rotor, c.m_delta(False)) == (m_delta_old, m_beta_old, d_rotor_old,
+                                                                    p.alpha3 * p3 * p.l3_m * p.l8_m / p.l9_m)
+    assert c.m_delta() == gain_old
+    assert c.tau == pytest.approx(tau_old, rel=4e-16) and c.tau == pytest.approx(p.flybar_tau_s, rel=4e-16)
+    assert thrust_slope(p) == slope_old and heave_k3(p) == k3_old
+    assert sm.thrust_slopes(PV)[1] / (p.omega_rad_s * p.r_m) == c_old
+    # the users take exactly these numbers
+    e = eq32_roll_pitch(p, "averaged")
+    for axis, inertia in (("roll", p.i_xx_kg_m2), ("pitch", p.i_yy_kg_m2)):
+        ax = cyclic_axis(p, axis)
+        assert (ax.m_delta, ax.m_beta, ax.d_rotor, ax.tau, ax.damping) == (c.m_delta(), c.m_beta, c.d_rotor, c.tau,
+                                                                        c.damping())
+        tf = ax.tf_paper()
+        assert (e[f"{axis}_k"], e[f"{axis}_a"]) == (tf.num[0], tf.den[1]) == (c.m_delta() / inertia,
+                                                                           c.damping() / inertia)
+    n = eq32_roll_pitch(p, "none")
+    assert (n["roll_k"], n["roll_a"]) == (c.m_direct / p.i_xx_kg_m2, c.d_rotor / p.i_xx_kg_m2)

@@ -25,7 +25,7 @@ from heli_sitl.gap.kinds import Lag1, Lag2, Slew1, servo_spec
 from heli_sitl.jit import njit
 from heli_sitl.model import SimOptions, derivative
 from heli_sitl.params import PV, HeliParams, to_vector
-from heli_sitl.runner import zoh_index
+from heli_sitl.runner import window_rows, zoh_index
 from heli_sitl.sim import simulate_batch
 from heli_sitl.stands import STANDS
 from heli_sitl.state import N_STATE, S, zero_state
@@ -179,8 +179,7 @@ class Engine:
         t0 = self.t_grid[self.starts]
         # rows scored in each segment: t0 + skip < t <= t0 + lg h
         skip = min(SKIP_S, 0.2 * self.seg_len_s)   # the first rows carry the initial-state noise: not scored
-        r_lo = np.searchsorted(t, t0 + skip + 1e-9, side="right")
-        r_hi = np.searchsorted(t, t0 + lg * self.h + 1e-9, side="right")
+        r_lo, r_hi = window_rows(t, t0 + skip, t0 + lg * self.h, open_lo=True)
         seg_rows = [np.arange(a, b) for a, b in zip(r_lo, r_hi)]
         self.seg_rows = seg_rows
         self._init_fit(t0)
@@ -203,10 +202,8 @@ class Engine:
         self.quiet = np.array(quiet, dtype=bool)
         near = [1.5 * max(self.data.dt_row_s, d) for d in dt_ch]   # (dt_row_s is a median: computed once)
         for i, ts in enumerate(t0):
-            a = np.searchsorted(t, ts - INIT_BEFORE_S - 1e-9)
-            b = np.searchsorted(t, ts + INIT_AFTER_S + 1e-9, side="right")
-            aq = np.searchsorted(t, ts - QUIET_BEFORE_S - 1e-9)
-            bq = np.searchsorted(t, ts + QUIET_AFTER_S + 1e-9, side="right")
+            a, b = window_rows(t, ts - INIT_BEFORE_S, ts + INIT_AFTER_S)
+            aq, bq = window_rows(t, ts - QUIET_BEFORE_S, ts + QUIET_AFTER_S)
             for j in range(nch):
                 # a noise-free channel: near-interpolating cubic on the closest rows; a noisy one: smoothing
                 lo, hi = (aq, bq) if quiet[j] else (a, b)

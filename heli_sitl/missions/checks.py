@@ -1,5 +1,6 @@
-"""The check language: a check reads a signal of a variant's run over a window, applies an op and compares
-(approx + tol, above, below). The ops: heli_sitl.missions.schema.CHECK_OPS (package docstring)."""
+"""The check language: a check reads a signal of a variant's run over a window (closed at both ends: the
+window rule of heli_sitl.runner.in_window), applies an op and compares (approx + tol, above, below). The ops:
+heli_sitl.missions.schema.CHECK_OPS (package docstring)."""
 from __future__ import annotations
 
 import math
@@ -9,6 +10,7 @@ import numpy as np
 
 from heli_sitl.missions.schema import Mission
 from heli_sitl.missions.signals import signal
+from heli_sitl.runner import in_window
 
 
 @dataclass
@@ -57,7 +59,7 @@ def _eval_check(m: Mission, i: int, c: dict, runs: dict) -> CheckResult:
     win = c.get("window", [0.0, t[-1]])
     if not (isinstance(win, list) and len(win) == 2):
         raise m.err(f"{key}.window", f"must be [t0, t1], got {win!r}")
-    w = (t >= float(win[0]) - 1e-9) & (t <= float(win[1]) + 1e-9)
+    w = in_window(t, float(win[0]), float(win[1]))
     if not np.any(w):
         raise m.err(f"{key}.window", f"{win} holds no sample of the {t[-1]:.3g} s run")
     op = c["op"]
@@ -103,7 +105,7 @@ def _eval_check(m: Mission, i: int, c: dict, runs: dict) -> CheckResult:
         if "reference" not in c:
             raise m.err(f"{key}.reference", f"op '{op}' needs reference (a signal)")
         rrun, r = get("reference")
-        wr = (rrun.t >= float(win[0]) - 1e-9) & (rrun.t <= float(win[1]) + 1e-9)
+        wr = in_window(rrun.t, float(win[0]), float(win[1]))
         num, den = (np.max(np.abs(s[w])), np.max(np.abs(r[wr]))) if op == "ratio_max_abs" else (s[-1], r[-1])
         v = float(num / den) if den != 0 else math.inf
     ok = True

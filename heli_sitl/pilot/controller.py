@@ -2,12 +2,13 @@
 from __future__ import annotations
 
 import math
-from collections import deque
 from typing import Literal
 
 import numpy as np
 
+from heli_sitl.effects.core import Delay
 from heli_sitl.pilot.gains import PilotGains, design_gains
+from heli_sitl.runner import ZOH_TOLERANCE
 from heli_sitl.state import COMMANDS, S
 
 DELTA_NAMES = COMMANDS
@@ -25,12 +26,28 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def reaction_delay(delay_s: float, period_s: float) -> Delay:
+    """The pilot's delay line at its own sample period: a :class:`heli_sitl.effects.Delay` of delay_s rounded
+    up to whole samples (the newest command at least delay_s old). A servo delay interpolates between samples;
+    a pilot only has the commands it computed, so a delay of 7.5 samples acts after 8.
+
+    >>> reaction_delay(0.15, 0.02).n, reaction_delay(0.1, 0.02).n, reaction_delay(0.02, 0.004).n
+    (8, 5, 5)
+    """
+    samples = delay_s / period_s
+    r = round(samples)
+    if abs(samples - r) > 1e-9 * max(1.0, samples):    # whole samples up to the rounding of delay_s / period_s
+        r = math.ceil(samples)
+    return Delay(r)
+
+
 class Pilot:
     """Built-in pilot. ``command(t_s, x) -> delta (4,)`` tracks the target set by :meth:`set_target` or
     :meth:`waypoints`.
 
     params: HeliParams; options: SimOptions (its flybar picks the eq. 32 variant); gains: PilotGains (default
-    :func:`design_gains`); delay_s: command delay line, s; stick_noise: noise std as a fraction of half stick
+    :func:`design_gains`); delay_s: command delay line, s (:func:`reaction_delay` at the rate the pilot is
+    asked, which its first two calls set and a delayed pilot must keep); stick_noise: noise std as a fraction of half stick
     travel; rng: numpy Generator (required when stick_noise > 0); trim: a Trim (``.delta`` (4,), ``.state``)
     or None to compute ``heli_sitl.sim.hover_trim(params, options)``; ground: False when nothing is below the
     vehicle (a stand, heli_sitl.stands): it never lands and its sink rate is not flared.
@@ -75,8 +92,9 @@ class Pilot:
         self._i_pos = (0.0, 0.0)
         self._i_yaw = 0.0
         self._noise = np.zeros(4)
-        self._queue: deque = deque()
-        self._last_out: np.ndarray | None = None   # held output of the delay line
+        self._first_out: np.ndarray | None = None  # the first command: the delay line's rest value
+        self._period: float | None = None          # the pilot's sample period, set by its second call
+        self._delay: Delay | None = None           # the delay line, built once the period is known
         self._collective_landed: float | None = None
         self._pos: np.ndarray | None = None
         self._alt: float | None = None
@@ -276,27 +294,37 @@ class Pilot:
         """delta (4,) [delta_o rad, delta_phi m, delta_theta m, delta_psi rad] for state x (N_STATE,) at t_s.
 
         Call with non-decreasing t_s (once per loop step, or at a slower pilot rate: the output is then held by
-        the caller)."""
+        the caller); a pilot with a delay at a fixed rate."""
         x = np.asarray(x, dtype=float)
         t = float(t_s)
-        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        first = self._t_prev is None
+        dt = 0.0 if first else t - self._t_prev
         if dt < 0.0:
             raise ValueError(f"Pilot.command: time went backwards ({t!r} after {self._t_prev!r})")
         self._t_prev = t
         self._update_waypoint(t, x)
         d = self._law(t, x, dt)
         if self.stick_noise > 0.0:
-            a = math.exp(-dt / self.gains.noise_tau_s) if dt > 0 else (0.0 if not self._queue else 1.0)
+            a = 0.0 if first else math.exp(-dt / self.gains.noise_tau_s)   # the first draw starts stationary
             w = self.rng.standard_normal(4)
             self._noise = a * self._noise + math.sqrt(max(0.0, 1.0 - a * a)) * w
             d = np.asarray(d) + self.stick_noise * self.gains.half_travel * self._noise
         d = self._limit(d)
         if self.delay_s <= 0.0:
             return d
-        if self._last_out is None:
-            self._last_out = d      # before the first delayed command is due, hold the first one
-        self._queue.append((t, d))
-        while self._queue and self._queue[0][0] <= t - self.delay_s + 1e-12:
-            self._last_out = self._queue.popleft()[1]
-        return self._last_out.copy()
+        if first:                   # before the first delayed command is due, hold the first one
+            self._first_out = d
+            return d.copy()
+        if self._delay is None:
+            if dt <= 0.0:
+                raise ValueError(f"Pilot.command: a delayed pilot is asked at a fixed rate; its second call came "
+                                 f"at the time of its first ({t!r})")
+            self._period = dt
+            self._delay = reaction_delay(self.delay_s, dt)
+            self._delay.reset(self._first_out)
+            self._delay.push(self._first_out)
+        elif abs(dt - self._period) > ZOH_TOLERANCE * self._period:
+            raise ValueError(f"Pilot.command: a delayed pilot is asked at a fixed rate (its delay counts its own "
+                             f"samples): {dt!r} s after the previous call, every {self._period!r} s before")
+        return self._delay.push(d)
 

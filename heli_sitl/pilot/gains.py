@@ -56,23 +56,24 @@ def eq32_roll_pitch(p, flybar: str = "averaged") -> dict[str, float]:
     """Eq. 32 (and its pitch twin): Phi/delta_phi = K/(s (s + a)). Returns roll_k, roll_a, pitch_k, pitch_a.
 
     With the flybar: K = (alpha3 P3 L3 L8/L9 + alpha1 alpha3/alpha2 P2 P3 L2 L4)/I, a = (2 alpha3 P3 L2 L4 Omega /
-    (alpha2 P1) + alpha4 P3 L1 (L2 + L3)/Omega)/I. Without (flybar "none", beta = 0): only the first terms.
+    (alpha2 P1) + alpha4 P3 L1 (L2 + L3)/Omega)/I. Without (flybar "none", beta = 0): only the first terms. The
+    coefficients are the model's (heli_sitl.submodels.cyclic_plant).
     """
-    om = p.omega_rad_s
-    p3 = p.p3_n_m
-    gain = p.alpha3 * p3 * p.l3_m * p.l8_m / p.l9_m
-    damp = p.alpha4 * p3 * p.l1_m * (p.l2_m + p.l3_m) / om
-    if flybar != "none":
-        if p.alpha2 > 0.0:
-            gain += p.alpha1 * p.alpha3 / p.alpha2 * p.p2_per_m * p3 * p.l2_m * p.l4_m
-            damp += 2.0 * p.alpha3 * p3 * p.l2_m * p.l4_m * om / (p.alpha2 * p.p1_per_s2)
+    from heli_sitl.params import to_vector
+    from heli_sitl.submodels import cyclic_plant
+    c = cyclic_plant(to_vector(p))
+    with_flybar = flybar != "none" and p.alpha2 > 0.0
+    gain, damp = c.m_delta(with_flybar), c.damping(with_flybar)
     return {"roll_k": gain / p.i_xx_kg_m2, "roll_a": damp / p.i_xx_kg_m2,
             "pitch_k": gain / p.i_yy_kg_m2, "pitch_a": damp / p.i_yy_kg_m2}
 
 
 def thrust_slope(p) -> float:
-    """dT/d delta_o in hover, N/rad: eq. 20 with lambda held (n/2 a c rho pi R^3 Omega^2 B^3/3), times K4/K6."""
-    return p.thrust_coef * p.omega_rad_s ** 2 * p.b_tip_loss ** 3 / 3.0 * (p.k4_per_s2 / p.k6_per_s2)
+    """dT/d delta_o in hover, N/rad: eq. 20 with lambda held (n/2 a c rho pi R^3 Omega^2 B^3/3), times K4/K6
+    (heli_sitl.submodels.thrust_slopes: the model's own thrust law)."""
+    from heli_sitl.params import to_vector
+    from heli_sitl.submodels import thrust_slopes
+    return thrust_slopes(to_vector(p))[0] * (p.k4_per_s2 / p.k6_per_s2)
 
 
 def model_thrust_slope(p, options, trim) -> float:

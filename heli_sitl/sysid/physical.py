@@ -22,7 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import DEG, HeliParams
+from ..params import DEG, HeliParams, to_vector
+from ..submodels import cyclic_plant, thrust_slopes
 from .convert import TF
 
 
@@ -55,16 +56,13 @@ class CyclicAxis:
 
 
 def cyclic_axis(p: HeliParams, axis: str) -> CyclicAxis:
-    """Eq. 31 for axis 'roll' or 'pitch' from the params (the two axes share the linkage, differ in inertia)."""
+    """Eq. 31 for axis 'roll' or 'pitch' from the params (the two axes share the linkage, differ in inertia);
+    the coefficients are the model's (heli_sitl.submodels.cyclic_plant)."""
     if axis not in ("roll", "pitch"):
         raise ValueError(f"cyclic_axis: axis must be 'roll' or 'pitch', got {axis!r}")
-    om, p1, p2, p3 = p.omega_rad_s, p.p1_per_s2, p.p2_per_m, p.p3_n_m
-    m_delta = p.alpha3 * p3 * p.l3_m * p.l8_m / p.l9_m + (p.alpha1 * p.alpha3 / p.alpha2) * p2 * p3 * p.l2_m * p.l4_m
-    m_beta = p.alpha3 * p3 * p.l2_m * p.l4_m
-    tau = 2.0 * om / (p.alpha2 * p1)
-    d_rotor = p.alpha4 * p3 * p.l1_m * (p.l2_m + p.l3_m) / om
+    c = cyclic_plant(to_vector(p))
     inertia = p.i_xx_kg_m2 if axis == "roll" else p.i_yy_kg_m2
-    return CyclicAxis(m_delta, m_beta, m_beta * tau, d_rotor, tau, inertia)
+    return CyclicAxis(c.m_delta(), c.m_beta, c.d_flybar, c.d_rotor, c.tau, inertia)
 
 
 def inertia_from_paper_tf(ax: CyclicAxis, gain: float, pole: float) -> dict[str, float]:
@@ -104,9 +102,9 @@ def yaw_from_tf(p: HeliParams, gain: float, pole: float) -> dict[str, float]:
 # heave, section 4.3
 # ---------------------------------------------------------------------------------------------------------
 def heave_k3(p: HeliParams) -> float:
-    """K3 = n a c rho pi R^3 Omega^2 B^3 / (6 m), per rad of theta_o (m/s^2 per rad)."""
-    return (p.n_blades * p.a_per_rad * p.c_m * p.rho_kg_m3 * np.pi * p.r_m ** 3 * p.omega_rad_s ** 2
-            * p.b_tip_loss ** 3 / (6.0 * p.m_kg))
+    """K3 = n a c rho pi R^3 Omega^2 B^3 / (6 m), per rad of theta_o (m/s^2 per rad): the model's thrust slope
+    (heli_sitl.submodels.thrust_slopes) over the mass."""
+    return thrust_slopes(to_vector(p))[0] / p.m_kg
 
 
 def heave_tf(k1: float, k2: float, k3k4: float, k5: float, k6: float) -> TF:

@@ -28,7 +28,9 @@ import numpy as np
 from heli_sitl.effects import Chain, LinearFilter, Offset as OffsetEffect, RateLimit
 from heli_sitl.effects.arrays import servo_second_order
 from heli_sitl.effects.sources import state_bias, state_latency
+from heli_sitl.params import to_vector
 from heli_sitl.state import O, S
+from heli_sitl.submodels import thrust_slopes
 
 
 class TruthEffect:
@@ -191,7 +193,7 @@ class InducedVelocityLag(TruthEffect):
     def reset(self, p, h, delta0, y0):
         super().reset(p, h, delta0, y0)
         self.area = math.pi * p.r_m ** 2
-        self.c = p.thrust_coef * p.omega_rad_s ** 2 * p.b_tip_loss ** 2 / 2.0 / (p.omega_rad_s * p.r_m)  # N per m/s
+        self.c = thrust_slopes(to_vector(p))[1] / (p.omega_rad_s * p.r_m)   # N of thrust lost per m/s of v_i
         self.vi = None
 
     def external(self, x, y):
