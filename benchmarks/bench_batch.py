@@ -1,5 +1,5 @@
 """Parallel batch: vehicle-steps/s of simulate_batch over 1, 2 and N numba threads beside one vehicle
-(issue 14, point 1; docs/scale.md).
+(docs/scale.md).
 
 Each case is the median of --repeats runs of the same batch (rotating flybar, hover trim with a small cyclic
 wiggle, outputs stored every 10th step). Prints the per-vehicle throughput, its ratio to the serial batch and

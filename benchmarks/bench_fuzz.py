@@ -1,4 +1,4 @@
-"""Fuzz benchmark of the MAVLink ports (issue 11): what hostile input costs and whether the loop keeps up.
+"""Fuzz benchmark of the MAVLink ports: what hostile input costs and whether the loop keeps up.
 
     PYTHONPATH=. nice -n 10 python benchmarks/bench_fuzz.py [--flood-s 30] [--mb 2] [--answers 300]
 

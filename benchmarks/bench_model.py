@@ -1,4 +1,4 @@
-"""Model speed: RK4 steps/s stepping an input array inside one compiled call (issue 2, deliverable 5).
+"""Model speed: RK4 steps/s stepping an input array inside one compiled call.
 
 Prints the median of several repeats for: one vehicle with the rotating-frame flybar, one with the averaged
 flybar, a batch of 1000 vehicles (per-vehicle throughput and the ratio to single), the interpreted path

@@ -1,4 +1,4 @@
-"""Per-call cost of the RC map, the mixers' inverses and the simulated sensors (issue 3, deliverables 2, 3, 4, 6).
+"""Per-call cost of the RC map, the mixers' inverses and the simulated sensors.
 
 The lockstep target (>= 20x real time at 250 Hz) leaves 200 us of host time per step for everything: physics,
 sensors, MAVLink encode/decode and the mixer inverse. This prints the median cost per call (microseconds) of

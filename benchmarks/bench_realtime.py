@@ -1,4 +1,4 @@
-"""Real-time pacing: step-period jitter of the SITL loop against the monotonic clock (issue 3 benchmark).
+"""Real-time pacing: step-period jitter of the SITL loop against the monotonic clock.
 
 Runs the `serve` composition (no autopilot, GCS telemetry to a local UDP port nobody reads) paced in real
 time at 250 Hz for --duration seconds (default 60) and prints the step-period error |period - 4 ms| p50 / p99 /

@@ -1,4 +1,4 @@
-"""Cost of recording a run to .rrd, against the real-time step budget (issue 4: <= 10% of a 4 ms step).
+"""Cost of recording a run to .rrd, against the real-time step budget (target: <= 10% of a 4 ms step).
 
     .venv/bin/python benchmarks/bench_recording.py [--seconds 10] [--repeats 5]
 

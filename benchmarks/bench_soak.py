@@ -1,4 +1,4 @@
-"""Soak benchmark (issue 11, long runs): `heli-sitl serve` in real time for an hour; memory, drift and jitter.
+"""Soak benchmark (long runs): `heli-sitl serve` in real time for an hour; memory, drift and jitter.
 
     PYTHONPATH=. nice -n 10 python benchmarks/bench_soak.py [--minutes 60] [--sensor-hz 250]
 

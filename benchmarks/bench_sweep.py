@@ -1,4 +1,4 @@
-"""Sweep cost as it grows (issue 14, point 5; docs/scale.md): 10, 100, 1,000 and 10,000 Table II samples of a
+"""Sweep cost as it grows (docs/scale.md): 10, 100, 1,000 and 10,000 Table II samples of a
 10 s open-loop mission, in process (numba threads) and on a Dask LocalCluster (one worker process per core).
 
 Prints per size and mode the wall time, the cost per sample and where the time goes:

@@ -1,4 +1,4 @@
-"""`serve --ardupilot-params FILE`: the servo map read from an ArduPilot parameter file (issue 10), checked
+"""`serve --ardupilot-params FILE`: the servo map read from an ArduPilot parameter file, checked
 against ArduPilot's own output formulas written out independently here, and every bad file a one-line error
 naming the file, the line and the value."""
 from __future__ import annotations

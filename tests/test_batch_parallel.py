@@ -1,4 +1,4 @@
-"""simulate_batch over numba's threads: bit for bit the serial loop (issue 14, point 1)."""
+"""simulate_batch over numba's threads: bit for bit the serial loop."""
 import numpy as np
 import pytest
 

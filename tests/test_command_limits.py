@@ -1,4 +1,4 @@
-"""One range policy for every command path (issue 11 item 6): RC PWM, PX4 actuator controls and ArduPilot servo
+"""One range policy for every command path: RC PWM, PX4 actuator controls and ArduPilot servo
 PWM are clamped to their actuator's range and counted by the same function (heli_sitl.limits.clamp_counted);
 the model never gets a command its actuators could not produce."""
 from __future__ import annotations
@@ -62,8 +62,8 @@ def _ardupilot_exchange(port, pwm, count=1):
 
 
 def test_ardupilot_servo_pwm_is_clamped_to_the_servo_range_and_counted():
-    """65535 us on every servo (issue 11: a 26.9 rad collective, 22 m climb from one packet) reaches the model
-    as the servos at SERVOn_MAX of the shipped .parm, the only outputs ArduPilot's SRV_Channel can produce."""
+    """65535 us on every servo (unclamped, one such packet gave a 26.9 rad collective and a 22 m climb) reaches
+    the model as the servos at SERVOn_MAX of the shipped .parm, the only outputs ArduPilot's SRV_Channel can produce."""
     s = build("--autopilot", "ardupilot", "--ardupilot-port", "0", "--gcs", "none", "--sensor-profile", "ideal")
     try:
         br = s.extra["ardupilot"]

@@ -1,4 +1,4 @@
-"""Ground-station requests (issue 10, point 7): SYS_STATUS health bits a GCS reads without alarms, the sim's
+"""Ground-station requests: SYS_STATUS health bits a GCS reads without alarms, the sim's
 own parameters over the MAVLink parameter protocol, FTP refused with the protocol's NAK. pymavlink as the
 ground station's codec on real UDP sockets, and MAVProxy headless."""
 from __future__ import annotations

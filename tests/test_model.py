@@ -1,4 +1,4 @@
-"""The model of section 3 against analytic cases, the paper's figures and itself (issue 2)."""
+"""The model of section 3 against analytic cases, the paper's figures and itself."""
 import math
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""`serve --instance N` (issue 14, point 4): three SITL instances side by side, each flown by its own test
+"""`serve --instance N`: three SITL instances side by side, each flown by its own test
 autopilot over its own ports; no frame crosses into another instance."""
 from __future__ import annotations
 

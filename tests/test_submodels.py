@@ -186,7 +186,8 @@ def test_the_pilot_and_the_identification_use_the_models_eq32_and_thrust_slope()
     om, p3 = p.omega_rad_s, p.p3_n_m
     gain_old = p.alpha3 * p3 * p.l3_m * p.l8_m / p.l9_m
     gain_old += p.alpha1 * p.alpha3 / p.alpha2 * p.p2_per_m * p3 * p.l2_m * p.l4_m
-    m_delta_old = p.alpha3 * p3 * p.l3_m * p.l8_m / p.l9_m + (p.alpha1 * p.alpha3 / p.alpha2) * p.p2_per_m * p3 * p.l2_m * p.l4_m
+    m_delta_old = (p.alpha3 * p3 * p.l3_m * p.l8_m / p.l9_m
+                   + (p.alpha1 * p.alpha3 / p.alpha2) * p.p2_per_m * p3 * p.l2_m * p.l4_m)
     m_beta_old = p.alpha3 * p3 * p.l2_m * p.l4_m
     d_rotor_old = p.alpha4 * p3 * p.l1_m * (p.l2_m + p.l3_m) / om
     tau_old = 2.0 * om / (p.alpha2 * p.p1_per_s2)

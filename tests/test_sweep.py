@@ -1,4 +1,5 @@
-"""heli-sitl sweep (issue 14, point 2): the design, batched flights against `run`, tables, bad input."""
+"""heli-sitl sweep (Table II parameters over a design, docs/scale.md): the design, batched flights against
+`run`, tables, bad input."""
 import math
 from pathlib import Path
 

@@ -1,4 +1,4 @@
-"""Sweeps on a real Dask LocalCluster (issue 14, point 3): two worker processes on 127.0.0.1, no dashboard."""
+"""Sweeps on a real Dask LocalCluster: two worker processes on 127.0.0.1, no dashboard."""
 import os
 import signal
 

@@ -18,8 +18,9 @@ Loops (docs/replay_missions.md, "Pilot"):
   ``hold_s`` seconds there.
 
 Human-like extras: a pure delay line on the command (``delay_s``: a heli_sitl.effects.Delay of whole pilot
-samples, rounded up, at the fixed rate the pilot is asked; controller.reaction_delay) and coloured stick noise (first-order, time
-constant ``noise_tau_s``, std ``stick_noise`` times each channel's half travel) from a seeded numpy Generator.
+samples, rounded up, at the fixed rate the pilot is asked; controller.reaction_delay) and coloured stick noise
+(first-order, time constant ``noise_tau_s``, std ``stick_noise`` times each channel's half travel) from a seeded
+numpy Generator.
 The loop bandwidths shrink with the delay (wn <= 0.6/delay_s for attitude) so a delayed pilot stays stable.
 
 Near the ground (CG within ``ground_margin_m`` of its resting height) and with a target at or below it, the

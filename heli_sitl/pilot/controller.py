@@ -47,10 +47,10 @@ class Pilot:
 
     params: HeliParams; options: SimOptions (its flybar picks the eq. 32 variant); gains: PilotGains (default
     :func:`design_gains`); delay_s: command delay line, s (:func:`reaction_delay` at the rate the pilot is
-    asked, which its first two calls set and a delayed pilot must keep); stick_noise: noise std as a fraction of half stick
-    travel; rng: numpy Generator (required when stick_noise > 0); trim: a Trim (``.delta`` (4,), ``.state``)
-    or None to compute ``heli_sitl.sim.hover_trim(params, options)``; ground: False when nothing is below the
-    vehicle (a stand, heli_sitl.stands): it never lands and its sink rate is not flared.
+    asked, which its first two calls set and a delayed pilot must keep); stick_noise: noise std as a fraction
+    of half stick travel; rng: numpy Generator (required when stick_noise > 0); trim: a Trim (``.delta`` (4,),
+    ``.state``) or None to compute ``heli_sitl.sim.hover_trim(params, options)``; ground: False when nothing is
+    below the vehicle (a stand, heli_sitl.stands): it never lands and its sink rate is not flared.
 
     Modes (``.mode``): "attitude" (attitude target, collective from the altitude loop if an altitude is set, else
     trim), "altitude" (level attitude, altitude hold), "position" (position and altitude hold), "waypoint".
