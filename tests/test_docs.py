@@ -1,6 +1,7 @@
 """The docs cannot drift from the code: api.md's signatures, names and option table are checked against the
 objects, the examples in the docs and docstrings run as doctests, the command line's model choices come from
-the model's tables, and no file cites a document that is not in the repository."""
+the model's tables, docs/architecture.md names every module that exists and no other, and no file cites a
+document that is not in the repository."""
 from __future__ import annotations
 
 import ast
@@ -21,6 +22,7 @@ from heli_sitl.model import CHOICES, SimOptions
 
 REPO = Path(__file__).resolve().parent.parent
 API = REPO / "docs" / "api.md"
+ARCHITECTURE = REPO / "docs" / "architecture.md"
 
 SPAN = re.compile(r"`([^`\n]+)`")
 SIGNATURE = re.compile(r"^([A-Za-z_][\w.]*)\((.*)\)(?: -> (.+))?$")
@@ -260,3 +262,26 @@ def test_state_output_and_command_names_are_disjoint():
     assert not set(STATE_FIELDS) & set(OUT_FIELDS)
     assert not set(COMMANDS) & (set(STATE_FIELDS) | set(OUT_FIELDS))
     assert len(set(STATE_FIELDS)) == len(STATE_FIELDS) and len(set(OUT_FIELDS)) == len(OUT_FIELDS)
+
+
+def test_architecture_md_names_every_module_and_only_files_that_exist():
+    """docs/architecture.md, the map a new reader starts from, is the tree as it is: every file path it gives
+    exists, and every module and subpackage of both packages appears in it (by path, or by name in the folder
+    layout)."""
+    text = ARCHITECTURE.read_text()
+    for path in MODULE_PATH.findall(text):
+        assert (REPO / path).exists(), f"docs/architecture.md names {path}, which is not in the tree"
+    missing = []
+    for pkg in ("heli_sitl", "autopilot_bridge"):
+        for f in sorted((REPO / pkg).iterdir()):
+            if f.name.startswith(("_", ".")):
+                continue
+            if f.suffix == ".py":
+                name = f.name
+            elif f.is_dir() and (f / "__init__.py").exists():
+                name = f.name + "/"
+            else:
+                continue
+            if not re.search(rf"(?<![\w.]){re.escape(name)}", text):
+                missing.append(f"{pkg}/{name}")
+    assert not missing, f"docs/architecture.md does not show {', '.join(missing)}"
