@@ -32,7 +32,12 @@ def test_heli_params_is_a_plain_typed_dataclass():
 def test_schema_and_checks_come_from_the_table_and_match_the_shipped_file():
     data = tomllib.loads(params.DEFAULT_PATH.read_text())
     file_schema = {s: tuple(t) for s, t in data.items() if s not in ("meta", "uncertainty")}
-    assert params.SCHEMA == file_schema            # same sections, same keys, same order
+    # same sections, same keys in the same order; a key the file leaves out has a default (a new row with
+    # default= needs no edit of the shipped file: docs/model.md, "Adding a parameter")
+    assert tuple(file_schema) == tuple(params.SCHEMA)
+    for section, keys in params.SCHEMA.items():
+        assert file_schema[section] == tuple(k for k in keys if k in file_schema[section])
+        assert all(k in params.DEFAULTS for k in keys if k not in file_schema[section]), section
     for f in dataclasses.fields(HeliParams):
         if f.name in params.FIELDS:
             assert params.KEY_SECTION[f.name] == f.metadata["section"]
