@@ -1,4 +1,4 @@
-"""Withheld-effect benchmark of the gap diagnosis (issue 6, point 6; docs/gap.md).
+"""Withheld-effect benchmark of the gap diagnosis (docs/gap.md, "The withheld-effect benchmark").
 
 Flies the model with none, one or two withheld effects (heli_sitl.testing.generator: forms written apart from the
 candidate library) on stands and in free flight under the built-in pilot, with sensor noise, writes flight-log v1
@@ -75,15 +75,33 @@ def one(job):
             "truth": json.loads(json.dumps(g.truth, default=float))}
 
 
-def run_pool(fn, jobs, workers: int, scheduler: str | None = None) -> list:
-    """Run fn over jobs, results in job order: one Dask task per log (docs/scale.md)."""
+def log_name(r) -> str:
+    return f"{r['source']}_{'+'.join(r['labels']) or 'none'}_{r['stand']}_{r['noise']}_{r['seed']}"
+
+
+def run_pool(fn, jobs, workers: int, scheduler: str | None = None, keep: Path | None = None) -> list:
+    """Run fn over jobs, results in job order: one Dask task per log (docs/scale.md). With `keep`, each result
+    is also written to keep/<log>.json as it arrives, so a run cut off part-way leaves what finished
+    (`--score DIR` scores such a folder)."""
     from heli_sitl.sweep_dask import map_in_order
-    return map_in_order(fn, jobs, scheduler=scheduler, n_workers=workers)
+
+    def save(res):
+        if keep is not None:
+            keep.mkdir(parents=True, exist_ok=True)
+            (keep / (log_name(res) + ".json")).write_text(json.dumps(res, default=float))
+    return map_in_order(fn, jobs, scheduler=scheduler, n_workers=workers, progress=save)
+
+
+def seed_major(jobs) -> list:
+    """The jobs ordered by seed index within the half (stable otherwise): whole seeds of every source and
+    noise level finish first, so a run cut off part-way still has whole seeds (the schedule hands each worker
+    one task at a time, in submission order)."""
+    return sorted(jobs, key=lambda j: j[3] % 100)
 
 
 def heli_jobs(seeds, noises, d_stand, d_free, folder, only=None, pairs=True):
     from heli_sitl.testing.generator import EFFECT_CLASSES
-    labels = [lb for lb in (only or EFFECT_CLASSES) if lb != "none"]
+    labels = [lb for lb in (only or EFFECT_CLASSES) if lb in EFFECT_CLASSES]   # --only may name the other source's
     want_none = not only or "none" in only
     jobs = []
     for noise in noises:
@@ -105,7 +123,7 @@ def heli_jobs(seeds, noises, d_stand, d_free, folder, only=None, pairs=True):
 
 def truth2_jobs(seeds, noises, d_stand, d_free, folder, only=None):
     from benchmarks.truth2 import EFFECT_CLASS, EFFECT_STANDS
-    labels = [lb for lb in (only or EFFECT_CLASS) if lb != "none"]
+    labels = [lb for lb in (only or EFFECT_CLASS) if lb in EFFECT_CLASS]
     want_none = not only or "none" in only
     jobs = []
     for noise in noises:
@@ -131,7 +149,7 @@ def correct_top(r) -> bool:
 
 
 def correct_structural(r) -> bool:
-    """The narrowest reading of issue 6, point 7: the first name is the truth, or the first group is exactly a
+    """The narrowest reading of the group rule: the first name is the truth, or the first group is exactly a
     structural pair the data cannot separate (servo delay / sensor latency, offset / bias, compliance / a
     parameter re-fit) and holds the truth."""
     from heli_sitl.gap.candidates import STRUCTURAL_PAIRS
@@ -146,7 +164,7 @@ def both_named(r) -> bool:
 
 
 def figures(rs) -> dict:
-    """The acceptance readings of one set of results (issue 12)."""
+    """The acceptance readings of one set of results: group rule, strict, false claims, gap shrink, bounds."""
     single = [r for r in rs if len(r["effects"]) == 1]
     none = [r for r in rs if not r["effects"]]
     pairs = [r for r in rs if len(r["effects"]) == 2]
@@ -155,6 +173,11 @@ def figures(rs) -> dict:
     f["group_rule"] = 100 * np.mean([correct_top(r) for r in single]) if single else float("nan")
     f["strict"] = (100 * np.mean([bool(r["groups"]) and r["groups"][0][0] == r["effects"][0] for r in single])
                    if single else float("nan"))
+    # the same with servo delay and sensor latency read as one class: the diagnosis always names them together
+    # and their order is a stated convention, not the data's (docs/gap.md, "Honest groups"); printed apart
+    pair = {"servo_delay", "sensor_latency"}
+    f["strict_pair"] = (100 * np.mean([bool(r["groups"]) and (r["groups"][0][0] == r["effects"][0] or (
+        {r["groups"][0][0], r["effects"][0]} <= pair)) for r in single]) if single else float("nan"))
     f["false_claims"] = sum(1 for r in none if r["verdict"] == Verdict.EFFECT)
     f["gap_shrink_median"] = float(np.median([r["gap_shrink"] for r in eff])) if eff else float("nan")
     f["shrink_median"] = float(np.median([r["shrink"] for r in eff])) if eff else float("nan")
@@ -187,6 +210,69 @@ def print_confusion(single, labels_of):
         print(f"{t:20s}" + "".join(f"{conf[t].get(c, 0):>10d}" for c in col))
 
 
+def print_figures(results, noises) -> None:
+    """The per source and noise level figures, the confusion matrix and the false claims of a set of results."""
+    for src in ("heli", "truth2"):
+        for noise in noises:
+            rs = [r for r in results if r["source"] == src and r["noise"] == noise]
+            if not rs:
+                continue
+            f = figures(rs)
+            print(f"== source {src}, noise {noise}: {f['logs']} logs ==")
+            print(f"  group rule (truth in the first named group): {f['group_rule']:.1f}% "
+                  f"(stand {f['stand']}, free {f['free']})")
+            print(f"  strict (first name = truth's class): {f['strict']:.1f}%")
+            print(f"  strict, apart, servo delay and sensor latency read as one class (always named together, "
+                  f"in a stated order): {f['strict_pair']:.1f}%")
+            print(f"  low-SNR reading, apart (a 'no effect' credited when its stated detectable size is above the "
+                  f"true effect's): group rule {f['group_rule_credited']:.1f}%, strict {f['strict_credited']:.1f}% "
+                  f"({f['credited']} credited)")
+            print(f"  false claims on effect-free logs: {f['false_claims']}/{f['free_of_effects']}")
+            print(f"  median gap-above-noise shrink, effect present: {f['gap_shrink_median']:.1f}% "
+                  f"(raw rms {f['shrink_median']:.1f}%)")
+            print(f"  named effects with a parameter at a search bound: {f['named_at_bound']}")
+            if f["both_named"]:
+                print(f"  two-effect logs, both named: {f['both_named']}")
+            single = [r for r in rs if len(r["effects"]) == 1]
+            if single:
+                print_confusion(single, None)
+            for r in rs:
+                if not r["effects"] and r["verdict"] == Verdict.EFFECT:
+                    print(f"  FALSE CLAIM {r['stand']} seed {r['seed']}: {r['answer']}")
+            print()
+    allr = figures(results)
+    print(f"all: group rule {allr['group_rule']:.1f}%, strict {allr['strict']:.1f}%, false claims "
+          f"{allr['false_claims']}/{allr['free_of_effects']}, median gap shrink {allr['gap_shrink_median']:.1f}%")
+    print(f"median diagnosis time per log: {np.median([r['time_s'] for r in results]):.1f} s")
+
+
+def score_folder(folder: Path) -> int:
+    """Score the per-log results a run (perhaps cut off) left in folder/results: which seeds are whole per
+    source and noise level, and the figures over the whole seeds only."""
+    files = sorted((folder / "results").glob("*.json")) if (folder / "results").is_dir() else []
+    if not files:
+        print(f"bench_gap: no per-log results under {folder / 'results'}", file=sys.stderr)
+        return 2
+    results = [json.loads(f.read_text()) for f in files]
+
+    def half_seed(r):      # generator seeds are 100 * kind + the seed within the half (1000 + ... in the report)
+        return r["seed"] - r["seed"] % 1000 + r["seed"] % 100 if r["seed"] >= 1000 else r["seed"] % 100
+    have: dict = {}
+    for r in results:
+        have.setdefault((r["source"], r["noise"], half_seed(r)), []).append(r)
+    want = {key: len(heli_jobs([key[2]], [key[1]], 0, 0, "", pairs=False) if key[0] == "heli"
+                     else truth2_jobs([key[2]], [key[1]], 0, 0, "")) for key in have}
+    whole = {key for key, n in want.items() if len(have.get(key, [])) >= n}
+    for key in sorted(have):
+        print(f"  {key[0]} {key[1]} seed {key[2]}: {len(have[key])}/{want[key]} logs"
+              f"{'' if key in whole else ' (partial: left out)'}")
+    kept = [r for key in sorted(whole) for r in have[key]]
+    noises = sorted({r["noise"] for r in kept}, key=lambda n: list(NOISE_SCALE).index(n))
+    print(f"scored: {len(kept)} logs of whole seeds\n")
+    print_figures(kept, noises)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=5)
@@ -205,7 +291,11 @@ def main(argv=None) -> int:
                                    "(e.g. --seed 1,3 runs the second and fourth seed of every job kind)")
     ap.add_argument("--report-cost", type=int, default=0, metavar="N",
                     help="also time the report (matplotlib) against the diagnosis on N logs")
+    ap.add_argument("--score", metavar="DIR", help="only score the per-log results a run left in DIR/results "
+                                                   "(whole seeds per source and noise level)")
     args = ap.parse_args(argv)
+    if args.score:
+        return score_folder(Path(args.score))
     noises = [n for n in args.noise.split(",") if n]
     for n in noises:
         if n not in NOISE_SCALE:
@@ -232,6 +322,13 @@ def main(argv=None) -> int:
     folder = Path(args.out or tempfile.mkdtemp(prefix="bench_gap_"))
     folder.mkdir(parents=True, exist_ok=True)
     only = args.only.split(",") if args.only else None
+    if only:
+        from benchmarks.truth2 import EFFECT_CLASS
+        from heli_sitl.testing.generator import EFFECT_CLASSES
+        bad = sorted(set(only) - set(EFFECT_CLASS) - set(EFFECT_CLASSES) - {"none"})
+        if bad:
+            print(f"bench_gap: unknown effect label(s) {', '.join(bad)} (see --only)", file=sys.stderr)
+            return 2
     jobs = []
     if args.source in ("heli", "both"):
         jobs += heli_jobs(seeds, noises, d_stand, d_free, str(folder), only, pairs=not (args.quick or args.no_pairs))
@@ -242,42 +339,14 @@ def main(argv=None) -> int:
     if not jobs:
         print("bench_gap: the subset holds no log", file=sys.stderr)
         return 2
+    jobs = seed_major(jobs)
     t0 = time.perf_counter()
-    results = run_pool(one, jobs, args.jobs, args.scheduler)
+    results = run_pool(one, jobs, args.jobs, args.scheduler, keep=folder / "results")
     wall = time.perf_counter() - t0
     (folder / "results.json").write_text(json.dumps(results, indent=1, default=float))
     print(f"{args.half} half (seeds {seeds[0]}-{seeds[-1]}): {len(results)} logs in {wall:.0f} s "
           f"({args.jobs} workers)\n")
-    for src in ("heli", "truth2"):
-        for noise in noises:
-            rs = [r for r in results if r["source"] == src and r["noise"] == noise]
-            if not rs:
-                continue
-            f = figures(rs)
-            print(f"== source {src}, noise {noise}: {f['logs']} logs ==")
-            print(f"  group rule (truth in the first named group): {f['group_rule']:.1f}% "
-                  f"(stand {f['stand']}, free {f['free']})")
-            print(f"  strict (first name = truth's class): {f['strict']:.1f}%")
-            print(f"  low-SNR reading, apart (a 'no effect' credited when its stated detectable size is above the "
-                  f"true effect's): group rule {f['group_rule_credited']:.1f}%, strict {f['strict_credited']:.1f}% "
-                  f"({f['credited']} credited)")
-            print(f"  false claims on effect-free logs: {f['false_claims']}/{f['free_of_effects']}")
-            print(f"  median gap-above-noise shrink, effect present: {f['gap_shrink_median']:.1f}% "
-                  f"(raw rms {f['shrink_median']:.1f}%)")
-            print(f"  named effects with a parameter at a search bound: {f['named_at_bound']}")
-            if f["both_named"]:
-                print(f"  two-effect logs, both named: {f['both_named']}")
-            single = [r for r in rs if len(r["effects"]) == 1]
-            if single:
-                print_confusion(single, None)
-            for r in rs:
-                if not r["effects"] and r["verdict"] == Verdict.EFFECT:
-                    print(f"  FALSE CLAIM {r['stand']} seed {r['seed']}: {r['answer']}")
-            print()
-    allr = figures(results)
-    print(f"all: group rule {allr['group_rule']:.1f}%, strict {allr['strict']:.1f}%, false claims "
-          f"{allr['false_claims']}/{allr['free_of_effects']}, median gap shrink {allr['gap_shrink_median']:.1f}%")
-    print(f"median diagnosis time per log: {np.median([r['time_s'] for r in results]):.1f} s")
+    print_figures(results, noises)
     if args.report_cost:
         report_cost(results[:args.report_cost], folder)
     subset = bool(args.stand or args.seed or args.only)
@@ -300,7 +369,7 @@ def main(argv=None) -> int:
 
 def report_cost(rs, folder: Path) -> None:
     """Time a whole `heli-sitl gap --report` run (diagnosis, where-analysis, report) per log; print the report's
-    share (issue 12: under 20 %)."""
+    share (the target: under 20 % of the run)."""
     from heli_sitl.gap.data import GapData
     from heli_sitl.gap.diagnose import Diagnoser
     from heli_sitl.gap.report import write_report

@@ -12,6 +12,7 @@ from heli_sitl.gap.data import GapData, GapInputError
 from heli_sitl.gap.diagnose import diagnose
 from heli_sitl.gap.engine import Engine
 from heli_sitl.gap.fit import fit
+from heli_sitl.gap.kinds import Lag1, Lag2, Slew1
 from heli_sitl.testing.generator import generate
 from heli_sitl.params import load_params
 
@@ -180,10 +181,10 @@ def test_first_and_second_order_servo_step_responses():
     i0 = int(round(5.0 / eng.h))
     # each RK4 step sees the servo output averaged over that step (the continuous response's mean)
     h, tau = eng.h, 0.05
-    y1 = eng.inputs(Case(servo=[("lag1", tau)]))[i0 + k, 1] / 1e-3
+    y1 = eng.inputs(Case(servo=[Lag1(tau)]))[i0 + k, 1] / 1e-3
     np.testing.assert_allclose(y1, 1.0 - tau / h * (np.exp(-k * h / tau) - np.exp(-(k + 1) * h / tau)), atol=1e-12)
     wn, z = 20.0, 0.5
-    y2 = eng.inputs(Case(servo=[("lag2", wn, z)]))[i0 + k, 1] / 1e-3
+    y2 = eng.inputs(Case(servo=[Lag2(wn, z)]))[i0 + k, 1] / 1e-3
     wd = wn * math.sqrt(1 - z * z)
     xg, wg = np.polynomial.legendre.leggauss(12)
     tt = (k[:, None] + 0.5 + 0.5 * xg[None, :]) * h                  # Gauss points inside each step
@@ -202,7 +203,7 @@ def test_rate_limited_servo_ramps_then_settles_like_its_lag():
     eng = Engine(data, P, dt=0.01)
     i0 = int(round(5.0 / eng.h))
     tau, rate_c, rate_r = 0.02, 0.02, 1.0                # m/s, rad/s
-    y = eng.inputs(Case(servo=[("slew1", tau, rate_c, rate_r)]))
+    y = eng.inputs(Case(servo=[Slew1(tau, rate_c, rate_r)]))
     k = np.arange(1, 40)
     # slewing: 0.2 mm and 10 mrad per 10 ms step until the lag's own step (1 - a) * error falls below it; each
     # step sees the ramp's mean
@@ -211,8 +212,8 @@ def test_rate_limited_servo_ramps_then_settles_like_its_lag():
     np.testing.assert_allclose(y[i0 + k5, 3], rate_r * eng.h * (k5 + 0.5), rtol=1e-12)
     assert np.all(np.diff(y[i0:i0 + 200, 1]) <= rate_c * eng.h + 1e-15)
     assert abs(y[i0 + 199, 1] - 2e-3) < 1e-9                # settled
-    loose = eng.inputs(Case(servo=[("slew1", 0.05, 1e3, 1e3)]))
-    lag = eng.inputs(Case(servo=[("lag1", 0.05)]))
+    loose = eng.inputs(Case(servo=[Slew1(0.05, 1e3, 1e3)]))
+    lag = eng.inputs(Case(servo=[Lag1(0.05)]))
     np.testing.assert_allclose(loose, lag, atol=1e-15)
 
 

@@ -159,3 +159,77 @@ def test_detectable_sizes_per_inertia_axis_dead_zone_and_wind(tmp_path):
     assert 0.0 < det["wind_m_s"] < 15.0
     assert 0.0 < det["deadband_cyclic_m"] < 1.5e-3 and 0.0 < det["deadband_tail_rad"] < 0.064
     assert 0.0 < det["servo_delay_s"] < 0.05, det
+
+
+def test_a_latency_takes_its_initial_state_from_a_window_about_its_own_time():
+    """Under a sensor latency tau the state at t0 is what was measured at t0 + tau: its initial-state fit must be
+    the one the measurement-time hypothesis would make about t0 + tau (the window shifted with it), so that the
+    initial state's noise does not depend on tau. Evaluating the tau = 0 fit later instead moved the point towards
+    its window's centre, the initial-state noise variance fell by a quarter at 65 ms, and at 2 deg noise a
+    latency lowered the held-out cost of any log. Check: a log whose measurements are those of another, 3 rows
+    (60 ms) later, gives at tau = 0 the initial states the first gives at tau = 60 ms."""
+    from heli_sitl.gap.candidates import Case
+    from heli_sitl.gap.engine import Engine
+    rng = np.random.default_rng(5)
+    n, k = 1500, 3
+    t = np.arange(n) * 0.02
+    d = np.tile([0.5, 0.0, 0.0, 0.0], (n, 1))
+    phi = 0.05 * np.sin(0.7 * t) + rng.normal(0.0, 0.02, n)      # noisy: the smoothing fit, not interpolation
+    p = 0.035 * np.cos(0.7 * t) + rng.normal(0.0, 0.05, n)
+    a = Engine(GapData.from_arrays(t, d, {"phi": phi, "p": p}, stand="roll"), P, dt=0.01)
+    b = Engine(GapData.from_arrays(t[:-k], d[:-k], {"phi": phi[k:], "p": p[k:]}, stand="roll"), P, dt=0.01)
+    a.set_segments(3.0)
+    b.set_segments(3.0)
+    assert not a.quiet.any()
+    seg = np.arange(min(len(a.starts), len(b.starts)) - 1)
+    u = a.inputs(Case())
+    xa = a.initial_states(Case(latency_s=k * 0.02), seg, u, a.options)
+    xb = b.initial_states(Case(), seg, b.inputs(Case()), b.options)
+    from heli_sitl.state import S
+    for name in ("phi", "p"):
+        np.testing.assert_allclose(xa[:, S[name]], xb[:, S[name]], rtol=0, atol=1e-9)
+
+
+def test_the_delay_latency_pair_is_ordered_by_the_stated_rule():
+    """Servo delay and sensor latency are the same system in (command, measurement) data, so their order in a
+    named group is a stated rule: the servo delay first unless the latency's held-out cost is lower beyond the
+    structural tie rule (paired over segments and TIE_STRUCTURAL relative); other members keep their place."""
+    from types import SimpleNamespace as NS
+    rng = np.random.default_rng(2)
+    base = 100.0 + rng.normal(0.0, 10.0, 12)
+
+    def item(effect, cand, scale):
+        return (NS(effect=effect, candidate=cand, test_cost=float((base * scale).sum())), None, None)
+
+    def order(lat_scale, first="sensor_latency"):
+        fits = {"sensor_latency": item("sensor_latency", "sensor_latency", lat_scale),
+                "servo_delay": item("servo_delay", "servo_delay", 1.0),
+                "servo_bandwidth": item("servo_bandwidth", "servo_lag1", 1.02)}
+        seq = [first] + [e for e in ("servo_bandwidth", "sensor_latency", "servo_delay") if e != first]
+        tied = [fits[e] for e in seq]
+        seg_cost = {f[0].candidate: base * (lat_scale if f[0].effect == "sensor_latency" else
+                                            1.02 if f[0].effect == "servo_bandwidth" else 1.0) for f in tied}
+        return [f[0].effect for f in dmod._delay_pair_first(tied, seg_cost)]
+
+    # equal costs (the latency is replayed as the delay): the servo delay goes first
+    assert order(1.0) == ["servo_delay", "sensor_latency", "servo_bandwidth"]
+    # lower by 10 %: within the structural tie (15 %), still the convention
+    assert order(0.90)[0] == "servo_delay"
+    # lower by 30 % and significantly: the data's order stays
+    assert order(0.70) == ["sensor_latency", "servo_bandwidth", "servo_delay"]
+    # a group led by something else is left as it is
+    assert order(1.0, first="servo_bandwidth")[0] == "servo_bandwidth"
+
+
+def test_a_sensor_latency_is_replayed_as_the_servo_delay_of_the_same_tau():
+    """y(t) = x(t - tau) of x' = f(x, u(t)) is z' = f(z, u(t - tau)) for the measured state z: the latency
+    candidate's hypothesis is the servo delay's, so the two leave the same held-out cost on any log."""
+    from heli_sitl.gap.candidates import SensorLatency, ServoDelay, build_case
+    g = generate(["sensor_latency"], stand="roll", seed=104, duration_s=20.0)
+    d = Diagnoser(GapData.from_arrays(g.t_s, g.delta, g.meas, stand="roll"), P)
+    th = np.array([0.05])
+    c_lat = build_case([(SensorLatency(), th)], d.engine.ctx)
+    c_del = build_case([(ServoDelay(), th)], d.engine.ctx)
+    assert c_lat.latency_s == 0.0 and c_lat.delay_s == pytest.approx(0.05)
+    assert d.cost([(SensorLatency(), th)], d.test) == d.cost([(ServoDelay(), th)], d.test)
+    assert c_del.delay_s == c_lat.delay_s

@@ -1,4 +1,4 @@
-"""The gap benchmark's second truth source (issue 12): the paper's model written apart from heli_sitl, with
+"""The gap benchmark's second truth source: the paper's model written apart from heli_sitl, with
 other modelling choices, effect forms, pilots and excitation. `generate(effects, stand, seed, noise=...)`.
 
 One import name: imported as a top-level `truth2` (benchmarks/ on sys.path) it hands back `benchmarks.truth2`,

@@ -1,4 +1,4 @@
-"""The low signal-to-noise reading of bench_gap.py (issue 12; docs/gap.md, "Low-SNR credit").
+"""The low signal-to-noise reading of bench_gap.py (docs/gap.md, "The low-SNR reading").
 
 A diagnosis that names nothing ("no effect") states the smallest delay, lag, inertia change, dead zone and wind the
 log could have shown (`Diagnosis.detectable`). Such an answer on a log whose true effect is smaller than that is

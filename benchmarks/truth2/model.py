@@ -1,5 +1,5 @@
-"""A second truth model of the Kim & Tilbury (2004) helicopter, written from the paper apart from heli_sitl
-(issue 12). It is the benchmark's "other implementation": where the paper leaves a choice open, it chooses
+"""A second truth model of the Kim & Tilbury (2004) helicopter, written from the paper apart from heli_sitl,
+so that the diagnosis is tested on logs whose model form is not its own. It is the benchmark's "other implementation": where the paper leaves a choice open, it chooses
 differently from heli_sitl's model, and it carries its own effect forms (effects.py).
 
 Choices (docs/gap.md, "The second truth source"):

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from heli_sitl.gap.data import ANGLES
+from heli_sitl.gap.kinds import Lag1, Lag2, Slew1
 
 EFFECTS = ("servo_delay", "servo_bandwidth", "linkage_compliance", "ground_effect", "rotor_droop",
            "inflow_dynamics", "cross_coupling", "fuselage_drag", "sensor_latency", "input_offset", "sensor_bias",
@@ -25,7 +26,7 @@ EFFECTS = ("servo_delay", "servo_bandwidth", "linkage_compliance", "ground_effec
 # command groups of the per-group servo candidates (delta_o, delta_phi, delta_theta, delta_psi)
 GROUPS = {"collective": (True, False, False, False), "cyclic": (False, True, True, False),
           "tail": (False, False, False, True)}
-# pairs the data may not tell apart (issue 6, point 7): named together when both pay about equally
+# pairs the data may not tell apart: named together when both pay about equally
 STRUCTURAL_PAIRS = ({"servo_delay", "sensor_latency"}, {"input_offset", "sensor_bias"},
                     # a static collective compliance and the thrust/lift-slope (or mass) scale are the same thing
                     # for the thrust: only the linkage dynamics tell them apart
@@ -41,8 +42,7 @@ class Case:
     scales: dict = field(default_factory=dict)         # HeliParams field -> multiplier of the nominal value
     options: dict = field(default_factory=dict)        # SimOptions field -> value
     input_offset: np.ndarray = field(default_factory=lambda: np.zeros(4))   # added to delta (rad, m, m, rad)
-    servo: list = field(default_factory=list)          # ("lag1", tau_s), ("lag2", wn_rad_s, zeta) or
-    #                                                    ("slew1", tau_s, cyclic rate m/s, collective/tail rad/s)
+    servo: list = field(default_factory=list)          # heli_sitl.gap.kinds servo forms: Lag1, Lag2, Slew1
     delay_s: float = 0.0                               # servo transport delay of all four commands
     delay_ch: np.ndarray = field(default_factory=lambda: np.zeros(4))  # extra delay per command, s
     deadband: tuple | None = None                      # (half-widths (4,), centres (4,)): servo dead zone
@@ -64,7 +64,7 @@ class Param:
     #                             one the log cannot see is held there (`Pinned`); nan: never held
 
     def at_search_bound(self, v: float, frac: float = 0.01) -> bool:
-        """Is v within frac of the range of a bound that only limits the search (issue 12: not a diagnosis)?"""
+        """Is v within frac of the range of a bound that only limits the search (a fit there is not a diagnosis)?"""
         tol = frac * (self.hi - self.lo)
         return ((v <= self.lo + tol and self.natural not in ("lo", "both"))
                 or (v >= self.hi - tol and self.natural not in ("hi", "both")))
@@ -126,7 +126,7 @@ class ServoLag1(Candidate):
     params = (Param("tau_s", "s", 0.001, 0.4, (0.02, 0.06, 0.12), "lo"),)
 
     def apply(self, case, theta, ctx):
-        case.servo.append(("lag1", float(theta[0])))
+        case.servo.append(Lag1(float(theta[0])))
 
 
 class ServoLag2(Candidate):
@@ -136,7 +136,7 @@ class ServoLag2(Candidate):
               Param("zeta", "-", 0.15, 2.5, (0.7, 0.7, 0.9)))
 
     def apply(self, case, theta, ctx):
-        case.servo.append(("lag2", float(theta[0]), float(theta[1])))
+        case.servo.append(Lag2(float(theta[0]), float(theta[1])))
 
 
 class ServoSlew(Candidate):
@@ -148,7 +148,7 @@ class ServoSlew(Candidate):
               Param("rate_rad_s", "rad/s", 0.02, 20.0, (1.0, 2.0, 0.5), "hi"))
 
     def apply(self, case, theta, ctx):
-        case.servo.append(("slew1", float(theta[0]), float(theta[1]), float(theta[2])))
+        case.servo.append(Slew1(float(theta[0]), float(theta[1]), float(theta[2])))
 
 
 def _group_relevant(ctx, group: str) -> bool:
@@ -188,7 +188,7 @@ class GroupLag1(Candidate):
         return _group_relevant(ctx, self.group)
 
     def apply(self, case, theta, ctx):
-        case.servo.append(("lag1", float(theta[0]), GROUPS[self.group]))
+        case.servo.append(Lag1(float(theta[0]), mask=GROUPS[self.group]))
 
 
 class GroupSlew(Candidate):
@@ -208,7 +208,7 @@ class GroupSlew(Candidate):
 
     def apply(self, case, theta, ctx):
         r = float(theta[1])
-        case.servo.append(("slew1", float(theta[0]), r, r, GROUPS[self.group]))
+        case.servo.append(Slew1(float(theta[0]), r, r, mask=GROUPS[self.group]))
 
 
 class CommandDeadband(Candidate):
@@ -330,7 +330,13 @@ class SensorLatency(Candidate):
     params = (Param("latency_s", "s", 0.0, 0.25, (0.02, 0.06, 0.1), "lo"),)
 
     def apply(self, case, theta, ctx):
-        case.latency_s += float(theta[0])
+        # replayed as the servo delay of the same tau: a log y(t) = x(t - tau) of x' = f(x, u(t)) is, for
+        # z(t) = x(t - tau), z' = f(z, u(t - tau)) with y = z: the servo-delay system with the measured state as
+        # its state, exactly, for any time-invariant model. Replayed apart (the state at t0 from the measurement
+        # at t0 + tau, its prediction shifted), the two costs differed only by the set-up: the latency's rows had
+        # tau less prediction horizon (an unstable hover grows initial-state noise with the horizon) and its own
+        # initial-state fit, and that decided which was named first (docs/gap.md, "Honest groups")
+        case.delay_s += float(theta[0])
 
 
 class InputOffset(Candidate):
@@ -398,7 +404,7 @@ class NominalRefit(Candidate):
 
 
 class Pinned(Candidate):
-    """A candidate with the parameters this log cannot see held at their null value (issue 12: a sensor bias of
+    """A candidate with the parameters this log cannot see held at their null value (a sensor bias of
     a channel whose prediction the bias leaves unchanged, such as the roll angle on the roll stand, has no
     gradient; a free parameter without one drifts to its search bound and withholds the whole candidate)."""
 

@@ -1,5 +1,5 @@
 """Which effect is missing: fit every candidate on training segments, score it on held-out segments, add the best
-greedily while it pays (issue 6, points 3, 4 and 7).
+greedily while it pays, and name together the effects the data cannot tell apart.
 
 Score of a candidate = relative reduction of the held-out weighted sum of squares minus a complexity penalty per
 fitted parameter. A candidate is accepted when its score passes ACCEPT and its absolute reduction is
@@ -19,9 +19,10 @@ from heli_sitl.gap.candidates import (PARTNERS, STRUCTURAL_PAIRS, Candidate, Cas
                                      library)
 from heli_sitl.gap.data import GapData, nanmean
 from heli_sitl.gap.engine import RES_CAP as RES_CAP_D, Engine, wrap as wrap_angle
+from heli_sitl.gap.fit import fit
+from heli_sitl.gap.kinds import Lag1, Verdict
 
 NominalRefitFields = NominalRefit.FIELDS
-from heli_sitl.gap.fit import fit
 
 PENALTY = 0.01        # per fitted parameter, in relative held-out reduction
 ACCEPT = 0.10         # relative held-out reduction (after penalty) a candidate must reach
@@ -72,7 +73,7 @@ class EffectFit:
     n_eval: int
     screened: bool = False   # only screened (stage A), not refitted
     fr_misfit: float = np.nan  # held-out residual power coherent with the nominal response (noise variances)
-    at_bound: tuple = ()     # names of parameters fitted at a search bound (not a diagnosis: issue 12)
+    at_bound: tuple = ()     # names of parameters fitted at a search bound (not a diagnosis)
     evidence_z: float = np.nan  # held-out reduction against the model before it, in paired standard errors
 
     def params_dict(self) -> dict:
@@ -82,7 +83,7 @@ class EffectFit:
 
 @dataclass
 class Diagnosis:
-    verdict: str                     # "effect", "no effect", "unexplained"
+    verdict: Verdict                 # effect, no effect, unexplained (a string enum)
     named: list                      # effect classes named, best first (ambiguous partners included)
     groups: list                     # [[effect, partner...], ...] per accepted step
     ambiguous: list                  # [(effect_a, effect_b, why)]
@@ -118,18 +119,18 @@ class Diagnosis:
     @property
     def further_gap(self) -> bool:
         floor = self.noise_ms * self.n_test_obs
-        return (self.verdict == "effect" and self.test_cost_final > NOISE_LEVEL * floor
+        return (self.verdict == Verdict.EFFECT and self.test_cost_final > NOISE_LEVEL * floor
                 and self.remaining_gap_pct > 100.0 * FURTHER_GAP)
 
     @property
     def answer(self) -> str:
         """One line: the named groups, or the verdict (with the best candidate rejected at its bound)."""
-        if self.verdict == "effect":
+        if self.verdict == Verdict.EFFECT:
             s = "; then ".join(" / ".join(g) for g in self.groups)
             return s + ("; a further unexplained gap remains" if self.further_gap else "")
-        if self.verdict == "unexplained" and self.at_bound_best:
+        if self.verdict == Verdict.UNEXPLAINED and self.at_bound_best:
             return f"unexplained (best candidate {self.at_bound_best} at its bound)"
-        return self.verdict
+        return str(self.verdict)
 
     @property
     def gap_shrink_pct(self) -> float:
@@ -150,7 +151,7 @@ class Diagnosis:
 
     @property
     def top(self) -> str:
-        return self.named[0] if self.named else ("none" if self.verdict == "no effect" else "unexplained")
+        return self.named[0] if self.named else ("none" if self.verdict == Verdict.NO_EFFECT else str(Verdict.UNEXPLAINED))
 
     def is_ambiguous(self, effect: str) -> bool:
         return any(effect in (a, b) for a, b, _ in self.ambiguous)
@@ -215,6 +216,27 @@ def _z_two(z_one: float, n_tests: int = N_TESTS) -> float:
     """The level z_one (one-sided, one test) for the largest of n_tests tests: each at 1/n_tests of its tail."""
     from scipy.stats import norm
     return float(norm.isf(norm.sf(z_one) / n_tests))
+
+
+def _delay_pair_first(tied: list, seg_cost: dict) -> list:
+    """The order of servo delay and sensor latency within one named group, by a stated rule: the data cannot order
+    them (the same system in (command, measurement) data, open or closed loop: the loop sees the measurement
+    either way), so their held-out costs differ only by how the replay sets up each hypothesis (the initial state
+    is taken tau later for a latency), and ranking by cost made the first name a coin flip that changed with the
+    noise draw. When both are in the group and the latency is first, the servo delay goes first (and is the fit
+    kept) unless the latency's held-out cost is lower beyond the structural tie rule (TIE_Z
+    standard errors, paired, and TIE_STRUCTURAL relative): the actuator side is named first by convention, and
+    the report names both, flagged. A per-group delay told apart from the latency (only that command group
+    late) is evidence and keeps its place."""
+    eff = [f[0].effect for f in tied]
+    if eff[0] != "sensor_latency" or "servo_delay" not in eff:
+        return tied
+    i = eff.index("servo_delay")
+    lat, dl = tied[0][0], tied[i][0]
+    dsum, se = _paired(seg_cost, lat.candidate, dl.candidate)
+    if dsum < -TIE_Z * se and lat.test_cost < (1.0 - TIE_STRUCTURAL) * dl.test_cost:
+        return tied
+    return [tied[i], tied[0]] + [f for k, f in enumerate(tied) if k not in (0, i)]
 
 
 def _pair_structural(a: str, b: str) -> bool:
@@ -527,6 +549,8 @@ class Diagnoser:
                                          f"the latency's, {-dsum / se:.1f} standard errors)")
                             continue
                     tied.append(pf)
+            tied = _delay_pair_first(tied, seg_cost)
+            best, parts, res = tied[0]
             group = [best.effect]
             for other, _, _ in tied[1:]:
                 group.append(other.effect)
@@ -549,9 +573,10 @@ class Diagnoser:
             j_cur_a = self.cost(accepted, self.test_a)
         self.timings["fit_s"] = time.perf_counter() - t0
         if acc_fits:
-            verdict = "effect"
+            verdict = Verdict.EFFECT
         else:
-            verdict = "no effect" if j_nom / max(n_test_obs, 1) <= NOISE_LEVEL * eng.noise_ms else "unexplained"
+            verdict = (Verdict.NO_EFFECT if j_nom / max(n_test_obs, 1) <= NOISE_LEVEL * eng.noise_ms
+                       else Verdict.UNEXPLAINED)
         before = self._rms(build_case([], eng.ctx))
         after = self._rms(build_case(accepted, eng.ctx))
         dg = Diagnosis(verdict=verdict, named=named, groups=groups, ambiguous=ambiguous, accepted=acc_fits,
@@ -560,7 +585,7 @@ class Diagnoser:
                        test_cost_final=j_cur, rms_before=before, rms_after=after, noise=dict(self.data.noise),
                        timings=dict(self.timings), parts=accepted, noise_ms=eng.noise_ms,
                        n_test_obs=n_test_obs, notes=notes, at_bound_best=at_bound_best if not acc_fits else "")
-        if verdict == "effect":
+        if verdict == Verdict.EFFECT:
             dg.notes.append(f"left after the named effects: {dg.remaining_gap_pct:.0f}% of the nominal gap above "
                             f"noise (held-out mean square {j_cur / max(n_test_obs, 1) / eng.noise_ms:.2f} x the "
                             f"noise-only level)" + ("; a further unexplained gap remains" if dg.further_gap else ""))
@@ -568,7 +593,7 @@ class Diagnoser:
         dg.detectable = self.detectable(j_nom)
         self.timings["detectable_s"] = time.perf_counter() - t1
         dg.timings = dict(self.timings)
-        if verdict != "effect" and dg.detectable:
+        if verdict != Verdict.EFFECT and dg.detectable:
             d = dg.detectable
             dg.notes.append("smallest effects this log could have shown: " + ", ".join(
                 f"{k.replace('_', ' ')} {_fmt_det(k, v)}" for k, v in d.items()))
@@ -590,7 +615,7 @@ class Diagnoser:
         inertia = [f for f in ("i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2") if f in NominalRefitFields.get(stand, ())]
         L = self.DET_LADDER
         forms = {"servo_delay_s": [(L["servo_delay_s"], lambda v: Case(delay_s=v))],
-                 "servo_lag_s": [(L["servo_lag_s"], lambda v: Case(servo=[("lag1", v)]))]}
+                 "servo_lag_s": [(L["servo_lag_s"], lambda v: Case(servo=[Lag1(v)]))]}
         if inertia:
             # all the log's inertias together (the stand's one), and in free flight each axis alone; a factor
             # 1 + v up or down

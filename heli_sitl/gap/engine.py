@@ -31,8 +31,8 @@ from heli_sitl.stands import STANDS
 from heli_sitl.state import N_STATE, S, zero_state
 from heli_sitl.submodels import body_rates, collective_discrete, collective_history, flybar_history, governor_history
 
-INIT_BEFORE_S = 0.15   # local fit window for a segment's initial state: [t0 - before, t0 + after]
-INIT_AFTER_S = 0.30    # (after > before: a sensor-latency hypothesis evaluates it up to 0.15 s later)
+INIT_BEFORE_S = 0.15   # local fit window for a segment's initial state: [te - before, te + after] about the time
+INIT_AFTER_S = 0.30    # te it is evaluated at (t0; t0 + tau under a sensor latency tau: the same window, shifted)
 QUIET_BEFORE_S = 0.03  # the same for a channel at its noise floor: a near-interpolating fit
 QUIET_AFTER_S = 0.18
 Z_UNMEASURED = -10.0   # height used when the log has no z (out of ground effect and contact)
@@ -149,6 +149,7 @@ class Engine:
         self._sim_cache: dict = {}       # (hypothesis, segments) -> trajectories (simulate_cases)
         self._sim_bytes = 0
         self._fit_version = -1           # a new id whenever the segments' initial-state fits change
+        self._shift_fits: dict = {}      # (fit version, latency) -> initial-state fits about t0 + latency
         self.noise_ms = 1.0
         # per channel: expected mean square of a perfect model, and a weight on top of 1/sigma (ones unless
         # set_noise_weights(whiten=True): the residual whitened by what noise alone leaves)
@@ -226,6 +227,47 @@ class Engine:
                 c = np.polynomial.polynomial.polyfit(tt[ok], y[ok], deg)
                 coef[i, j, :deg + 1] = c
         self.init_coef = coef
+
+    def _shifted_fit(self, tau: float) -> np.ndarray:
+        """The initial-state fits of every segment about t0 + tau (a sensor-latency hypothesis: the state at t0
+        is what was measured tau later), with the window placed about that time as at tau = 0. Evaluating the
+        tau = 0 fit at t0 + tau instead moved the point towards the window's centre (t0 + 75 ms), so the initial
+        state's noise variance fell by a quarter from tau = 0 to 65 ms, and at 2 deg noise any log's held-out
+        cost fell with a 40-70 ms latency (an effect-free log read "sensor_latency", a 2nd-order servo was a
+        64 ms latency below the noise floor). Coefficients (nseg, nch, 4) in t - (t0 + tau); quiet channels are
+        interpolated by initial_states."""
+        key = (self._fit_version, float(tau))
+        hit = self._shift_fits.get(key)
+        if hit is not None:
+            return hit
+        if len(self._shift_fits) > 64:
+            self._shift_fits.clear()
+        t = self.data.t_s
+        te_all = self.t_grid[self.starts] + tau
+        nseg, nch = len(te_all), len(self.channels)
+        coef = np.zeros((nseg, nch, 4))
+        noisy = np.nonzero(~self.quiet)[0]
+        for i, te in enumerate(te_all):
+            a = np.searchsorted(t, te - INIT_BEFORE_S - 1e-9)
+            b = np.searchsorted(t, te + INIT_AFTER_S + 1e-9, side="right")
+            tt = t[a:b] - te
+            Y = self.meas[a:b][:, noisy]
+            fin = np.isfinite(Y)
+            if len(tt) >= 4 and fin.all():
+                # one design matrix for every channel (the usual case: no missing sample in the window)
+                coef[i, noisy, :] = np.linalg.lstsq(np.vander(tt, 4, increasing=True), Y, rcond=None)[0].T
+                continue
+            for k, j in enumerate(noisy):
+                ok = fin[:, k]
+                n = int(ok.sum())
+                if n == 0:
+                    fj = np.nonzero(np.isfinite(self.meas[:, j]))[0]
+                    coef[i, j, 0] = self.meas[fj[np.argmin(np.abs(t[fj] - te))], j]
+                    continue
+                deg = min(3, n - 1)
+                coef[i, j, :deg + 1] = np.polynomial.polynomial.polyfit(tt[ok], Y[ok, k], deg)
+        self._shift_fits[key] = coef
+        return coef
 
     def split(self, fit_budget_s: float | None = None, stride: int = 2):
         """Training and held-out segment indices: alternate segments (even: train, odd: held out), so both
@@ -363,11 +405,9 @@ class Engine:
     def initial_states(self, case: Case, seg: np.ndarray, u: np.ndarray, opt: SimOptions) -> np.ndarray:
         """(len(seg), N_STATE) initial states for these segments under this hypothesis."""
         tau = case.latency_s
-        c = self.init_coef[seg]                                   # (ns, nch, 4)
-        powers = np.array([1.0, tau, tau ** 2, tau ** 3])
-        dpow = np.array([0.0, 1.0, 2.0 * tau, 3.0 * tau ** 2])
-        val = c @ powers                                          # (ns, nch)
-        der = c @ dpow
+        c = self.init_coef[seg] if tau == 0.0 else self._shifted_fit(tau)[seg]   # (ns, nch, 4), t from te
+        val = c[..., 0].copy()                                    # (ns, nch)
+        der = c[..., 1].copy()
         t_eval = self.t_grid[self.starts[seg]] + tau
         for j in np.nonzero(self.quiet)[0]:
             # a noise-free channel: its own samples, interpolated (no smoothing across a kink)

@@ -1,4 +1,4 @@
-"""Where the gap lies (issue 6, point 2): the residual (measured - simulated) of the nominal multiple-shooting
+"""Where the gap lies: the residual (measured - simulated) of the nominal multiple-shooting
 replay broken down per output channel, per frequency band, per flight regime, and its cross-correlation with
 each input.
 
