@@ -46,7 +46,6 @@ SERVOn_MIN..MAX are clamped and counted (``servo_clamped``), the policy of heli_
 """
 from __future__ import annotations
 
-import json
 import math
 import platform
 import select
@@ -405,14 +404,3 @@ class ArduPilotJsonBridge:
             self.sock.close()
         except OSError:
             pass
-
-
-def parse_reply(data: bytes) -> dict:
-    """Parse a reply the way ArduPilot's SIM_JSON does: strict compact "key":value, no spaces (for tests)."""
-    text = data.decode("ascii")
-    if not (text.startswith("\n") and text.endswith("\n")):
-        raise ValueError("reply must be framed by newlines")
-    body = text.strip("\n")
-    if " " in body:
-        raise ValueError("reply contains a space")
-    return json.loads(body)

@@ -45,7 +45,7 @@ from autopilot_bridge import px4_frames, px4_kernels as kernels
 from autopilot_bridge.px4_kernels import _geodetic, _pose, _quat_from_euler  # noqa: F401 (the compiled pose)
 from autopilot_bridge.link import MavLink, Packer, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
 from heli_sitl.basics import DEFAULT_HOME
-from heli_sitl.frames import WGS84_A, WGS84_E2, ned_to_geodetic, quat_from_euler
+from heli_sitl.frames import WGS84_A, WGS84_E2
 from heli_sitl.limits import clamp_counted
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import O, S
@@ -65,16 +65,6 @@ _X, _Y, _Z, _VX, _VY, _VZ = S["x"], S["y"], S["z"], S["vx"], S["vy"], S["vz"]
 _PHI, _THETA, _PSI, _P, _Q, _R = S["phi"], S["theta"], S["psi"], S["p"], S["q"], S["r"]
 _SF = (O["sf_x"], O["sf_y"], O["sf_z"])
 _MG = 1000.0 / G0
-
-
-def _clamp(v: float, lim: float) -> float:
-    return lim if v > lim else (-lim if v < -lim else v)
-
-
-def _specific_force(step) -> list:
-    """True specific force (FRD m/s^2) of the step (ground truth for HIL_STATE_QUATERNION)."""
-    out = step.out
-    return [float(out[i]) for i in _SF]
 
 
 for _a, _b in ((_PHI, _PSI), (_P, _R), (_X, _Z), (_VX, _VZ), (_SF[0], _SF[2])):
@@ -383,18 +373,9 @@ class Px4HilBridge:
                 + self.counters.actuator_rejected, "reconnects": self.counters.reconnects}
 
     # -------------------------------------------------------------------------------- outgoing
-    def encode_sensor(self, frame: Frame):
-        imu = frame.imu
-        ax, ay, az = (_clamp(v, ACCEL_CLIP_M_S2) for v in imu.accel_frd.tolist())
-        gx, gy, gz = (_clamp(v, GYRO_CLIP_RAD_S) for v in imu.gyro_frd.tolist())
-        mx, my, mz = imu.mag_frd_gauss.tolist()
-        return self.link.mav.hil_sensor_encode(
-            frame.time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, float(imu.abs_pressure_hpa),
-            float(imu.diff_pressure_hpa), float(imu.pressure_alt_m), float(imu.temperature_c),
-            self.fields_updated, 0)
-
     def sensor_values(self, frame: Frame) -> tuple:
-        """The HIL_SENSOR fields of encode_sensor in wire order (for link.send_values: no message object)."""
+        """The HIL_SENSOR fields in wire order (for link.send_values: no message object; the pymavlink reference is
+        autopilot_bridge.testing.px4_encode_sensor)."""
         imu = frame.imu
         lim_a, lim_g = ACCEL_CLIP_M_S2, GYRO_CLIP_RAD_S
         ax, ay, az = imu.accel_frd.tolist()
@@ -411,7 +392,8 @@ class Px4HilBridge:
                 float(imu.temperature_c), self.fields_updated, 0)
 
     def state_values(self, frame: Frame) -> tuple:
-        """The HIL_STATE_QUATERNION fields of encode_state in wire order (quaternion flattened), in scalars."""
+        """The HIL_STATE_QUATERNION fields in wire order (quaternion flattened), in scalars (the pymavlink reference
+        is autopilot_bridge.testing.px4_encode_state)."""
         x = frame.state.tolist()
         g = self._geodetic
         qw, qx, qy, qz, lat, lon, alt = _pose(x[_PHI], x[_THETA], x[_PSI], x[_X], x[_Y], x[_Z], g.o, g.r)
@@ -435,18 +417,6 @@ class Px4HilBridge:
             self.unix_epoch_us + frame.time_usec, int(g.fix_type), _i32(g.lat_deg * 1e7), _i32(g.lon_deg * 1e7),
             _i32(g.alt_m * 1000.0), _u16(g.eph_m * 100.0), _u16(g.epv_m * 100.0), _u16(speed * 100.0),
             _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), cog, int(g.satellites), 0, 0)
-
-    def encode_state(self, frame: Frame):
-        x = frame.state.tolist()
-        q = quat_from_euler(x[_PHI], x[_THETA], x[_PSI]).tolist()
-        lat, lon, alt = ned_to_geodetic(x[_X], x[_Y], x[_Z], *self.home)
-        vn, ve, vd = x[_VX], x[_VY], x[_VZ]
-        sf = frame.imu.accel_frd.tolist() if frame.step is None else _specific_force(frame.step)
-        spd = math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0
-        return self.link.mav.hil_state_quaternion_encode(
-            frame.time_usec, q, x[_P], x[_Q], x[_R],
-            _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
-            _u16(spd), _u16(spd), _i16(sf[0] * _MG), _i16(sf[1] * _MG), _i16(sf[2] * _MG))
 
     def encode_rc(self, t_s: float, pwm) -> object:
         ch = [UINT16_MAX] * 18

@@ -1,4 +1,4 @@
-"""Encode + send cost of the bridge's outgoing messages (issue 3 benchmark): HIL_SENSOR per message (through a
+"""Encode + send cost of the bridge's outgoing messages, per lockstep frame: HIL_SENSOR per message (through a
 pymavlink message object, and the fast path publish() takes), a whole PX4 frame, the GCS telemetry and the
 ArduPilot JSON reply. Medians over repeats, microseconds.
 
@@ -19,6 +19,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 from autopilot_bridge.ardupilot_json import encode_state_json  # noqa: E402
 from autopilot_bridge.px4_hil import _SENSOR, _STATE  # noqa: E402
+from autopilot_bridge.testing import px4_encode_sensor, px4_encode_state  # noqa: E402
 from sitl_helpers import build  # noqa: E402
 
 
@@ -55,10 +56,10 @@ def main(argv=None) -> int:
             pass
 
     mav = px4.link.mav
-    enc = per_call_us(lambda: px4.encode_sensor(frame), a.n, a.repeats)
-    pack = per_call_us(lambda: px4.encode_sensor(frame).pack(mav), a.n, a.repeats)
-    send = per_call_us(lambda: px4.link.send(px4.encode_sensor(frame)), a.n, a.repeats, drain)
-    state = per_call_us(lambda: px4.link.send(px4.encode_state(frame)), a.n, a.repeats, drain)
+    enc = per_call_us(lambda: px4_encode_sensor(px4, frame), a.n, a.repeats)
+    pack = per_call_us(lambda: px4_encode_sensor(px4, frame).pack(mav), a.n, a.repeats)
+    send = per_call_us(lambda: px4.link.send(px4_encode_sensor(px4, frame)), a.n, a.repeats, drain)
+    state = per_call_us(lambda: px4.link.send(px4_encode_state(px4, frame)), a.n, a.repeats, drain)
     # the lockstep path publish() takes: wire-order values framed by link.Packer (the same bytes, no message object)
     f_enc = per_call_us(lambda: px4.sensor_values(frame), a.n, a.repeats)
     f_pack = per_call_us(lambda: _SENSOR.pack(mav, px4.sensor_values(frame)), a.n, a.repeats)

@@ -10,9 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from autopilot_bridge.ardupilot_json import MAGIC_16, MAGIC_32, encode_state_json, parse_reply
+from autopilot_bridge.ardupilot_json import MAGIC_16, MAGIC_32, encode_state_json
 from autopilot_bridge.serve import DEFAULT_ARDUPILOT_PARAMS
 from autopilot_bridge.swashplate import H_SW_TYPE, ArduPilotSwash, load_ardupilot_parm
+from autopilot_bridge.testing import parse_reply
 from heli_sitl.sim import Simulator, hover_trim
 from heli_sitl.swashplate import DEG
 from heli_sitl.state import S
@@ -200,8 +201,8 @@ def test_lost_ardupilot_releases_the_clock():
 
 
 def test_a_second_local_socket_is_refused_while_the_owner_flies():
-    """Issue 11 item 7: valid servo packets from another local socket neither step nor steer the model and get
-    no reply; they are counted. Once the owner is lost (a restarted ArduPilot sends from a new port) the next
+    """Only the ArduPilot peer steers the model: valid servo packets from another local socket neither step nor
+    steer it and get no reply; they are counted. Once the owner is lost (a restarted ArduPilot sends from a new port) the next
     valid sender takes the port over."""
     t = [0.0]
     s = ap_served()
@@ -285,7 +286,7 @@ def test_a_full_queue_of_strangers_does_not_drop_the_owners_packets():
 
 
 def test_bind_beyond_loopback_names_the_cli_flag(capsys):
-    """Issue 11: the error named `allow_remote`, which is no CLI flag."""
+    """Errors name the CLI flag a user can set, not an internal argument (`allow_remote` is no CLI flag)."""
     from autopilot_bridge import serve
     from sitl_helpers import serve_args
     rc = serve.main(serve_args("--autopilot", "ardupilot", "--ardupilot-host", "0.0.0.0", "--ardupilot-port", "0",

@@ -11,6 +11,7 @@ import pytest
 
 from autopilot_bridge.link import MavLink, Packer, Unpacker, mavlink2
 from autopilot_bridge.px4_hil import _SENSOR, _STATE, HomeGeodetic, _quat_from_euler
+from autopilot_bridge.testing import px4_encode_sensor, px4_encode_state
 from heli_sitl.frames import ned_to_geodetic, quat_from_euler
 from sitl_helpers import build
 
@@ -135,7 +136,7 @@ def test_send_values_without_peer_is_a_counted_drop():
 @pytest.mark.network
 def test_bridge_values_pack_like_its_pymavlink_messages():
     """Frames of a real (afap) loop run, plus IMU values beyond PX4's clip limits: sensor_values / state_values
-    give the bytes of encode_sensor / encode_state."""
+    give the bytes of the pymavlink references px4_encode_sensor / px4_encode_state."""
     s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none", "--pacing", "afap")
     try:
         px4 = s.extra["px4"]
@@ -146,10 +147,10 @@ def test_bridge_values_pack_like_its_pymavlink_messages():
                              imu.temperature_c)
         frames.append(frames[-1].__class__(**{**frames[-1].__dict__, "imu": wild, "step": None}))
         for f in frames:
-            for enc, values, packer in ((px4.encode_sensor, px4.sensor_values, _SENSOR),
-                                        (px4.encode_state, px4.state_values, _STATE)):
+            for enc, values, packer in ((px4_encode_sensor, px4.sensor_values, _SENSOR),
+                                        (px4_encode_state, px4.state_values, _STATE)):
                 a, b = _codec(9), _codec(9)
-                assert Packer.pack(packer, b, values(f)) == enc(f).pack(a)
+                assert Packer.pack(packer, b, values(f)) == enc(px4, f).pack(a)
         v = px4.sensor_values(frames[-1])
         assert v[1:4] == (16 * 9.80665, -16 * 9.80665, 1.0)
         assert v[4] == -math.radians(2000.0) and v[5] == math.radians(2000.0) and math.isnan(v[6])

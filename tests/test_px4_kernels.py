@@ -14,6 +14,7 @@ import pytest
 from autopilot_bridge import px4_kernels as K
 from autopilot_bridge.link import Packer, mavlink2
 from autopilot_bridge.px4_hil import _SENSOR, _STATE
+from autopilot_bridge.testing import px4_encode_sensor, px4_encode_state
 from autopilot_bridge.swashplate import load_px4_mixer
 from heli_sitl.limits import clamp_counted
 from heli_sitl.loop import Command, _fusable
@@ -130,9 +131,9 @@ def test_compiled_state_sensor_frames_equal_packer_and_pymavlink():
             if k < 200:     # the loop's own frames: pymavlink's encoder gives the same bytes
                 ref = mavlink2.MAVLink(None, srcSystem=7, srcComponent=51)
                 ref.seq = seq
-                want = px4.encode_state(f).pack(ref) if state_on else b""
+                want = px4_encode_state(px4, f).pack(ref) if state_on else b""
                 ref.seq = (seq + state_on) % 256
-                assert bytes(tx[:end]) == want + px4.encode_sensor(f).pack(ref)
+                assert bytes(tx[:end]) == want + px4_encode_sensor(px4, f).pack(ref)
     finally:
         s.close()
 
