@@ -1,4 +1,4 @@
-"""Link hardening (issue 11, links and lockstep): each test reproduces one defect over real sockets on
+"""Link hardening (links and lockstep): each test reproduces one defect over real sockets on
 127.0.0.1, with pymavlink as the peers' codec.
 
 1. TCP is a stream: an answer in two writes 30 ms apart is waited for (no stale-partial timer), and the status

@@ -219,7 +219,7 @@ def _check_kernel(s, compiled: bool) -> None:
 
 
 def test_boot_reads_without_answering_then_answers_each(compiled):
-    """Issue 10: PX4 reads sensors while it boots before its first answer. A client that reads 20 HIL_SENSOR
+    """PX4 reads sensors while it boots before its first answer (lockstep must follow its rule, not count). A client that reads 20 HIL_SENSOR
     without answering, then answers each one, must not deadlock the lockstep (it did: 21 sent, 1 answer)."""
     s = _served(compiled)
     try:

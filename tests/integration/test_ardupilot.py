@@ -1,4 +1,4 @@
-"""Real ArduPilot flies the simulator (issue 10): arducopter-heli (ArduPilot SITL, ``--model JSON``) started with
+"""Real ArduPilot flies the simulator out of the box: arducopter-heli (ArduPilot SITL, ``--model JSON``) started with
 the shipped params/ardupilot/heli.parm against ``heli-sitl serve --autopilot ardupilot``; over MAVLink
 (pymavlink): arm, rotor interlock, take off to 5 m in GUIDED, hover 30 s, move 5 m north, land, disarm.
 
