@@ -6,7 +6,8 @@ One *frame* is one sensor period (HIL_SENSOR, default 250 Hz = 4 ms). Each frame
 2. in lockstep, waits until every participant that holds the clock has answered the last frame
    (PX4's rule: one actuator message per sensor message; the sim never skips, it waits);
 3. asks the participants, in order, for the command (the first that has one wins, else the default:
-   disarmed, throttle 0, neutral delta) and steps the model ``substeps`` RK4 steps with it;
+   disarmed, throttle 0, neutral delta: :class:`ParticipantCommands`, which is also a
+   heli_sitl.runner.CommandSource) and steps the model ``substeps`` RK4 steps with it;
 4. samples the sensors (IMU every frame, GPS at ``gps_hz``), and publishes the frame;
 5. paces: real time (absolute deadlines t0 + k T, drift-free, measuring the step-period jitter), or as
    fast as possible.
@@ -231,6 +232,29 @@ class LoopStats:
         self.lateness.clear()
 
 
+class ParticipantCommands:
+    """The loop's participants as a :class:`heli_sitl.runner.CommandSource`: the first participant with a
+    command for the frame wins, else the loop's default (disarmed, throttle 0, neutral). ``choose(t_s)`` gives the
+    whole :class:`Command` (the loop's use); ``command(k, t_s, x)`` the delta of it, so ``runner.fly`` can fly
+    the same participants (its throttle is ``fly``'s, not the participants'). ``last``: the last Command chosen."""
+
+    def __init__(self, loop: "SitlLoop"):
+        self.loop = loop
+        self.last: Command | None = None
+
+    def choose(self, t_s: float) -> Command:
+        for p in self.loop.participants:
+            c = p.command(t_s)
+            if c is not None:
+                self.last = c
+                return c
+        c = self.last = self.loop._default(t_s)
+        return c
+
+    def command(self, k: int, t_s: float, x: np.ndarray) -> np.ndarray:
+        return np.asarray(self.choose(t_s).delta, dtype=float)
+
+
 def model_step_s(options) -> float:
     """The model's RK4 step: SimOptions.step_s (dt, or the flybar's default when dt is None)."""
     step = getattr(options, "step_s", None)
@@ -362,6 +386,7 @@ class SitlLoop:
         self._last_late = 0.0
         self.last_command: Command = default_command()
         self.last_frame: Frame | None = None
+        self.commands = ParticipantCommands(self)   # the participants as a runner.CommandSource
 
     # ---------------------------------------------------------------------------------- control
     def stop(self) -> None:
@@ -408,12 +433,6 @@ class SitlLoop:
             self._anchor = None  # a wait breaks the real-time schedule; restart it after
         return not self._stop
 
-    def _choose_command(self, t_s: float) -> Command:
-        for p in self.participants:
-            c = p.command(t_s)
-            if c is not None:
-                return c
-        return self._default(t_s)
 
     def _pace(self, lockstep: bool) -> None:
         speed = self.speed
@@ -456,7 +475,7 @@ class SitlLoop:
                 return None
             lockstep = self._lockstep_active()  # a disconnect during the wait ends lockstep
         t_cmd = self.t_us * 1e-6
-        cmd = self._choose_command(t_cmd)
+        cmd = self.commands.choose(t_cmd)
         if self.command_effects is not None:
             cmd = self.command_effects(cmd)
         self.last_command = cmd

@@ -183,3 +183,51 @@ def test_bad_pacing_and_speed():
         make(pacing="fast")
     with pytest.raises(LoopError, match="speed"):
         make(speed=-1.0)
+
+
+class Fixed:
+    """A participant that commands one delta (throttle 1, armed) from sim time t_from on, and none before."""
+
+    name = "fixed"
+
+    def __init__(self, delta, t_from=0.0):
+        self.delta, self.t_from = np.array(delta, dtype=float), t_from
+
+    def poll(self, t_s):
+        pass
+
+    def wait(self, timeout_s):
+        pass
+
+    def holds_clock(self):
+        return False
+
+    def answered(self):
+        return True
+
+    def command(self, t_s):
+        return Command(self.delta, 1.0, self.name, True) if t_s >= self.t_from else None
+
+    def publish(self, frame):
+        pass
+
+    def status(self):
+        return {"link": "x", "rx": 0, "tx": 0, "rejects": 0}
+
+
+def test_the_participants_are_a_command_source_runner_fly_flies():
+    """SitlLoop's command choice (first participant with a command wins) is a runner.CommandSource: runner.fly
+    with loop.commands gives every frame's delta the loop used and, the throttle being fly's 1.0 as the
+    participants', the loop's end state bit for bit."""
+    from heli_sitl import runner
+    parts = [Fixed([0.03, 0.001, -0.001, 0.09], t_from=0.202), Fixed([0.02, 0.0, 0.0, 0.08])]
+    loop, _ = make("afap", parts)
+    log: list = []
+    loop.command_log = log
+    loop.run(max_frames=250)
+    loop2, _ = make("afap", parts)
+    flight = runner.fly(loop2.sim, loop2.commands, n_frames=250, steps_per_frame=loop2.substeps)
+    assert np.array_equal(flight.delta, np.array([d for d, _ in log]))
+    assert len({tuple(d) for d, _ in log}) == 2 and all(t == 1.0 for _, t in log)
+    assert loop2.sim.state.tobytes() == loop.sim.state.tobytes()
+    assert loop.commands.last is loop.last_command
