@@ -45,7 +45,7 @@ from autopilot_bridge import px4_frames, px4_kernels as kernels
 from autopilot_bridge.px4_kernels import _geodetic, _pose, _quat_from_euler  # noqa: F401 (the compiled pose)
 from autopilot_bridge.link import MavLink, Packer, RateLimiter, i16 as _i16, i32 as _i32, mavlink2, u16 as _u16
 from heli_sitl.basics import DEFAULT_HOME
-from heli_sitl.frames import WGS84_A, WGS84_E2
+from heli_sitl.frames import home_ecef
 from heli_sitl.limits import clamp_counted
 from heli_sitl.loop import Command, Frame
 from heli_sitl.state import O, S
@@ -98,20 +98,12 @@ def warm_up() -> None:
 
 
 class HomeGeodetic:
-    """heli_sitl.frames.ned_to_geodetic around one fixed home, in scalar floats: the home's ECEF point and
-    NED->ECEF rotation computed once (the same expressions, so the same numbers as frames' version, test);
-    HIL_STATE_QUATERNION needs it every frame (250 Hz), where frames' numpy temporaries cost more than the
-    trigonometry."""
+    """heli_sitl.frames.ned_to_geodetic around one fixed home: the home's ECEF point and NED->ECEF rotation
+    (frames.home_ecef) computed once, then frames.geodetic_about (the same function, so the same numbers);
+    HIL_STATE_QUATERNION needs it every frame (250 Hz)."""
 
     def __init__(self, lat0_deg: float, lon0_deg: float, alt0_m: float):
-        lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
-        sl, cl = math.sin(lat0), math.cos(lat0)
-        n = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
-        self.o = np.array(((n + alt0_m) * cl * math.cos(lon0), (n + alt0_m) * cl * math.sin(lon0),
-                           (n * (1 - WGS84_E2) + alt0_m) * sl))
-        so, co = math.sin(lon0), math.cos(lon0)
-        # columns of R_ned_ecef^T = rows of R_ned_ecef: ecef = o + R^T [n e d]
-        self.r = np.array((-sl * co, -sl * so, cl, -so, co, 0.0, -cl * co, -cl * so, -sl))
+        self.o, self.r = home_ecef(lat0_deg, lon0_deg, alt0_m)
 
     def __call__(self, n: float, e: float, d: float) -> tuple[float, float, float]:
         return _geodetic(float(n), float(e), float(d), self.o, self.r)

@@ -16,7 +16,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heli_sitl.basics import DEG
-from heli_sitl.frames import WGS84_A, WGS84_E2
+from heli_sitl.frames import geodetic_about as _geodetic  # the one compiled ECEF -> geodetic
 from heli_sitl.jit import njit
 
 _ACT = mavlink2.MAVLink_hil_actuator_controls_message
@@ -36,27 +36,6 @@ TX_BYTES = 2 * 280                      # HIL_STATE_QUATERNION + HIL_SENSOR, uns
 
 
 # ------------------------------------------------------------------------------------- geodetic pose
-@njit(cache=True)
-def _geodetic(n: float, e: float, d: float, o, r) -> tuple:
-    """heli_sitl.frames.ned_to_geodetic around a fixed home given as its ECEF point o (3,) and the rows r (9,) of
-    its NED->ECEF rotation (the same expressions, compiled)."""
-    x = o[0] + (r[0] * n + r[3] * e + r[6] * d)
-    y = o[1] + (r[1] * n + r[4] * e + r[7] * d)
-    z = o[2] + (r[2] * n + r[5] * e + r[8] * d)
-    lon = math.atan2(y, x)
-    p = math.hypot(x, y)
-    lat = math.atan2(z, p * (1 - WGS84_E2))
-    for _ in range(6):
-        sl = math.sin(lat)
-        nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
-        alt = p / math.cos(lat) - nn
-        lat = math.atan2(z, p * (1 - WGS84_E2 * nn / (nn + alt)))
-    sl = math.sin(lat)
-    nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
-    alt = p / math.cos(lat) - nn
-    return math.degrees(lat), math.degrees(lon), alt
-
-
 @njit(cache=True)
 def _quat_from_euler(phi: float, theta: float, psi: float) -> tuple:
     """heli_sitl.frames.quat_from_euler in scalars (the same expressions, compiled): (w, x, y, z), w >= 0."""

@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from heli_sitl.jit import njit
+
 WGS84_A = 6378137.0
 WGS84_F = 1.0 / 298.257223563
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
@@ -99,15 +101,26 @@ def _r_ned_ecef(lat: float, lon: float) -> np.ndarray:
     return np.array([[-sl * co, -sl * so, cl], [-so, co, 0.0], [-cl * co, -cl * so, -sl]])
 
 
-def ned_to_geodetic(n: float, e: float, d: float, lat0_deg: float, lon0_deg: float, alt0_m: float):
-    """NED offset (m) around a home point -> (lat_deg, lon_deg, alt_m) on WGS-84 (exact, via ECEF)."""
+def home_ecef(lat0_deg: float, lon0_deg: float, alt0_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A home point's ECEF position o (3,) and its NED->ECEF rotation as the 9 rows of R_ned_ecef (r): the
+    ECEF point of an NED offset is o + R^T [n e d]."""
     lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
-    ecef = _ecef(lat0, lon0, alt0_m) + _r_ned_ecef(lat0, lon0).T @ np.array([n, e, d])
-    x, y, z = ecef
+    return _ecef(lat0, lon0, alt0_m), _r_ned_ecef(lat0, lon0).ravel()
+
+
+@njit(cache=True)
+def geodetic_about(n: float, e: float, d: float, o, r) -> tuple:
+    """NED offset (m) around a home given as home_ecef's (o, r) -> (lat_deg, lon_deg, alt_m) on WGS-84: the ECEF
+    point, then the Bowring-style fixed point for the latitude (converges to < 1e-12 rad in a few passes near
+    the surface). Compiled: the one implementation behind ned_to_geodetic, the GPS sensor and the PX4 bridge's
+    HIL_STATE_QUATERNION (scalars in, so nothing is frozen into the cached code)."""
+    x = o[0] + (r[0] * n + r[3] * e + r[6] * d)
+    y = o[1] + (r[1] * n + r[4] * e + r[7] * d)
+    z = o[2] + (r[2] * n + r[5] * e + r[8] * d)
     lon = math.atan2(y, x)
     p = math.hypot(x, y)
     lat = math.atan2(z, p * (1 - WGS84_E2))
-    for _ in range(6):  # Bowring-style fixed point: converges to < 1e-12 rad in a few passes near the surface
+    for _ in range(6):
         sl = math.sin(lat)
         nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
         alt = p / math.cos(lat) - nn
@@ -116,6 +129,13 @@ def ned_to_geodetic(n: float, e: float, d: float, lat0_deg: float, lon0_deg: flo
     nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
     alt = p / math.cos(lat) - nn
     return math.degrees(lat), math.degrees(lon), alt
+
+
+def ned_to_geodetic(n: float, e: float, d: float, lat0_deg: float, lon0_deg: float, alt0_m: float):
+    """NED offset (m) around a home point -> (lat_deg, lon_deg, alt_m) on WGS-84 (exact, via ECEF;
+    :func:`geodetic_about` around :func:`home_ecef`)."""
+    o, r = home_ecef(lat0_deg, lon0_deg, alt0_m)
+    return geodetic_about(float(n), float(e), float(d), o, r)
 
 
 def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: float, lon0_deg: float, alt0_m: float):

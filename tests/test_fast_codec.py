@@ -12,7 +12,7 @@ import pytest
 from autopilot_bridge.link import MavLink, Packer, Unpacker, mavlink2
 from autopilot_bridge.px4_hil import _SENSOR, _STATE, HomeGeodetic, _quat_from_euler
 from autopilot_bridge.testing import px4_encode_sensor, px4_encode_state
-from heli_sitl.frames import ned_to_geodetic, quat_from_euler
+from heli_sitl.frames import WGS84_A, WGS84_E2, geodetic_to_ned, ned_to_geodetic, quat_from_euler
 from sitl_helpers import build
 
 KEY = bytes(range(32))
@@ -158,20 +158,43 @@ def test_bridge_values_pack_like_its_pymavlink_messages():
         s.close()
 
 
-def test_home_geodetic_matches_frames():
-    """Same formula as frames.ned_to_geodetic with the home terms precomputed: equal to a few ulp of the ECEF
-    coordinates (numpy's matrix product may round differently), and the degE7 / mm integers of
-    HIL_STATE_QUATERNION equal."""
+def _numpy_geodetic(n, e, d, lat0_deg, lon0_deg, alt0_m):
+    """An independent reference: the ECEF point by numpy's matrix product, the same WGS-84 fixed point in
+    CPython floats (CPython's math.hypot, not the compiled one)."""
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    sl0, cl0, so0, co0 = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
+    n0 = WGS84_A / math.sqrt(1 - WGS84_E2 * sl0 * sl0)
+    o = np.array([(n0 + alt0_m) * cl0 * co0, (n0 + alt0_m) * cl0 * so0, (n0 * (1 - WGS84_E2) + alt0_m) * sl0])
+    rot = np.array([[-sl0 * co0, -sl0 * so0, cl0], [-so0, co0, 0.0], [-cl0 * co0, -cl0 * so0, -sl0]])
+    x, y, z = o + rot.T @ np.array([n, e, d])
+    lon, p = math.atan2(y, x), math.hypot(x, y)
+    lat = math.atan2(z, p * (1 - WGS84_E2))
+    for _ in range(8):
+        sl = math.sin(lat)
+        nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
+        lat = math.atan2(z, p * (1 - WGS84_E2 * nn / (nn + p / math.cos(lat) - nn)))
+    sl = math.sin(lat)
+    return math.degrees(lat), math.degrees(lon), p / math.cos(lat) - WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
+
+
+def test_home_geodetic_is_frames_geodetic():
+    """One ECEF -> geodetic implementation (frames.geodetic_about): the bridge's fixed-home HomeGeodetic gives
+    ned_to_geodetic's numbers exactly; both agree with an independent numpy / CPython reference to a few ulp
+    (its matrix product and math.hypot round differently in the last bits), the degE7 / mm integers equal, and
+    geodetic_to_ned takes the point back."""
     rng = np.random.default_rng(11)
     for home in ((47.397742, 8.545594, 488.0), (-33.9, 151.2, 5.0), (78.2, 15.6, 0.0), (0.0, -179.9, 1000.0)):
         g = HomeGeodetic(*home)
         for _ in range(2000):
             n, e, d = (rng.standard_normal(3) * rng.choice([1.0, 100.0, 1e4])).tolist()
-            ref, mine = ned_to_geodetic(n, e, d, *home), g(n, e, d)
-            assert mine[0] == pytest.approx(ref[0], abs=1e-12) and mine[1] == pytest.approx(ref[1], abs=1e-12)
-            assert mine[2] == pytest.approx(ref[2], abs=1e-8)
-            assert round(mine[0] * 1e7) == round(ref[0] * 1e7) and round(mine[1] * 1e7) == round(ref[1] * 1e7)
-            assert round(mine[2] * 1000) == round(ref[2] * 1000)
+            mine, ref = g(n, e, d), ned_to_geodetic(n, e, d, *home)
+            assert mine == ref
+            other = _numpy_geodetic(n, e, d, *home)
+            assert mine[0] == pytest.approx(other[0], abs=1e-12) and mine[1] == pytest.approx(other[1], abs=1e-12)
+            assert mine[2] == pytest.approx(other[2], abs=1e-8)
+            assert round(mine[0] * 1e7) == round(other[0] * 1e7) and round(mine[1] * 1e7) == round(other[1] * 1e7)
+            assert round(mine[2] * 1000) == round(other[2] * 1000)
+            assert np.allclose(geodetic_to_ned(*mine, *home), (n, e, d), atol=1e-6)
     # at the home point itself: the home
     lat, lon, alt = HomeGeodetic(47.397742, 8.545594, 488.0)(0.0, 0.0, 0.0)
     assert (lat, lon, alt) == pytest.approx((47.397742, 8.545594, 488.0), abs=1e-9)
