@@ -246,6 +246,31 @@ def print_figures(results, noises) -> None:
     print(f"median diagnosis time per log: {np.median([r['time_s'] for r in results]):.1f} s")
 
 
+SAME_KEYS = ("verdict", "answer", "named", "groups", "ambiguous", "fits", "named_at_bound", "gap_shrink", "shrink",
+             "remaining_gap", "detectable", "seg", "nominal_over_floor")
+
+
+def same_as(results, other: Path) -> int:
+    """Compare each log's diagnosis with the one a run left in other/results (a change meant not to move any
+    diagnosis: the same verdict, names, groups, ambiguity, fitted values, shrinks, detectable sizes). Prints
+    every difference; returns how many logs differ."""
+    n_diff, n_seen = 0, 0
+    for r in results:
+        f = other / "results" / (log_name(r) + ".json")
+        if not f.exists():
+            print(f"  same-as: {log_name(r)} not in {other}")
+            continue
+        o = json.loads(f.read_text())
+        n_seen += 1
+        a = json.loads(json.dumps({k: r[k] for k in SAME_KEYS}, default=float))
+        diff = [k for k in SAME_KEYS if a[k] != o.get(k)]
+        if diff:
+            n_diff += 1
+            print(f"  same-as: {log_name(r)} differs in {', '.join(diff)}")
+    print(f"same-as {other}: {n_seen - n_diff}/{n_seen} logs give the same diagnosis")
+    return n_diff
+
+
 def score_folder(folder: Path) -> int:
     """Score the per-log results a run (perhaps cut off) left in folder/results: which seeds are whole per
     source and noise level, and the figures over the whole seeds only."""
@@ -293,6 +318,8 @@ def main(argv=None) -> int:
                     help="also time the report (matplotlib) against the diagnosis on N logs")
     ap.add_argument("--score", metavar="DIR", help="only score the per-log results a run left in DIR/results "
                                                    "(whole seeds per source and noise level)")
+    ap.add_argument("--same-as", metavar="DIR", help="after the run, compare every log's diagnosis with the one "
+                                                    "a run left in DIR/results (exit 1 when any differs)")
     args = ap.parse_args(argv)
     if args.score:
         return score_folder(Path(args.score))
@@ -347,6 +374,8 @@ def main(argv=None) -> int:
     print(f"{args.half} half (seeds {seeds[0]}-{seeds[-1]}): {len(results)} logs in {wall:.0f} s "
           f"({args.jobs} workers)\n")
     print_figures(results, noises)
+    if args.same_as and same_as(results, Path(args.same_as)):
+        return 1
     if args.report_cost:
         report_cost(results[:args.report_cost], folder)
     subset = bool(args.stand or args.seed or args.only)

@@ -154,3 +154,40 @@ def test_bench_gap_bad_noise_level_exits_2(capsys):
     assert bench_gap.main(["--noise", "loud", "--seeds", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "loud" in err
+
+
+def test_bench_gap_bad_label_and_empty_score_folder_exit_2(capsys, tmp_path):
+    from benchmarks import bench_gap
+    assert bench_gap.main(["--only", "gremlin", "--seeds", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "gremlin" in err
+    assert bench_gap.main(["--score", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "no per-log results" in err
+
+
+def test_bench_gap_scores_whole_seeds_and_compares_runs(tmp_path, capsys):
+    """A run cut off part-way: --score keeps only the seeds whose every log finished (per source and noise), and
+    --same-as counts a log whose answer moved."""
+    import json
+    from benchmarks import bench_gap
+    jobs = bench_gap.truth2_jobs([1000], ["low"], 30.0, 40.0, "")
+    rs = []
+    for src, eff, stand, seed, *_ in jobs:
+        lab = list(eff)
+        rs.append({"source": src, "labels": lab, "effects": lab, "stand": stand, "seed": seed, "noise": "low",
+                   "verdict": "unexplained", "answer": "unexplained", "named": [], "groups": [], "ambiguous": [],
+                   "shrink": 0.0, "gap_shrink": 0.0, "remaining_gap": 0.0, "seg": 3.0, "time_s": 1.0, "fits": [],
+                   "named_at_bound": [], "detectable": {}, "nominal_over_floor": 1.0, "truth": {}})
+    extra = dict(rs[0], seed=rs[0]["seed"] + 1)                    # one log of seed 1001: a partial seed
+    (tmp_path / "results").mkdir()
+    for r in rs + [extra]:
+        (tmp_path / "results" / (bench_gap.log_name(r) + ".json")).write_text(json.dumps(r))
+    assert bench_gap.score_folder(tmp_path) == 0
+    out = capsys.readouterr().out
+    assert f"truth2 low seed 1000: {len(jobs)}/{len(jobs)} logs" in out
+    assert "truth2 low seed 1001: 1/" in out and "(partial: left out)" in out
+    assert f"scored: {len(jobs)} logs of whole seeds" in out
+    assert bench_gap.same_as(rs, tmp_path) == 0
+    moved = [dict(rs[0], answer="servo_delay")] + rs[1:]
+    assert bench_gap.same_as(moved, tmp_path) == 1

@@ -243,6 +243,34 @@ def _pair_structural(a: str, b: str) -> bool:
     return any({a, b} == p for p in STRUCTURAL_PAIRS)
 
 
+@dataclass
+class _Search:
+    """What the greedy search carries from round to round."""
+    n_test_obs: int
+    floor: float                     # held-out cost of a perfect model (noise-only expectation)
+    j_nom: float                     # held-out cost of the nominal model
+    j_cur: float                     # ... of the model with the accepted effects
+    j_cur_a: float                   # ... on the screening's held-out subset
+    notes: list
+    accepted: list = field(default_factory=list)   # [(Candidate, theta)] in the model
+    rounds: list = field(default_factory=list)
+    acc_fits: list = field(default_factory=list)
+    groups: list = field(default_factory=list)
+    ambiguous: list = field(default_factory=list)
+    named: list = field(default_factory=list)
+    used_effects: set = field(default_factory=set)
+    at_bound_best: str = ""
+
+    @classmethod
+    def start(cls, d: "Diagnoser") -> "_Search":
+        n_obs = d.engine.n_finite(d.test)
+        j_nom = d.cost([], d.test)
+        return cls(n_test_obs=n_obs, floor=d.engine.noise_ms * n_obs, j_nom=j_nom, j_cur=j_nom,
+                   j_cur_a=d.cost([], d.test_a),
+                   notes=[f"{n}: {', '.join(ps)} held at no effect (even at its search bound it moves the held-out "
+                          f"prediction by less than {SIGNIF:.0f} noise variances)" for n, ps in d.pinned])
+
+
 class Diagnoser:
     def __init__(self, data: GapData, params, options=None, seg_len_s: float | None = None,
                  fit_budget_s: float = FIT_BUDGET_S, max_iter: int = 10, dt: float | None = DIAG_DT):
@@ -384,219 +412,255 @@ class Diagnoser:
         return parts, res
 
     def run(self) -> Diagnosis:
-        eng = self.engine
+        """The greedy search: per round, screen every candidate not yet named, refit the best, drop fits at a
+        search bound, accept the best if it pays, with its tie group; then the verdict and what is left."""
         t0 = time.perf_counter()
-        n_test_obs = eng.n_finite(self.test)
-        accepted: list = []
-        j_cur = self.cost([], self.test)
-        j_nom = j_cur
-        j_cur_a = self.cost([], self.test_a)
-        rounds, acc_fits, groups, ambiguous, named = [], [], [], [], []
-        notes: list = [f"{n}: {', '.join(ps)} held at no effect (even at its search bound it moves the held-out "
-                       f"prediction by less than {SIGNIF:.0f} noise variances)" for n, ps in self.pinned]
-        at_bound_best = ""
-        used_effects: set = set()
-        floor = eng.noise_ms * n_test_obs
+        st = _Search.start(self)
         for _ in range(MAX_EFFECTS):
-            if acc_fits and j_cur <= NOISE_LEVEL * floor:
+            if st.acc_fits and st.j_cur <= NOISE_LEVEL * st.floor:
                 # what is left is within noise (the "no effect" level): a further effect would fit noise and
                 # model-form residue (seen: a 0.7 deg psi "bias" after a delay, on 100 Hz logs)
                 break
-            pool = [c for c in self.library if c.effect not in used_effects]
+            pool = [c for c in self.library if c.effect not in st.used_effects]
             if not pool:
                 break
-            # stage A (screening): every candidate on a small training subset, scored on a held-out subset
-            screened = []
-            for cand in pool:
-                parts, res = self.fit_candidate(accepted, cand, self.train_a)
-                j_a = self.cost(parts, self.test_a)
-                screened.append(((j_cur_a - j_a) / j_cur_a if j_cur_a > 0 else 0.0, cand, parts))
-            screened.sort(key=lambda s_: -s_[0])
-            # stage B: the best SCREEN_KEEP refitted on the full training budget, scored on all held-out data
-            keep = list(screened[:SCREEN_KEEP])
-            # a structural partner of the screening's best is always refitted: the pair must be compared fully
-            partner = PARTNERS.get(screened[0][1].effect)
-            for item in screened[SCREEN_KEEP:]:
-                if item[1].effect == partner:
-                    keep.append(item)
-            # servo delay and sensor latency are always compared fully (they are named as one group)
-            if any(k[1].effect in DELAY_PAIR for k in keep):
-                for e in DELAY_PAIR:
-                    if not any(k[1].effect == e for k in keep):
-                        extra = [it for it in screened if it[1].effect == e]
-                        if extra:
-                            keep.append(extra[0])
-            fits = []
-            seg_cost: dict = {}
-            fr_R: dict = {}
-            r_cur, segk_t = self.seg_resid(accepted, self.test)
-            seg_cur = np.bincount(segk_t, weights=np.sum(r_cur * r_cur, axis=1), minlength=len(self.test))
-            for gain_a, cand, parts_a in keep:
-                parts, res = self.fit_candidate(accepted, cand, self.train, warm=parts_a)
-                r_c, _ = self.seg_resid(parts, self.test)
-                sc = np.bincount(segk_t, weights=np.sum(r_c * r_c, axis=1), minlength=len(self.test))
-                S_fr, R_fr = self.fr_spectra(parts, self.test)
-                fr_R[cand.name] = R_fr
-                j_test = float(sc.sum())
-                seg_cost[cand.name] = sc
-                k_eff = int(res.identified[-cand.n_params:].sum()) if cand.n_params else 0
-                gain = (j_cur - j_test) / j_cur if j_cur > 0 else 0.0
-                score = gain - PENALTY * k_eff
-                bound = tuple(pr.name for c_, th_ in parts for pr, v in zip(c_.params, th_)
-                              if pr.at_search_bound(float(v)))
-                fits.append((EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
-                                       tuple(p.unit for p in cand.params), res.theta[-cand.n_params:],
-                                       res.ci95[-cand.n_params:], res.cost, j_test, gain, score, k_eff,
-                                       res.n_eval, fr_misfit=self.fr_misfit_of(S_fr, R_fr), at_bound=bound,
-                                       evidence_z=_evidence_z(seg_cur, sc, r_cur, r_c, segk_t)),
-                             parts, res))
-            fits.sort(key=lambda f: -f[0].score)
-            ranked = [f[0] for f in fits]
-            for gain_a, cand, _ in [x for x in screened if all(x is not k for k in keep)]:
-                ranked.append(EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
-                                        tuple(p.unit for p in cand.params), np.full(cand.n_params, np.nan),
-                                        np.full(cand.n_params, np.nan), np.nan, np.nan, gain_a,
-                                        gain_a - PENALTY * cand.n_params, cand.n_params, 0, screened=True))
-            rounds.append(ranked)
+            screened = self._screen(st, pool)
+            keep = self._to_refit(screened)
+            fits, seg_cost, fr_R = self._refit(st, keep)
+            st.rounds.append(self._ranked(fits, screened, keep))
             if not fits:
                 break
-
-            def pays(f):
-                gain_abs = j_cur - f.test_cost
-                return (f.score >= ACCEPT and gain_abs >= SIGNIF * max(f.n_params, 1)
-                        and f.evidence_z >= _z_two(EVIDENCE_Z_QUIET if j_nom <= NOISE_LEVEL * floor else EVIDENCE_Z)
-                        and (gain_abs >= MIN_GAP_FRACTION * max(j_nom - floor, 0.0) if not acc_fits
-                             else gain_abs >= CUR_GAP_FRACTION * max(j_cur - floor, 0.0)))
-
-            # a fit with a parameter at a search bound is not a diagnosis: it is left out (and said so); the
-            # best of the rest may still be named if it pays on its own
-            if fits[0][0].at_bound and pays(fits[0][0]):
-                b0 = fits[0][0]
-                note = (f"{b0.candidate} ({b0.effect}) fitted best but with {', '.join(b0.at_bound)} at its search "
-                        f"bound: not named")
-                if not acc_fits and not at_bound_best:
-                    at_bound_best = b0.candidate
-                notes.append(note)
-            fits = [f for f in fits if not f[0].at_bound]
-            if not fits or not pays(fits[0][0]):
+            fits = self._drop_at_bound(st, fits)
+            if not fits or not self._pays(st, fits[0][0]):
                 break
-            best, parts, res = fits[0]
-            # the near-ties: runner-ups of other classes whose held-out cost is not significantly above the best's
-            # (paired over the held-out segments, TIE_Z standard errors) or within `tie` (relative) of it
-            tied, seen = [fits[0]], {best.effect}
-            for f in fits[1:]:
-                other = f[0]
-                if other.effect in seen:
-                    continue
-                seen.add(other.effect)
-                tie = TIE_STRUCTURAL if _pair_structural(best.effect, other.effect) else TIE
-                dsum, se = _paired(seg_cost, other.candidate, best.candidate)
-                if other.gain > 0 and (other.test_cost <= best.test_cost * (1.0 + tie) or dsum <= TIE_Z * se):
-                    tied.append(f)
-            # the parameter penalty only breaks near-ties: a tied runner-up whose held-out cost is significantly
-            # lower (paired test) and lower by more than TIE goes first (near 100 % reduction the score compresses
-            # a 3x cost ratio into less than the penalty of three parameters)
-            if len(tied) > 1:
-                low = min(tied, key=lambda f: f[0].test_cost)
-                if low is not tied[0]:
-                    dsum, se = _paired(seg_cost, low[0].candidate, tied[0][0].candidate)
-                    if dsum < -TIE_Z * se and low[0].test_cost < (1.0 - TIE) * tied[0][0].test_cost:
-                        tied.remove(low)
-                        tied.insert(0, low)
-            # the physical signature: which hypothesis leaves the least residual that is linearly coherent with
-            # the commanded response (a wrong gain / phase vs frequency). A delay and a lag of equal low-frequency
-            # phase differ in gain roll-off; a static gain and a droop with dynamics differ in its frequency shape.
-            fr_note = {}
-            S_nom = self._fr_nom[2] if self._fr_nom is not None else np.zeros(0)
-            if len(tied) > 1 and S_nom.size and S_nom.shape[0] >= 4:
-                win = min(tied, key=lambda f: f[0].fr_misfit)
-                first = tied[0]
-                if win is not first and not _pair_structural(win[0].effect, first[0].effect):
-                    z = self.fr_z(S_nom, fr_R[first[0].candidate], fr_R[win[0].candidate])
-                    if z > FR_Z:
-                        tied.remove(win)
-                        tied.insert(0, win)
-                        fr_note[win[0].effect] = (f"ranked first by its frequency response: coherent residual "
-                                                  f"{win[0].fr_misfit:.0f} vs {first[0].fr_misfit:.0f} "
-                                                  f"({z:.1f} standard errors)")
-                first = tied[0]
-                kept = [first]
-                for f in tied[1:]:
-                    if (_pair_structural(f[0].effect, first[0].effect)
-                            or {f[0].effect, first[0].effect} <= TIMING):
-                        kept.append(f)
-                        continue
-                    z = self.fr_z(S_nom, fr_R[f[0].candidate], fr_R[first[0].candidate])
-                    if z <= FR_DROP_Z:
-                        kept.append(f)
-                tied = kept
-            best, parts, res = tied[0]
-            # servo delay and sensor latency are the same system in (command, measurement) data: whichever is
-            # named, the other is named with it (flagged) unless the data separate them: a delay of one command
-            # group only, significantly better than a latency of every channel
-            te = {f[0].effect for f in tied}
-            for a, b in (DELAY_PAIR, DELAY_PAIR[::-1]):
-                if a in te and b not in te:
-                    partner = [f for f in fits if f[0].effect == b]
-                    if not partner:
-                        continue
-                    pf = partner[0]
-                    if best.candidate.startswith("servo_delay_") and a == "servo_delay":
-                        dsum, se = _paired(seg_cost, best.candidate, pf[0].candidate)
-                        if dsum < -TIE_Z * se and best.test_cost < (1.0 - TIE) * pf[0].test_cost:
-                            notes.append(f"{best.candidate} told apart from sensor_latency: only that command "
-                                         f"group is late (held-out cost {best.test_cost / pf[0].test_cost:.2f} x "
-                                         f"the latency's, {-dsum / se:.1f} standard errors)")
-                            continue
-                    tied.append(pf)
-            tied = _delay_pair_first(tied, seg_cost)
-            best, parts, res = tied[0]
-            group = [best.effect]
-            for other, _, _ in tied[1:]:
-                group.append(other.effect)
-                why = ("the same system in (command, measurement) data" if _pair_structural(best.effect, other.effect)
-                       else "both time the command-to-measurement path within the tie rule"
-                       if {best.effect, other.effect} <= TIMING
-                       else "no frequency-response difference beyond its uncertainty")
-                ambiguous.append((best.effect, other.effect,
-                                  f"held-out cost left {other.test_cost / best.test_cost:.3f} x the best's "
-                                  f"(reductions {100 * other.gain:.0f}% vs {100 * best.gain:.0f}%), coherent "
-                                  f"residual {other.fr_misfit:.0f} vs {best.fr_misfit:.0f}: {why}"))
-            groups.append(group)
-            for e in group:
-                if e not in named:
-                    named.append(e)
-            used_effects.update(group)
-            accepted = parts
-            acc_fits.append(best)
-            j_cur = best.test_cost
-            j_cur_a = self.cost(accepted, self.test_a)
+            tied = self._frequency_order(self._near_ties(fits, seg_cost), fr_R)
+            tied = _delay_pair_first(self._with_delay_partner(tied, fits, seg_cost, st.notes), seg_cost)
+            self._accept(st, tied)
         self.timings["fit_s"] = time.perf_counter() - t0
-        if acc_fits:
+        return self._diagnosis(st)
+
+    # the search's steps, in the order run() takes them ------------------------------------------------
+    def _screen(self, st: "_Search", pool: list) -> list:
+        """Stage A: every candidate fitted on a small training subset, scored on a held-out subset; best first.
+        [(relative held-out reduction, candidate, parts)]."""
+        screened = []
+        for cand in pool:
+            parts, res = self.fit_candidate(st.accepted, cand, self.train_a)
+            j_a = self.cost(parts, self.test_a)
+            screened.append(((st.j_cur_a - j_a) / st.j_cur_a if st.j_cur_a > 0 else 0.0, cand, parts))
+        screened.sort(key=lambda s_: -s_[0])
+        return screened
+
+    @staticmethod
+    def _to_refit(screened: list) -> list:
+        """The screened candidates refitted on the full budget: the best SCREEN_KEEP, the structural partner of
+        the best (a pair must be compared fully), and both of servo delay and sensor latency when either is in
+        (they are named as one group)."""
+        keep = list(screened[:SCREEN_KEEP])
+        partner = PARTNERS.get(screened[0][1].effect)
+        for item in screened[SCREEN_KEEP:]:
+            if item[1].effect == partner:
+                keep.append(item)
+        if any(k[1].effect in DELAY_PAIR for k in keep):
+            for e in DELAY_PAIR:
+                if not any(k[1].effect == e for k in keep):
+                    extra = [it for it in screened if it[1].effect == e]
+                    if extra:
+                        keep.append(extra[0])
+        return keep
+
+    def _refit(self, st: "_Search", keep: list):
+        """Stage B: each kept candidate refitted (jointly with the accepted effects) on the full training budget
+        and scored on every held-out segment. (fits [(EffectFit, parts, LM result)] best score first, held-out
+        cost per segment by candidate, residual spectra by candidate)."""
+        fits = []
+        seg_cost: dict = {}
+        fr_R: dict = {}
+        r_cur, segk_t = self.seg_resid(st.accepted, self.test)
+        seg_cur = np.bincount(segk_t, weights=np.sum(r_cur * r_cur, axis=1), minlength=len(self.test))
+        for gain_a, cand, parts_a in keep:
+            parts, res = self.fit_candidate(st.accepted, cand, self.train, warm=parts_a)
+            r_c, _ = self.seg_resid(parts, self.test)
+            sc = np.bincount(segk_t, weights=np.sum(r_c * r_c, axis=1), minlength=len(self.test))
+            S_fr, R_fr = self.fr_spectra(parts, self.test)
+            fr_R[cand.name] = R_fr
+            j_test = float(sc.sum())
+            seg_cost[cand.name] = sc
+            k_eff = int(res.identified[-cand.n_params:].sum()) if cand.n_params else 0
+            gain = (st.j_cur - j_test) / st.j_cur if st.j_cur > 0 else 0.0
+            score = gain - PENALTY * k_eff
+            bound = tuple(pr.name for c_, th_ in parts for pr, v in zip(c_.params, th_)
+                          if pr.at_search_bound(float(v)))
+            fits.append((EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
+                                   tuple(p.unit for p in cand.params), res.theta[-cand.n_params:],
+                                   res.ci95[-cand.n_params:], res.cost, j_test, gain, score, k_eff,
+                                   res.n_eval, fr_misfit=self.fr_misfit_of(S_fr, R_fr), at_bound=bound,
+                                   evidence_z=_evidence_z(seg_cur, sc, r_cur, r_c, segk_t)),
+                         parts, res))
+        fits.sort(key=lambda f: -f[0].score)
+        return fits, seg_cost, fr_R
+
+    @staticmethod
+    def _ranked(fits: list, screened: list, keep: list) -> list:
+        """The round's ranking for the report: the refitted fits, then the screened-only candidates."""
+        ranked = [f[0] for f in fits]
+        for gain_a, cand, _ in [x for x in screened if all(x is not k for k in keep)]:
+            ranked.append(EffectFit(cand.name, cand.effect, tuple(p.name for p in cand.params),
+                                    tuple(p.unit for p in cand.params), np.full(cand.n_params, np.nan),
+                                    np.full(cand.n_params, np.nan), np.nan, np.nan, gain_a,
+                                    gain_a - PENALTY * cand.n_params, cand.n_params, 0, screened=True))
+        return ranked
+
+    @staticmethod
+    def _pays(st: "_Search", f: EffectFit) -> bool:
+        """The acceptance rules (a)-(d) of docs/gap.md section 3 for a fit against the model before it."""
+        gain_abs = st.j_cur - f.test_cost
+        quiet = st.j_nom <= NOISE_LEVEL * st.floor
+        return (f.score >= ACCEPT and gain_abs >= SIGNIF * max(f.n_params, 1)
+                and f.evidence_z >= _z_two(EVIDENCE_Z_QUIET if quiet else EVIDENCE_Z)
+                and (gain_abs >= MIN_GAP_FRACTION * max(st.j_nom - st.floor, 0.0) if not st.acc_fits
+                     else gain_abs >= CUR_GAP_FRACTION * max(st.j_cur - st.floor, 0.0)))
+
+    def _drop_at_bound(self, st: "_Search", fits: list) -> list:
+        """A fit with a parameter at a search bound is not a diagnosis: it is left out (and said so when it
+        would have paid); the best of the rest may still be named if it pays on its own."""
+        if fits[0][0].at_bound and self._pays(st, fits[0][0]):
+            b0 = fits[0][0]
+            if not st.acc_fits and not st.at_bound_best:
+                st.at_bound_best = b0.candidate
+            st.notes.append(f"{b0.candidate} ({b0.effect}) fitted best but with {', '.join(b0.at_bound)} at its "
+                            f"search bound: not named")
+        return [f for f in fits if not f[0].at_bound]
+
+    @staticmethod
+    def _near_ties(fits: list, seg_cost: dict) -> list:
+        """The best and the runner-ups of other classes whose held-out cost is not significantly above the best's
+        (paired over the held-out segments, TIE_Z standard errors) or within TIE (TIE_STRUCTURAL for a
+        structural pair) of it. The parameter penalty only breaks near-ties: a tied runner-up whose held-out
+        cost is significantly lower and lower by more than TIE goes first (near 100 % reduction the score
+        compresses a 3x cost ratio into less than the penalty of three parameters)."""
+        best = fits[0][0]
+        tied, seen = [fits[0]], {best.effect}
+        for f in fits[1:]:
+            other = f[0]
+            if other.effect in seen:
+                continue
+            seen.add(other.effect)
+            tie = TIE_STRUCTURAL if _pair_structural(best.effect, other.effect) else TIE
+            dsum, se = _paired(seg_cost, other.candidate, best.candidate)
+            if other.gain > 0 and (other.test_cost <= best.test_cost * (1.0 + tie) or dsum <= TIE_Z * se):
+                tied.append(f)
+        if len(tied) > 1:
+            low = min(tied, key=lambda f: f[0].test_cost)
+            if low is not tied[0]:
+                dsum, se = _paired(seg_cost, low[0].candidate, tied[0][0].candidate)
+                if dsum < -TIE_Z * se and low[0].test_cost < (1.0 - TIE) * tied[0][0].test_cost:
+                    tied.remove(low)
+                    tied.insert(0, low)
+        return tied
+
+    def _frequency_order(self, tied: list, fr_R: dict) -> list:
+        """The physical signature within a tie: the member leaving the least residual linearly coherent with the
+        commanded response (a wrong gain / phase vs frequency) goes first when it is FR_Z jackknife standard
+        errors below the first's; a member FR_DROP_Z above the (new) first's is told apart. Structural partners
+        and timing forms are never split this way (the statistic cannot separate them)."""
+        S_nom = self._fr_nom[2] if self._fr_nom is not None else np.zeros(0)
+        if not (len(tied) > 1 and S_nom.size and S_nom.shape[0] >= 4):
+            return tied
+        tied = list(tied)
+        win = min(tied, key=lambda f: f[0].fr_misfit)
+        first = tied[0]
+        if win is not first and not _pair_structural(win[0].effect, first[0].effect):
+            if self.fr_z(S_nom, fr_R[first[0].candidate], fr_R[win[0].candidate]) > FR_Z:
+                tied.remove(win)
+                tied.insert(0, win)
+        first = tied[0]
+        kept = [first]
+        for f in tied[1:]:
+            if _pair_structural(f[0].effect, first[0].effect) or {f[0].effect, first[0].effect} <= TIMING:
+                kept.append(f)
+                continue
+            if self.fr_z(S_nom, fr_R[f[0].candidate], fr_R[first[0].candidate]) <= FR_DROP_Z:
+                kept.append(f)
+        return kept
+
+    @staticmethod
+    def _with_delay_partner(tied: list, fits: list, seg_cost: dict, notes: list) -> list:
+        """Servo delay and sensor latency are the same system in (command, measurement) data: whichever is
+        named, the other is named with it (flagged) unless the data separate them: a delay of one command
+        group only, significantly better than a latency of every channel (said in the notes)."""
+        tied = list(tied)
+        best = tied[0][0]
+        te = {f[0].effect for f in tied}
+        for a, b in (DELAY_PAIR, DELAY_PAIR[::-1]):
+            if a in te and b not in te:
+                partner = [f for f in fits if f[0].effect == b]
+                if not partner:
+                    continue
+                pf = partner[0]
+                if best.candidate.startswith("servo_delay_") and a == "servo_delay":
+                    dsum, se = _paired(seg_cost, best.candidate, pf[0].candidate)
+                    if dsum < -TIE_Z * se and best.test_cost < (1.0 - TIE) * pf[0].test_cost:
+                        notes.append(f"{best.candidate} told apart from sensor_latency: only that command "
+                                     f"group is late (held-out cost {best.test_cost / pf[0].test_cost:.2f} x "
+                                     f"the latency's, {-dsum / se:.1f} standard errors)")
+                        continue
+                tied.append(pf)
+        return tied
+
+    def _accept(self, st: "_Search", tied: list) -> None:
+        """Name the group (the first member's fit is kept in the model), with why each partner stays."""
+        best, parts, _ = tied[0]
+        group = [best.effect]
+        for other, _, _ in tied[1:]:
+            group.append(other.effect)
+            why = ("the same system in (command, measurement) data" if _pair_structural(best.effect, other.effect)
+                   else "both time the command-to-measurement path within the tie rule"
+                   if {best.effect, other.effect} <= TIMING
+                   else "no frequency-response difference beyond its uncertainty")
+            st.ambiguous.append((best.effect, other.effect,
+                                 f"held-out cost left {other.test_cost / best.test_cost:.3f} x the best's "
+                                 f"(reductions {100 * other.gain:.0f}% vs {100 * best.gain:.0f}%), coherent "
+                                 f"residual {other.fr_misfit:.0f} vs {best.fr_misfit:.0f}: {why}"))
+        st.groups.append(group)
+        for e in group:
+            if e not in st.named:
+                st.named.append(e)
+        st.used_effects.update(group)
+        st.accepted = parts
+        st.acc_fits.append(best)
+        st.j_cur = best.test_cost
+        st.j_cur_a = self.cost(st.accepted, self.test_a)
+
+    def _diagnosis(self, st: "_Search") -> Diagnosis:
+        """The verdict, rms before and after, what is left, and (no effect named) what could have been seen."""
+        eng = self.engine
+        if st.acc_fits:
             verdict = Verdict.EFFECT
         else:
-            verdict = (Verdict.NO_EFFECT if j_nom / max(n_test_obs, 1) <= NOISE_LEVEL * eng.noise_ms
+            verdict = (Verdict.NO_EFFECT if st.j_nom / max(st.n_test_obs, 1) <= NOISE_LEVEL * eng.noise_ms
                        else Verdict.UNEXPLAINED)
         before = self._rms(build_case([], eng.ctx))
-        after = self._rms(build_case(accepted, eng.ctx))
-        dg = Diagnosis(verdict=verdict, named=named, groups=groups, ambiguous=ambiguous, accepted=acc_fits,
-                       rounds=rounds, seg_len_s=self.seg_len_s, seg_table=self.seg_table,
-                       n_train=len(self.train), n_test=len(self.test), test_cost_nominal=j_nom,
-                       test_cost_final=j_cur, rms_before=before, rms_after=after, noise=dict(self.data.noise),
-                       timings=dict(self.timings), parts=accepted, noise_ms=eng.noise_ms,
-                       n_test_obs=n_test_obs, notes=notes, at_bound_best=at_bound_best if not acc_fits else "")
+        after = self._rms(build_case(st.accepted, eng.ctx))
+        dg = Diagnosis(verdict=verdict, named=st.named, groups=st.groups, ambiguous=st.ambiguous,
+                       accepted=st.acc_fits, rounds=st.rounds, seg_len_s=self.seg_len_s, seg_table=self.seg_table,
+                       n_train=len(self.train), n_test=len(self.test), test_cost_nominal=st.j_nom,
+                       test_cost_final=st.j_cur, rms_before=before, rms_after=after, noise=dict(self.data.noise),
+                       timings=dict(self.timings), parts=st.accepted, noise_ms=eng.noise_ms,
+                       n_test_obs=st.n_test_obs, notes=st.notes,
+                       at_bound_best=st.at_bound_best if not st.acc_fits else "")
         if verdict == Verdict.EFFECT:
             dg.notes.append(f"left after the named effects: {dg.remaining_gap_pct:.0f}% of the nominal gap above "
-                            f"noise (held-out mean square {j_cur / max(n_test_obs, 1) / eng.noise_ms:.2f} x the "
-                            f"noise-only level)" + ("; a further unexplained gap remains" if dg.further_gap else ""))
+                            f"noise (held-out mean square {st.j_cur / max(st.n_test_obs, 1) / eng.noise_ms:.2f} x "
+                            f"the noise-only level)" + ("; a further unexplained gap remains" if dg.further_gap
+                                                        else ""))
         t1 = time.perf_counter()
-        dg.detectable = self.detectable(j_nom)
+        dg.detectable = self.detectable(st.j_nom)
         self.timings["detectable_s"] = time.perf_counter() - t1
         dg.timings = dict(self.timings)
         if verdict != Verdict.EFFECT and dg.detectable:
-            d = dg.detectable
             dg.notes.append("smallest effects this log could have shown: " + ", ".join(
-                f"{k.replace('_', ' ')} {_fmt_det(k, v)}" for k, v in d.items()))
+                f"{k.replace('_', ' ')} {_fmt_det(k, v)}" for k, v in dg.detectable.items()))
         return dg
 
     # ------------------------------------------------------------------------------------------------

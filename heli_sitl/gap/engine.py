@@ -248,8 +248,7 @@ class Engine:
         coef = np.zeros((nseg, nch, 4))
         noisy = np.nonzero(~self.quiet)[0]
         for i, te in enumerate(te_all):
-            a = np.searchsorted(t, te - INIT_BEFORE_S - 1e-9)
-            b = np.searchsorted(t, te + INIT_AFTER_S + 1e-9, side="right")
+            a, b = window_rows(t, te - INIT_BEFORE_S, te + INIT_AFTER_S)
             tt = t[a:b] - te
             Y = self.meas[a:b][:, noisy]
             fin = np.isfinite(Y)
