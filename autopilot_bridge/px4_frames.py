@@ -34,7 +34,7 @@ from numba import types
 from autopilot_bridge import px4_kernels as K
 from heli_sitl.jit import njit
 from heli_sitl.loop import Command, Frame, _step_sense
-from heli_sitl.sensors import N_IMU_OUT
+from heli_sitl.sensors import N_GPS_OUT, N_IMU_OUT, _gps_kernel
 from heli_sitl.sim import StepOutput
 from heli_sitl.state import N_OUT
 
@@ -51,9 +51,11 @@ POLLIN, POLLERR, POLLHUP, POLLNVAL = 0x1, 0x8, 0x10, 0x20
 (S_K, S_T0_US, S_FRAME_US, S_SEQ, S_ANSWER_IN, S_FIRST_US, S_LAST_US, S_MODE, S_NEXT_STATE_US, S_STATE_IV,
  S_ACT_MSGS, S_CLAMPED, S_STALE, S_UNSOL, S_N_ANSWERS, S_N_SENT, S_STEPS_ON_ANSWER, S_SENSORS_SENT, S_STATE_SENT,
  S_RX_BYTES, S_RX_MSGS, S_TX_MSGS, S_TX_BYTES, S_PKTS, S_PKT_BYTES, S_DONE, S_EVENT, S_HAVE, S_SENT, S_END,
- S_FD, S_LISTEN_FD, S_BUDGET, S_SLICE_MS, S_RECORDS, S_SYS_NS, S_SYSCALLS, N_ST) = range(38)
+ S_FD, S_LISTEN_FD, S_BUDGET, S_SLICE_MS, S_RECORDS, S_SYS_NS, S_SYSCALLS, S_NOISE, S_NEXT_GPS, S_GPS_US,
+ S_GPS_SENT, S_LAST_GPS, S_EPOCH_US, S_SATS, S_NMSG, N_ST) = range(46)
 # floats (float64 array fl)
-F_T, F_DT, F_WAIT, F_MAX_WAIT, N_FL = 0, 1, 2, 3, 4
+F_T, F_DT, F_WAIT, F_MAX_WAIT, F_GPS_T, F_EPH, F_EPV, N_FL = 0, 1, 2, 3, 4, 5, 6, 7
+TX_BYTES = K.GPS_BYTES + K.TX_BYTES     # one frame's write: HIL_GPS, HIL_STATE_QUATERNION, HIL_SENSOR
 # events (st[S_EVENT]): why the call returned to Python
 EV_DONE, EV_RX, EV_TIMEOUT, EV_LISTEN, EV_SOCKET, EV_SEND, EV_NONFINITE = 0, 1, 2, 3, 4, 5, 6
 EVENTS = ("done", "read for the Python framing", "wait slice over", "client knocking", "socket error or end",
@@ -110,10 +112,13 @@ def _read(st, rx, rec_i, rec_ctrl, ctrl, ts) -> int:
 
 @njit(cache=True, nogil=True)
 def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1, w1, pv, opt, aux, nsub, noise,
-               cfg, y, r, geo, hdr, tx) -> None:
+               cfg, y, r, geo, hdr, tx, gerr, gcfg, gout) -> None:
     """Up to m lockstep frames as SitlLoop.step_frame runs them with the PX4 bridge (poll, wait for the answer,
-    command, step + IMU, HIL_STATE_QUATERNION at its interval and HIL_SENSOR in one send). cmds[j] = frame j's
-    (delta, throttle); noise[j] its IMU draws. st[S_DONE] = frames completed, st[S_EVENT] why it stopped."""
+    command, step + IMU, GPS on its frames, then HIL_GPS, HIL_STATE_QUATERNION at its interval and HIL_SENSOR in
+    one send). cmds[j] = frame j's (delta, throttle); noise: the standard normal draws in the order the Python
+    path draws them (10 for the IMU each frame, then 6 for GPS on a GPS frame), st[S_NOISE] of them used; gerr
+    the GPS error walk (SensorSuite._gps_err, in place), gout the last GPS sample. st[S_DONE] = frames completed,
+    st[S_EVENT] why it stopped."""
     ts = np.zeros(2, np.int64)
     pfd = np.zeros(4, np.int32)     # struct pollfd[2]: the connection, the listener
     pfd[0] = st[S_FD]
@@ -167,24 +172,48 @@ def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1,
             return
         for i in range(5):
             cmds[j, i] = u[i]
-        # SitlLoop._step_sense
+        # SitlLoop._step_sense, then SensorSuite.gps on a GPS frame
         st[S_K] += 1
         t_us = st[S_T0_US] + st[S_K] * st[S_FRAME_US]
-        _step_sense(u[:4], u[4], x, u1, d1, w1, pv, opt, aux, fl[F_DT], nsub, y, noise[j], cfg, r)
+        i0 = st[S_NOISE]
+        _step_sense(u[:4], u[4], x, u1, d1, w1, pv, opt, aux, fl[F_DT], nsub, y, noise[i0:i0 + 10], cfg, r)
+        st[S_NOISE] = i0 + 10
         fl[F_T] += nsub * fl[F_DT]
-        # Px4HilBridge.publish: HIL_STATE_QUATERNION when due, HIL_SENSOR, one write
+        gps = t_us >= st[S_NEXT_GPS]
+        if gps:
+            t_s = t_us * 1e-6
+            prev = fl[F_GPS_T]
+            dt = 0.0 if prev != prev else max(t_s - prev, 0.0)
+            fl[F_GPS_T] = t_s
+            i0 = st[S_NOISE]
+            _gps_kernel(dt, x, gerr, noise[i0:i0 + 6], gcfg, gout)
+            st[S_NOISE] = i0 + 6
+            while st[S_NEXT_GPS] <= t_us:
+                st[S_NEXT_GPS] += st[S_GPS_US]
+        st[S_LAST_GPS] = 1 if gps else 0
+        # Px4HilBridge.publish: HIL_GPS on a GPS frame, HIL_STATE_QUATERNION when due, HIL_SENSOR; one write
+        at = 0
+        nmsg = 1
+        if gps:
+            at = K.encode_gps(tx, 0, st[S_SEQ], hdr[K.H_SYS], hdr[K.H_COMP], st[S_EPOCH_US] + t_us, 3, gout[0],
+                              gout[1], gout[2], fl[F_EPH], fl[F_EPV], gout[3], gout[4], gout[5], st[S_SATS])
+            st[S_SEQ] = (st[S_SEQ] + 1) % 256
+            st[S_PKTS] += 1
+            st[S_PKT_BYTES] += at
+            st[S_GPS_SENT] += 1
+            nmsg += 1
         on = st[S_STATE_IV] > 0 and t_us >= st[S_NEXT_STATE_US]
         if on:
             st[S_NEXT_STATE_US] = max(st[S_NEXT_STATE_US] + st[S_STATE_IV], t_us)
+            nmsg += 1
         hdr[K.H_TIME] = t_us
         hdr[K.H_SEQ] = st[S_SEQ]
         hdr[K.H_STATE_ON] = 1 if on else 0
-        end = K.encode_state_sensor(x, y, r, geo, hdr, tx)
-        nmsg = 2 if on else 1
-        a = hdr[K.H_STATE_END]
-        st[S_SEQ] = (st[S_SEQ] + nmsg) % 256
-        st[S_PKTS] += nmsg
-        st[S_PKT_BYTES] += end
+        end = at + K.encode_state_sensor(x, y, r, geo, hdr, tx[at:])
+        ns = 2 if on else 1
+        st[S_SEQ] = (st[S_SEQ] + ns) % 256
+        st[S_PKTS] += ns
+        st[S_PKT_BYTES] += end - at
         if on:
             st[S_STATE_SENT] += 1
         t0 = _now(ts)
@@ -194,7 +223,7 @@ def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1,
         if sent != end:
             st[S_SENT] = max(sent, 0)   # the Python send path finishes the write (FrameKernel._finish_send)
             st[S_END] = end
-            st[S_HAVE] = a              # where HIL_SENSOR starts: 0 when it is the only message
+            st[S_NMSG] = nmsg
             st[S_DONE] = j
             st[S_EVENT] = EV_SEND
             return
@@ -209,6 +238,9 @@ def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1,
         st[S_DONE] = j + 1
 
 
+MAX_FRAMES = 1000                       # frames one call runs at most (the heartbeat ends a call every second)
+
+
 class FrameKernel:
     """run_frames for one Px4HilBridge: its scratch arrays, its conditions, and the hand-back of the state."""
 
@@ -219,6 +251,8 @@ class FrameKernel:
         self.ctrl = np.zeros(16)
         self.y = np.empty(N_OUT)
         self.r = np.empty(N_IMU_OUT)
+        self.gout = np.empty(N_GPS_OUT)
+        self.tx = np.zeros(TX_BYTES, np.uint8)
         self._cmds = np.zeros((0, 5))
         self.calls = 0
         self.frames = 0
@@ -226,16 +260,19 @@ class FrameKernel:
         self.syscall_ns = 0          # wall time inside the compiled loop's recv and send calls (not poll)
         self.syscalls = 0
 
-    def ready(self) -> bool:
+    def ready(self, loop) -> bool:
         """The bridge's side of the conditions: lockstep held on an unsigned TCP link without a tap, the
-        compiled scanner and mixer, no RC source, controls in force, nothing pending in the framing."""
+        compiled scanner and mixer, no RC source, controls in force, nothing pending in the framing; and the
+        sensors' GPS is the package's own without delay."""
         b = self.bridge
         link = b.link
         h = b.hil
+        sens = loop.sensors
         return (b._mix is not None and b.rc_source is None and link.fast_scan == b._scan and link.signing is None
                 and link.tap is None and link._stream and not link._closed and link._peer.sock is not None
                 and not link._pending and not link._rx_have and h.lockstep and h.controls is not None
-                and h.first_sensor_usec >= 0 and h.generation == link.generation)
+                and h.first_sensor_usec >= 0 and h.generation == link.generation
+                and sens.delay_samples["gps"] == 0 and "gps" not in sens.__dict__)
 
     def frames_before_heartbeat(self, loop, m: int) -> int:
         """How many of the next m frames come before the one that sends HEARTBEAT (RateLimiter.due)."""
@@ -245,15 +282,20 @@ class FrameKernel:
         if hb.next_t < 0:
             return 0
         t_us, f_us = loop.t_us, loop.frame_us
-        for j in range(1, m + 1):
-            if (t_us + j * f_us) * 1e-6 + 1e-9 >= hb.next_t:
-                return j - 1
-        return m
+        # the first frame j with (t_us + j f_us) 1e-6 + 1e-9 >= next_t, found near its estimate, then checked
+        j = max(1, int((hb.next_t - 1e-9) * 1e6 - t_us) // f_us - 1)
+        while j > 1 and (t_us + (j - 1) * f_us) * 1e-6 + 1e-9 >= hb.next_t:
+            j -= 1
+        while j <= m and (t_us + j * f_us) * 1e-6 + 1e-9 < hb.next_t:
+            j += 1
+        return min(m, j - 1)
 
     def run(self, loop, m: int) -> int:
-        """Up to m frames of loop (SitlLoop) compiled; returns the frames done (their state handed back)."""
+        """Up to m frames of loop (SitlLoop) compiled; returns the frames that stepped (their state handed
+        back; a frame whose write the kernel left to Python is finished here)."""
         b = self.bridge
         link, h, mav, sim, sens = b.link, b.hil, b.link.mav, loop.sim, loop.sensors
+        m = min(m, MAX_FRAMES)
         st, fl = self.st, self.fl
         st[:] = 0
         st[S_K], st[S_T0_US], st[S_FRAME_US] = loop.k, loop.t0_us, loop.frame_us
@@ -264,25 +306,35 @@ class FrameKernel:
         st[S_LISTEN_FD] = link._listen.fileno() if link._listen is not None else -1
         st[S_BUDGET] = min(link.max_rx_bytes, len(link._rx_view))
         st[S_SLICE_MS] = max(1, int(np.ceil(loop.wait_slice_s * 1000.0)))
+        st[S_NEXT_GPS], st[S_GPS_US], st[S_EPOCH_US] = loop._next_gps_us, loop.gps_us, b.unix_epoch_us
+        p = sens.profile
+        st[S_SATS] = p.gps_satellites
         fl[F_T], fl[F_DT], fl[F_WAIT], fl[F_MAX_WAIT] = sim._t, sim.dt, 0.0, loop.stats.max_wait_s
+        fl[F_GPS_T] = np.nan if sens._gps_t is None else sens._gps_t
+        fl[F_EPH], fl[F_EPV] = p.gps_eph_m, p.gps_epv_m
         self.ctrl[:] = h.controls
         hdr = b._tx_hdr
         hdr[K.H_SYS], hdr[K.H_COMP], hdr[K.H_FIELDS] = mav.srcSystem, mav.srcComponent, b.fields_updated
         if self._cmds.shape[0] < m:
             self._cmds = np.zeros((m, 5))
+        # the draws of m frames, in the Python path's order: 10 a frame (IMU), 6 more on a GPS frame
+        t_end = loop.t_us + m * loop.frame_us
+        n_gps = 1 + (t_end - loop._next_gps_us) // loop.gps_us if t_end >= loop._next_gps_us else 0
         rng = sens.rng
         rng_state = rng.bit_generator.state
-        noise = rng.standard_normal((m, 10))
+        n_draws = 10 * m + 6 * n_gps
+        noise = rng.standard_normal(n_draws)
         mi, mf = b._mix
         run_frames(m, st, fl, link._rx_arr, b._rec_i, b._rec_ctrl, self.ctrl, mi, mf, b._u, self._cmds, sim._x,
                    sim._u1, sim._d1, sim._w1, sim._pv, sim._opt, sim._aux, loop.substeps, noise, sens._imu_cfg,
-                   self.y, self.r, b._geo, hdr, b._tx)
+                   self.y, self.r, b._geo, hdr, self.tx, sens._gps_err, sens._gps_cfg, self.gout)
         done, ev = int(st[S_DONE]), int(st[S_EVENT])
         stepped = done + (1 if ev == EV_SEND else 0)     # a frame whose send is left to Python has stepped
-        if stepped < m:
+        used = int(st[S_NOISE])
+        if used != n_draws:
             rng.bit_generator.state = rng_state          # exactly the draws of the frames that stepped
-            if stepped:
-                rng.standard_normal((stepped, 10))
+            if used:
+                rng.standard_normal(used)
         self.calls += 1
         self.frames += done
         self.events[ev] += 1
@@ -314,6 +366,7 @@ class FrameKernel:
         c.actuator_unsolicited += int(st[S_UNSOL])
         c.sensors_sent += int(st[S_SENSORS_SENT])
         c.state_sent += int(st[S_STATE_SENT])
+        c.gps_sent += int(st[S_GPS_SENT])
         lc.rx_bytes += int(st[S_RX_BYTES])
         lc.rx_msgs += int(st[S_RX_MSGS])
         lc.tx_msgs += int(st[S_TX_MSGS])
@@ -326,9 +379,12 @@ class FrameKernel:
         stats.max_wait_s = float(fl[F_MAX_WAIT])
         if stepped == 0:
             return
-        sim = loop.sim
+        sim, sens = loop.sim, loop.sensors
         sim._t = float(fl[F_T])
         loop.k = int(st[S_K])
+        loop._next_gps_us = int(st[S_NEXT_GPS])
+        if fl[F_GPS_T] == fl[F_GPS_T]:
+            sens._gps_t = float(fl[F_GPS_T])
         done = int(st[S_DONE])
         stats.frames += done
         stats.lockstep_frames += done
@@ -349,20 +405,20 @@ class FrameKernel:
         if loop.command_log is not None:
             cm = self._cmds[:stepped]
             loop.command_log.extend((cm[j, :4].copy(), float(cm[j, 4])) for j in range(stepped))
-        imu = loop.sensors.imu_sample(self.r.copy())
+        imu = sens.imu_sample(self.r.copy())
+        gps = sens._delay["gps"].push(sens.gps_sample(self.gout.copy())) if st[S_LAST_GPS] else None
         step = StepOutput(sim._t, sim._x.copy(), self.y.copy())
-        loop.last_frame = Frame(loop.k, t_s, t_us, step.state, step, imu, None, tel, cmd)
+        loop.last_frame = Frame(loop.k, t_s, t_us, step.state, step, imu, gps, tel, cmd)
 
     def _finish_send(self, loop) -> None:
         """The frame whose send the kernel could not complete: the rest of the write as the Python send path
         does it (its timeout, its drop of the peer), then the bridge's and the loop's bookkeeping of the frame."""
         b = self.bridge
         st, link, h, c = self.st, b.link, b.hil, b.counters
-        end, sent, a = int(st[S_END]), int(st[S_SENT]), int(st[S_HAVE])
-        buf = bytes(b._tx[:end])
-        nmsg = 2 if a > 0 else 1
+        end, sent, nmsg = int(st[S_END]), int(st[S_SENT]), int(st[S_NMSG])
+        buf = bytes(self.tx[:end])
         s = link._peer.sock
-        ok = s is not None and link._send_tcp(s, buf[sent:]) if sent < end else True
+        ok = (s is not None and link._send_tcp(s, buf[sent:])) if sent < end else True
         lc = link.counters
         if not ok:
             lc.tx_dropped += nmsg
@@ -401,8 +457,9 @@ def warm_up() -> None:
         run_frames(0, st, np.zeros(N_FL), np.zeros(64, np.uint8), np.zeros((K.MAX_RECORDS, 7), np.int64),
                    np.zeros((K.MAX_RECORDS, 16)), np.zeros(16), np.zeros(K.N_MIX_I, np.int64), np.ones(K.N_MIX_F),
                    np.zeros(5), np.zeros((1, 5)), sim._x, sim._u1, sim._d1, sim._w1, sim._pv, sim._opt, sim._aux, 1,
-                   np.zeros((1, 10)), sens._imu_cfg, np.empty(N_OUT), np.empty(N_IMU_OUT), np.zeros(12),
-                   np.zeros(K.N_HDR, np.int64), np.zeros(K.TX_BYTES, np.uint8))
+                   np.zeros(16), sens._imu_cfg, np.empty(N_OUT), np.empty(N_IMU_OUT), np.zeros(12),
+                   np.zeros(K.N_HDR, np.int64), np.zeros(TX_BYTES, np.uint8), np.zeros(3), sens._gps_cfg,
+                   np.empty(N_GPS_OUT))
     _WARM.append(True)
 
 

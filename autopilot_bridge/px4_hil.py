@@ -403,8 +403,8 @@ class Px4HilBridge:
     def encode_gps(self, frame: Frame):
         g = frame.gps
         vn, ve, vd = (float(v) for v in g.v_ned)
-        speed = math.hypot(vn, ve)
-        cog = UINT16_MAX if speed < 0.05 else _u16((math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0)
+        speed, cogf = kernels.gps_speed_cog(vn, ve)      # compiled: the frame loop's numbers (px4_frames)
+        cog = UINT16_MAX if cogf < 0 else _u16(cogf)
         return self.link.mav.hil_gps_encode(
             self.unix_epoch_us + frame.time_usec, int(g.fix_type), _i32(g.lat_deg * 1e7), _i32(g.lon_deg * 1e7),
             _i32(g.alt_m * 1000.0), _u16(g.eph_m * 100.0), _u16(g.epv_m * 100.0), _u16(speed * 100.0),

@@ -22,17 +22,22 @@ from heli_sitl.jit import njit
 _ACT = mavlink2.MAVLink_hil_actuator_controls_message
 _SEN = mavlink2.MAVLink_hil_sensor_message
 _STA = mavlink2.MAVLink_hil_state_quaternion_message
-for _cls, _fmt in ((_ACT, "<QQ16fB"), (_SEN, "<QfffffffffffffIB"), (_STA, "<Q4ffffiiihhhHHhhh")):
+_GPS = mavlink2.MAVLink_hil_gps_message
+for _cls, _fmt in ((_ACT, "<QQ16fB"), (_SEN, "<QfffffffffffffIB"), (_STA, "<Q4ffffiiihhhHHhhh"),
+                   (_GPS, "<QiiiHHHhhhHBBBH")):
     if _cls.unpacker.format != _fmt:        # pragma: no cover - a changed dialect
         raise ImportError(f"px4_kernels: {_cls.msgname} wire format {_cls.unpacker.format!r}, expected {_fmt!r}")
 ACT_ID, ACT_EXTRA, ACT_SIZE = int(_ACT.id), int(_ACT.crc_extra), int(_ACT.unpacker.size)
 SEN_ID, SEN_EXTRA, SEN_SIZE = int(_SEN.id), int(_SEN.crc_extra), int(_SEN.unpacker.size)
 STA_ID, STA_EXTRA, STA_SIZE = int(_STA.id), int(_STA.crc_extra), int(_STA.unpacker.size)
+GPS_ID, GPS_EXTRA, GPS_SIZE = int(_GPS.id), int(_GPS.crc_extra), int(_GPS.unpacker.size)
 ACCEL_CLIP_M_S2 = 16 * 9.80665          # PX4 clips HIL_SENSOR accel at +-16 g and gyro at +-2000 deg/s
 GYRO_CLIP_RAD_S = math.radians(2000.0)
 _MG = 1000.0 / 9.80665
 MAX_RECORDS = 16                        # actuator frames one scan decodes (more: the rest goes the generic way)
 TX_BYTES = 2 * 280                      # HIL_STATE_QUATERNION + HIL_SENSOR, unsigned, at most
+GPS_BYTES = 12 + 39                     # HIL_GPS, unsigned, at most
+UINT16_MAX = 65535
 
 
 # ------------------------------------------------------------------------------------- geodetic pose
@@ -118,6 +123,43 @@ def _sat(v: float, lo: int, hi: int) -> int:
     if r > hi:
         return hi
     return int(r)
+
+
+# ------------------------------------------------------------------------------------------ HIL_GPS
+@njit(cache=True)
+def gps_speed_cog(vn: float, ve: float) -> tuple:
+    """(ground speed m/s, course over ground in cdeg, or -1 below 0.05 m/s where it is undefined): the values
+    HIL_GPS derives from the NED velocity, in one compiled function that the bridge's Python encoder and the
+    compiled frame loop both call (so both have the same hypot and the same rounding)."""
+    speed = math.hypot(vn, ve)
+    if speed < 0.05:
+        return speed, -1.0
+    return speed, (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0
+
+
+@njit(cache=True)
+def encode_gps(tx, at: int, seq: int, sysid: int, compid: int, time_usec: int, fix: int, lat: float, lon: float,
+               alt: float, eph_m: float, epv_m: float, vn: float, ve: float, vd: float, sats: int) -> int:
+    """HIL_GPS at tx[at:], unsigned, as Px4HilBridge.encode_gps's pymavlink message packs (id 0, yaw 0);
+    returns the end of the frame."""
+    speed, cog = gps_speed_cog(vn, ve)
+    p = at + 10
+    _put_int(tx, p, time_usec, 8)
+    _put_int(tx, p + 8, _sat(lat * 1e7, -2147483648, 2147483647), 4)
+    _put_int(tx, p + 12, _sat(lon * 1e7, -2147483648, 2147483647), 4)
+    _put_int(tx, p + 16, _sat(alt * 1000.0, -2147483648, 2147483647), 4)
+    _put_int(tx, p + 20, _sat(eph_m * 100.0, 0, 65534), 2)
+    _put_int(tx, p + 22, _sat(epv_m * 100.0, 0, 65534), 2)
+    _put_int(tx, p + 24, _sat(speed * 100.0, 0, 65534), 2)
+    _put_int(tx, p + 26, _sat(vn * 100.0, -32768, 32767), 2)
+    _put_int(tx, p + 28, _sat(ve * 100.0, -32768, 32767), 2)
+    _put_int(tx, p + 30, _sat(vd * 100.0, -32768, 32767), 2)
+    _put_int(tx, p + 32, UINT16_MAX if cog < 0 else _sat(cog, 0, 65534), 2)
+    tx[p + 34] = fix
+    tx[p + 35] = sats
+    tx[p + 36] = 0
+    _put_int(tx, p + 37, 0, 2)
+    return _finish(tx, at, GPS_SIZE, seq, sysid, compid, GPS_ID, GPS_EXTRA)
 
 
 # ------------------------------------------------------------------------------------ incoming frames
@@ -320,3 +362,4 @@ def _warm_up() -> None:
     mix_px4(np.zeros(16), False, np.zeros(N_MIX_I, np.int64), np.ones(N_MIX_F), np.zeros(5))
     encode_state_sensor(np.zeros(30), np.zeros(40), np.zeros(13), np.zeros(12), np.zeros(N_HDR, np.int64),
                         np.zeros(TX_BYTES, np.uint8))
+    encode_gps(np.zeros(GPS_BYTES, np.uint8), 0, 0, 1, 1, 0, 3, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 10)

@@ -546,11 +546,11 @@ class SitlLoop:
         return getattr(self.participants[0], "frame_kernel", None)
 
     def _compiled_frames(self, kernel, end_k: int | None, left: int | None) -> int:
-        """Run the frames up to the next one Python must run (a GPS frame, the run's end; the kernel stops
-        before the participant's own) in the participant's kernel; returns how many it ran (0: none)."""
-        if not kernel.ready():
+        """Run the frames up to the next one Python must run (the run's end; the participant's kernel stops
+        before its own, e.g. a HEARTBEAT frame) in the participant's kernel; returns how many it ran (0: none)."""
+        if not kernel.ready(self):
             return 0
-        m = (self._next_gps_us - self.t_us) // self.frame_us - 1      # frames before the next GPS frame
+        m = 1 << 30
         if end_k is not None:
             m = min(m, end_k - self.k)
         if left is not None:

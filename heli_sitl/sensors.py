@@ -25,11 +25,13 @@ import numpy as np
 from heli_sitl.jit import njit
 
 from heli_sitl.basics import DEFAULT_HOME, is_finite_number
-from heli_sitl.frames import ned_to_geodetic
-from heli_sitl.state import EULER, O, POS, S, VEL
+from heli_sitl.frames import geodetic_about, home_ecef
+from heli_sitl.state import EULER, O, POS, S
 
 _SF_X, _SF_Y, _SF_Z = O["sf_x"], O["sf_y"], O["sf_z"]
 _PHI, _P, _Z, _VX = S["phi"], S["p"], S["z"], S["vx"]
+_X = S["x"]
+assert S["y"] == _X + 1 and _Z == _X + 2 and S["vz"] == _VX + 2
 
 G0_M_S2 = 9.80665
 # ISA troposphere (ICAO Doc 7488)
@@ -120,6 +122,31 @@ def _imu_kernel(x, y, w, c, out) -> None:
     out[10] = q_pa / 100.0
     out[11] = alt_meas
     out[12] = ISA_T0_K - ISA_LAPSE_K_M * alt_msl - 273.15
+
+
+# _gps_kernel's configuration g (N_GPS_CFG,): Gauss-Markov time constant, position stds (h, h, v), velocity
+# std, then the home's ECEF point and NED->ECEF rows (frames.home_ecef)
+_G_TAU, _G_STD, _G_VSTD, _G_O, _G_R, N_GPS_CFG = 0, 1, 4, 5, 8, 17
+N_GPS_OUT = 6     # lat deg, lon deg, alt m (MSL), vn, ve, vd m/s
+
+
+@njit(cache=True)
+def _gps_kernel(dt, x, err, w, g, out) -> None:
+    """One GPS sample into out (N_GPS_OUT,): the position error err (3,) advanced dt seconds as a Gauss-Markov
+    walk (in place: e = a e + sigma sqrt(1 - a^2) w, a = exp(-dt / tau)), the position plus it as WGS-84
+    around home (frames.geodetic_about), the velocity plus white noise; w: the six standard normal draws
+    (position 3, velocity 3). Compiled: SensorSuite.gps and autopilot_bridge.px4_frames run this one function."""
+    a = math.exp(-dt / g[_G_TAU])
+    s = math.sqrt(max(1.0 - a * a, 0.0))
+    for i in range(3):
+        err[i] = a * err[i] + g[_G_STD + i] * s * w[i]
+    lat, lon, alt = geodetic_about(x[_X] + err[0], x[_X + 1] + err[1], x[_X + 2] + err[2], g[_G_O:_G_O + 3],
+                                   g[_G_R:_G_R + 9])
+    out[0] = lat
+    out[1] = lon
+    out[2] = alt
+    for i in range(3):
+        out[3 + i] = x[_VX + i] + w[3 + i] * g[_G_VSTD]
 
 
 def dipole_field_ned_gauss(lat_deg: float, lon_deg: float) -> np.ndarray:
@@ -265,6 +292,10 @@ class SensorSuite:
         assert self._imu_cfg.shape == (N_IMU_CFG,)
         self._gps_err = rng.standard_normal(3) * np.array([p.gps_pos_std_h_m, p.gps_pos_std_h_m, p.gps_pos_std_v_m])
         self._gps_t: float | None = None
+        o, r = home_ecef(*self.home)
+        self._gps_cfg = np.concatenate([[p.gps_pos_tau_s, p.gps_pos_std_h_m, p.gps_pos_std_h_m, p.gps_pos_std_v_m,
+                                         p.gps_vel_std_m_s], o, r]).astype(float)
+        assert self._gps_cfg.shape == (N_GPS_CFG,)
 
     # -- IMU, magnetometer, barometer ----------------------------------------------------------------------
     def imu(self, t_s: float, x, y) -> ImuSample:
@@ -296,21 +327,21 @@ class SensorSuite:
     # -- GPS ---------------------------------------------------------------------------------------------
     def gps(self, t_s: float, x) -> GpsSample:
         """Geodetic position around home (WGS-84) with a Gauss-Markov error, NED velocity with white noise."""
-        p = self.profile
         x = np.asarray(x, dtype=float)
         t = float(t_s)
         dt = 0.0 if self._gps_t is None else max(t - self._gps_t, 0.0)
         self._gps_t = t
-        a = math.exp(-dt / p.gps_pos_tau_s)
-        sig = np.array([p.gps_pos_std_h_m, p.gps_pos_std_h_m, p.gps_pos_std_v_m])
-        # e_k+1 = a e_k + sigma sqrt(1 - a^2) w_k: stationary std sigma, correlation time tau
-        self._gps_err = a * self._gps_err + sig * math.sqrt(max(1.0 - a * a, 0.0)) * self.rng.standard_normal(3)
-        n, e, d = x[POS] + self._gps_err
-        lat, lon, alt = ned_to_geodetic(n, e, d, *self.home)
-        v = x[VEL] + self.rng.standard_normal(3) * p.gps_vel_std_m_s
-        sample = GpsSample(lat_deg=lat, lon_deg=lon, alt_m=alt, v_ned=v, fix_type=3, eph_m=p.gps_eph_m,
-                           epv_m=p.gps_epv_m, satellites=p.gps_satellites)
-        return self._delay["gps"].push(sample)
+        # e_k+1 = a e_k + sigma sqrt(1 - a^2) w_k: stationary std sigma, correlation time tau (_gps_kernel)
+        out = np.empty(N_GPS_OUT)
+        _gps_kernel(dt, x, self._gps_err, self.rng.standard_normal(6), self._gps_cfg, out)
+        return self._delay["gps"].push(self.gps_sample(out))
+
+    def gps_sample(self, out: np.ndarray) -> GpsSample:
+        """The GpsSample of the N_GPS_OUT values _gps_kernel wrote into out (no delay line)."""
+        p = self.profile
+        lat, lon, alt = out[:3].tolist()
+        return GpsSample(lat_deg=lat, lon_deg=lon, alt_m=alt, v_ned=out[3:6], fix_type=3, eph_m=p.gps_eph_m,
+                         epv_m=p.gps_epv_m, satellites=p.gps_satellites)
 
     # -- Polhemus tracker (section 4) --------------------------------------------------------------------
     def polhemus(self, t_s: float, x) -> tuple[np.ndarray, np.ndarray]:

@@ -122,7 +122,7 @@ def test_compiled_frames_equal_the_python_loop_bit_for_bit():
     a, b = _session(True), _session(False)
     assert b["kernel"][0] == 0                             # off: every frame in Python
     frames, events = a["kernel"]
-    assert frames >= 0.6 * FRAMES, a["kernel"]             # on: most frames compiled ...
+    assert frames >= 0.9 * FRAMES, a["kernel"]             # on: most frames compiled (GPS ones too) ...
     assert events[F.EV_RX] >= 10                           # ... and the odd reads handed to the Python framing
     # what the client got, byte for byte (HIL_SENSOR, HIL_STATE_QUATERNION, HIL_GPS, HEARTBEAT, COMMAND_ACK)
     assert len(a["bytes"]) > FRAMES * 60 and a["bytes"] == b["bytes"]
@@ -146,3 +146,4 @@ def test_frame_loop_cache_follows_the_physics_sources():
     files = {p.relative_to(jit.Path(F.__file__).resolve().parent.parent).as_posix() for p in jit.closure(F.__file__)}
     assert {"heli_sitl/integrate.py", "heli_sitl/sensors.py", "heli_sitl/loop.py", "heli_sitl/model.py",
             "autopilot_bridge/px4_kernels.py"} <= files
+

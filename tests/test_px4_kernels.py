@@ -16,6 +16,8 @@ from autopilot_bridge.link import Packer, mavlink2
 from autopilot_bridge.px4_hil import _SENSOR, _STATE
 from autopilot_bridge.testing import px4_encode_sensor, px4_encode_state
 from autopilot_bridge.swashplate import load_px4_mixer
+from heli_sitl.frames import ned_to_geodetic
+from heli_sitl.state import N_STATE, POS, VEL
 from heli_sitl.limits import clamp_counted
 from heli_sitl.loop import Command, _fusable
 from px4_test_autopilot import pack_actuator_controls, read_plain_frames
@@ -223,3 +225,62 @@ def test_lockstep_session_bytes_and_state_equal_with_and_without_compiled_paths(
     assert a[2] == b[2] and a[3] == b[3] and a[4] == b[4]
     assert a[5] == (True, True, True) and b[5] == (False, False, False)   # the compiled paths ran, or none
     assert a[2]["actuator_clamped"] > 0 and a[2]["actuator_stale"] > 0 and a[2]["gps_sent"] > 20
+
+
+def _gps_reference(sens, t_s, x, w):
+    """SensorSuite.gps's arithmetic in numpy as it was written before it was compiled (the Gauss-Markov error,
+    frames.ned_to_geodetic, the velocity noise), on the draws w (6,)."""
+    p = sens.profile
+    dt = 0.0 if sens._gps_t is None else max(t_s - sens._gps_t, 0.0)
+    a = math.exp(-dt / p.gps_pos_tau_s)
+    sig = np.array([p.gps_pos_std_h_m, p.gps_pos_std_h_m, p.gps_pos_std_v_m])
+    err = a * sens._gps_err + sig * math.sqrt(max(1.0 - a * a, 0.0)) * w[:3]
+    n, e, d = x[POS] + err
+    lat, lon, alt = ned_to_geodetic(n, e, d, *sens.home)
+    return np.array([lat, lon, alt, *(x[VEL] + w[3:] * p.gps_vel_std_m_s)]), err
+
+
+def test_compiled_gps_sample_equals_its_numpy_arithmetic():
+    from heli_sitl.sensors import SensorSuite
+    rng = np.random.default_rng(5)
+    sens = SensorSuite("jmavsim", rng=np.random.default_rng(1), home=(-33.9, 151.2, 5.0))
+    for k in range(400):
+        x = np.zeros(N_STATE)
+        x[POS] = rng.standard_normal(3) * rng.choice([1.0, 300.0])
+        x[VEL] = rng.standard_normal(3) * 5.0
+        t = 0.1 * k + (0.0 if k % 7 else 1e-3)
+        state = sens.rng.bit_generator.state
+        w = sens.rng.standard_normal(6)
+        sens.rng.bit_generator.state = state
+        want, err = _gps_reference(sens, t, x, w)
+        g = sens.gps(t, x)
+        got = np.array([g.lat_deg, g.lon_deg, g.alt_m, *g.v_ned])
+        assert got.tobytes() == want.tobytes() and sens._gps_err.tobytes() == err.tobytes()
+
+
+@pytest.mark.network
+def test_compiled_hil_gps_equals_pymavlink():
+    """px4_kernels.encode_gps = the bridge's HIL_GPS (pymavlink's hil_gps_encode + pack) on the GPS samples of a
+    run and on velocities around the course-over-ground threshold and the field limits."""
+    s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none", "--pacing", "afap")
+    try:
+        px4 = s.extra["px4"]
+        frames = [f for f in (s.loop.step_frame() for _ in range(500)) if f.gps is not None]
+        rng = np.random.default_rng(3)
+        g0 = frames[-1].gps
+        for v in [(0.0, 0.0, 0.0), (0.03, -0.03, 1.0), (0.0354, 0.0354, 0.0), (-0.05, 0.0, 0.0), (400.0, -400.0, 9.0),
+                  *(rng.standard_normal((40, 3)) * 3.0).tolist()]:
+            frames.append(frames[-1].__class__(**{**frames[-1].__dict__, "gps": g0.__class__(
+                **{**g0.__dict__, "v_ned": np.array(v)})}))
+        tx = np.zeros(K.GPS_BYTES, np.uint8)
+        for i, f in enumerate(frames):
+            g = f.gps
+            ref = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+            ref.seq = i % 256
+            want = px4.encode_gps(f).pack(ref)
+            end = K.encode_gps(tx, 0, i % 256, 1, 1, px4.unix_epoch_us + f.time_usec, int(g.fix_type), g.lat_deg,
+                               g.lon_deg, g.alt_m, g.eph_m, g.epv_m, *(float(v) for v in g.v_ned), int(g.satellites))
+            assert bytes(tx[:end]) == want, i
+        assert len(frames) > 60
+    finally:
+        s.close()
