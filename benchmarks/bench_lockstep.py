@@ -271,8 +271,8 @@ def main(argv=None) -> int:
                 print(f"  {share * 100:.0f} % of the frames in the compiled frame loop; wall time inside its recv + "
                       f"send calls {sysc:.1f} us a frame (on one CPU this includes the autopilot it wakes)")
                 print(f"  bare loopback TCP, the sim's side of one frame ({int(round(tx_b))} B sent, "
-                      f"{int(round(rx_b))} B received, no other work): send + recv {bare:.1f} us, poll {bare_poll:.1f} us"
-                      f" = {(bare + bare_poll) / phys:.2f}x physics")
+                      f"{int(round(rx_b))} B received, no other work): send + recv {bare:.1f} us, poll "
+                      f"{bare_poll:.1f} us = {(bare + bare_poll) / phys:.2f}x physics")
                 floor = bare + bare_poll
                 print(f"  syscall floor (bare send + recv + poll) {floor:.1f} us = {floor / phys:.2f}x physics; frame "
                       f"cost without it: {cpu - floor:.1f} us = {(cpu - floor) / phys:.2f}x physics")

@@ -548,6 +548,8 @@ class SitlLoop:
     def _compiled_frames(self, kernel, end_k: int | None, left: int | None) -> int:
         """Run the frames up to the next one Python must run (the run's end; the participant's kernel stops
         before its own, e.g. a HEARTBEAT frame) in the participant's kernel; returns how many it ran (0: none)."""
+        if self.on_frame is not None or self.frame_hooks or self.command_effects is not None:
+            return 0                # a callback set during the run takes every frame back to Python
         if not kernel.ready(self):
             return 0
         m = 1 << 30
