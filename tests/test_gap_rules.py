@@ -1,6 +1,6 @@
-"""Issue 12's evidence rules, each with the numbers it must give: parameters a log cannot see are held at their null
-value (not fitted to a search bound), the evidence statistic, and what a log could have detected. Seeds are from
-the tuning half (bench_gap.py's report half is for the quoted figures)."""
+"""The evidence rules (docs/gap.md, section 3b), each with the numbers it must give: parameters a log cannot see
+are held at their null value (not fitted to a search bound), the evidence statistic, and what a log could have
+detected. Seeds are from the tuning half (bench_gap.py's report half is for the quoted figures)."""
 from __future__ import annotations
 
 import sys
@@ -99,9 +99,9 @@ def test_an_effect_seen_in_a_few_segments_is_evidence():
 
 @pytest.mark.slow
 def test_a_lag_of_the_cyclic_servos_alone_is_named_in_truth2_free_flight(tmp_path):
-    """Issue 12, kind 5: a 44 ms first-order lag of truth2's two cyclic servos (free flight, tuning seed 701) used to
-    read "unexplained" at 3.8x the noise level (evidence 1.6 standard errors: one manoeuvre segment held most of
-    the gap). It is named servo_bandwidth first, by the cyclic-only lag, with tau within 5 ms."""
+    """A lag of one servo group: a 44 ms first-order lag of truth2's two cyclic servos (free flight, tuning seed
+    701) used to read "unexplained" at 3.8x the noise level (evidence 1.6 standard errors: one manoeuvre segment
+    held most of the gap). It is named servo_bandwidth first, by the cyclic-only lag, with tau within 5 ms."""
     from benchmarks.truth2 import generate as generate2
     g = generate2(["cyclic_lag"], stand="free", seed=701, duration_s=40.0, noise="low")
     dg = Diagnoser(GapData.from_log(read_flight_log(g.write(tmp_path / "cyc.csv"))), P).run()

@@ -1,4 +1,4 @@
-"""Issue 12: the gap diagnosis on logs of the second truth source (benchmarks/truth2: the paper written apart from
+"""The gap diagnosis on logs of the second truth source (benchmarks/truth2: the paper written apart from
 heli_sitl), claims only with evidence, no named effect at a search bound, delay and latency as one group, and
 what a log could have detected. Seeds are from the tuning half (the report half is for bench_gap.py's figures)."""
 from __future__ import annotations
@@ -96,7 +96,7 @@ def test_truth2_hover_derivatives_match_heli_sitl():
 @pytest.mark.slow
 @pytest.mark.parametrize("stand,seed,noise", [("roll", 3, "low"), ("yaw", 4, "high"), ("free", 5, "low")])
 def test_effect_free_truth2_logs_get_no_named_effect(tmp_path, stand, seed, noise):
-    """Issue 12: the second source's effect-free logs carry a small model-form gap; the answer must be "no effect"
+    """The second source's effect-free logs carry a small model-form gap; the answer must be "no effect"
     or "unexplained", never an effect."""
     _, dg = _diag(tmp_path, (), stand, seed, noise)
     assert dg.verdict in ("no effect", "unexplained"), (dg.answer, [(f.candidate, f.gain) for f in dg.rounds[0][:3]])

@@ -4,9 +4,9 @@ greedily while it pays, and name together the effects the data cannot tell apart
 Score of a candidate = relative reduction of the held-out weighted sum of squares minus a complexity penalty per
 fitted parameter. A candidate is accepted when its score passes ACCEPT and its absolute reduction is
 statistically clear (SIGNIF per parameter, in units of the noise variance). Nothing accepted: "no effect" when the
-nominal residual is at the noise level, else "unexplained". Near-ties between effects of different classes (the runner-up leaves a held-out cost within TIE of the best's; and,
-more leniently, the structural pairs servo delay / sensor latency and input offset / sensor bias) are reported as
-ambiguous, naming both.
+nominal residual is at the noise level, else "unexplained". Near-ties between effects of different classes (the
+runner-up leaves a held-out cost within TIE of the best's; and, more leniently, the structural pairs servo delay /
+sensor latency and input offset / sensor bias) are reported as ambiguous, naming both.
 """
 from __future__ import annotations
 
@@ -151,7 +151,9 @@ class Diagnosis:
 
     @property
     def top(self) -> str:
-        return self.named[0] if self.named else ("none" if self.verdict == Verdict.NO_EFFECT else str(Verdict.UNEXPLAINED))
+        if self.named:
+            return self.named[0]
+        return "none" if self.verdict == Verdict.NO_EFFECT else str(Verdict.UNEXPLAINED)
 
     def is_ambiguous(self, effect: str) -> bool:
         return any(effect in (a, b) for a, b, _ in self.ambiguous)
