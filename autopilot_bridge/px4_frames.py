@@ -3,16 +3,17 @@ send) in one ``nogil`` numba call that makes its own system calls (libc ``recv``
 Python loop (heli_sitl.loop.SitlLoop with autopilot_bridge.px4_hil.Px4HilBridge) as the checked reference.
 
 What runs here is the arithmetic of the per-frame kernels the Python path already uses (px4_kernels
-.scan_actuators, .mix_px4, .encode_state_sensor; heli_sitl.loop._step_sense), in the order the Python path runs
-them, and the Python path's bookkeeping on plain integers: the bridge's answer rule (stale, unsolicited, the
-clamp count), its counters, the link's counters and MAVLink sequence, the loop's frame count and statistics,
-the random draws. :class:`FrameKernel` hands every one of them back to the Python objects after each call, so
+.scan_actuators, .mix_px4, .encode_gps, .encode_state_sensor; heli_sitl.loop._step_sense, heli_sitl.sensors
+._gps_kernel), in the order the Python path runs them, and the Python path's bookkeeping on plain integers:
+the bridge's answer rule (stale, unsolicited, the clamp count), its counters, the link's counters and MAVLink
+sequence, the loop's frame count, statistics and schedules, the GPS error walk, the random draws.
+:class:`FrameKernel` hands every one of them back to the Python objects after each call, so
 the next Python frame starts from exactly the state the Python path would have left.
 
 It runs only frames the Python path would run the same way, and returns to Python for anything else, before
 that thing has changed any state:
 
-- a frame with GPS, HEARTBEAT or RC_CHANNELS (the batch ends before it);
+- a HEARTBEAT frame (once a second of sim time: the call ends before it);
 - a read that is not only whole, valid, in-range HIL_ACTUATOR_CONTROLS frames (a reject, a clamp to NaN, any
   other message, a partial frame, a full receive buffer): the bytes stay in the link's receive buffer and the
   Python poll frames them (``link._rx_have``);
@@ -21,10 +22,11 @@ that thing has changed any state:
   (the Python send path finishes it with its timeout and counts), a non-finite command.
 
 SitlLoop decides whether a frame may be compiled at all (SitlLoop.run: lockstep as fast as the autopilot
-answers, no per-frame Python callback, the package's own Simulator and SensorSuite, the real monotonic clock);
-:meth:`FrameKernel.ready` adds the bridge's conditions (an unsigned TCP link without a tap, the compiled mixer,
-no RC source, lockstep held, controls in force). tests/test_px4_frames.py runs the same sessions with the
-compiled loop on and off and compares every byte sent, the states and every counter.
+answers, one participant, no per-frame Python callback, the package's own Simulator and SensorSuite, the real
+monotonic clock); :meth:`FrameKernel.ready` adds the bridge's conditions (an unsigned TCP link without a tap,
+the compiled mixer, no RC source, lockstep held, controls in force, a GPS without latency).
+tests/test_px4_frames.py runs the same session with the compiled loop on and off and compares every byte sent,
+the states and every counter.
 """
 from __future__ import annotations
 

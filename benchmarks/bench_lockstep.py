@@ -115,7 +115,7 @@ def one_run(hover_s: float, flybar: str, in_thread: bool, compiled: bool = True)
             marks["start"] = (sim._x.copy(), sim._aux.copy(), sim, len(cmds))
             marks["kf0"], marks["ks0"] = (kern.frames, kern.syscall_ns) if kern is not None else (0, 0)
             return
-        # CPU time is a system call: read it at the checkpoints (every GPS frame at most)
+        # CPU time is a system call: read it at the checkpoints (once a sim second with the compiled frames)
         marks["t1"], marks["k1"], marks["c1"] = time.perf_counter(), f.k, time.process_time()
         marks["x1"], marks["n1"] = sim._x.copy(), len(cmds)
         marks["kf1"], marks["ks1"] = (kern.frames, kern.syscall_ns) if kern is not None else (0, 0)

@@ -351,8 +351,9 @@ class SitlLoop:
         # the command in force -> what the model gets, once a frame (serve --effect: servo delay, lag, ...)
         self.command_effects: Callable[[Command], Command] | None = None
         # called after the frames Python runs: every frame on the checked path; with a participant's compiled
-        # frame loop (below) at least on every GPS frame and after every wait slice. For callbacks that are
-        # rate-limited anyway (serve's status line and event log) and for stopping a run (stop()).
+        # frame loop (below) at least once a second of sim time (its HEARTBEAT frames) and after every wait
+        # slice. For callbacks that are rate-limited anyway (serve's status line and event log) and for
+        # stopping a run (stop()).
         self.on_checkpoint: Callable[[Frame], None] | None = None
         # (delta, throttle) of every frame appended here when it is a list (benchmarks, tests); both paths
         self.command_log: list | None = None

@@ -184,8 +184,9 @@ def test_slow_autopilot_makes_the_sim_wait(compiled):
 
 def _fly_client(s, ap, wall_s: float = 15.0, sim_s: float = 60.0):
     """Serve ap (a Px4TestAutopilot) until it stops; a watchdog stops a deadlocked loop after wall_s. The stop
-    is checked at the loop's checkpoints (every frame on the Python path, every GPS frame with the compiled
-    frame loop), so the compiled frames run when the loop allows them (the ``compiled`` fixture)."""
+    is checked at the loop's checkpoints (every frame on the Python path, every HEARTBEAT frame, once a sim
+    second, with the compiled frame loop), so the compiled frames run when the loop allows them (the
+    ``compiled`` fixture)."""
     th = ClientThread(lambda: ap.run(until_landed=False, timeout_s=wall_s + 5))
     th.start()
     dog = threading.Timer(wall_s, s.loop.stop)
@@ -219,8 +220,9 @@ def _check_kernel(s, compiled: bool) -> None:
 
 
 def test_boot_reads_without_answering_then_answers_each(compiled):
-    """PX4 reads sensors while it boots before its first answer (lockstep must follow its rule, not count). A client that reads 20 HIL_SENSOR
-    without answering, then answers each one, must not deadlock the lockstep (it did: 21 sent, 1 answer)."""
+    """PX4 reads sensors while it boots before its first answer (lockstep must follow its rule, not count
+    sensors against answers). A client that reads 20 HIL_SENSOR without answering, then answers each one, must
+    not deadlock the lockstep (it did: 21 sent, 1 answer)."""
     s = _served(compiled)
     try:
         ap = Px4TestAutopilot(s.links[0].local_port, boot_reads=20, answer_newest=False, max_sensors=400)
