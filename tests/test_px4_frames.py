@@ -147,3 +147,52 @@ def test_frame_loop_cache_follows_the_physics_sources():
     assert {"heli_sitl/integrate.py", "heli_sitl/sensors.py", "heli_sitl/loop.py", "heli_sitl/model.py",
             "autopilot_bridge/px4_kernels.py"} <= files
 
+
+
+def _stuck_reader(compiled: bool):
+    """A peer that answers (with a stamp of its own, which steps) but never reads: the sim's writes fill the
+    socket buffers until a send is not taken whole; the Python send path's timeout then drops the peer."""
+    s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none")
+    s.loop.compiled_frames = compiled
+    px4 = s.extra["px4"]
+    px4.link.send_timeout_s = 0.2
+    c = socket.socket()
+    c.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 32768)      # before connect: the window it offers
+    c.settimeout(10.0)
+    c.connect(("127.0.0.1", px4.link.local_port))
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    stop = threading.Event()
+
+    def answer():
+        while not stop.is_set():
+            try:
+                c.sendall(pack_actuator_controls(mav, 1, [0.1] * 16, 129, 1))
+            except OSError:
+                return
+            mav.seq = (mav.seq + 1) % 256
+            stop.wait(0.0002)
+    th = threading.Thread(target=answer, daemon=True)
+    try:
+        s.loop.step_frame()                                   # accept
+        px4.link._peer.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+        th.start()
+        s.loop.on_checkpoint = lambda f: s.loop.stop() if px4.link.counters.disconnects or f.t_s > 120 else None
+        s.loop.run()
+        return px4, s.loop
+    finally:
+        stop.set()
+        c.close()
+        th.join(5)
+        s.close()
+
+
+def test_a_send_the_socket_does_not_take_whole_is_finished_by_the_python_send_path():
+    for compiled in (True, False):
+        px4, loop = _stuck_reader(compiled)
+        lc, c = px4.link.counters, px4.counters
+        assert lc.disconnects == 1 and lc.tx_dropped >= 1 and not px4.holds_clock(), compiled
+        assert loop.stats.lockstep_frames >= 200, loop.stats.lockstep_frames
+        # the dropped frame's sensor is not counted as sent, on the bridge and on the connection alike
+        assert c.sensors_sent == px4.hil.n_sent < loop.stats.frames and lc.tx_msgs + lc.tx_dropped > c.sensors_sent
+        if compiled:
+            assert px4.frame_kernel.events[F.EV_SEND] == 1, px4.frame_kernel.events
