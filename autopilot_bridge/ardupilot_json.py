@@ -23,7 +23,9 @@ Lockstep: each new servo packet lets the loop step one frame; the reply carries 
 packet with the same frame_count as the last one is a resend: it is answered again without stepping. A
 smaller frame_count is an ArduPilot restart: accepted, the sim goes on from its current time. Packets of the
 wrong size or magic are counted and dropped. If no packet comes for ``lost_timeout_s`` (injected monotonic
-clock) the bridge lets go of the clock and the loop goes back to real time until ArduPilot returns.
+clock, counted from the owner's last packet or the reply to it, whichever is later: a sim that takes long to
+answer does not lose its ArduPilot) the bridge lets go of the clock and the loop goes back to real time until
+ArduPilot returns.
 
 Peers: the first address that sends a valid servo packet owns the port; packets from any other address are
 counted (``rx_refused_peer``), never parsed into the model, never answered. When the owner has been lost
@@ -204,6 +206,10 @@ class ArduPilotJsonBridge:
         self._throttle = 0.0
         self._lockstep = False
         self._last_rx_wall: float | None = None
+        # the owner's turn began (its last packet, or our reply to it, whichever is later): the lost timeout counts
+        # from here, so time the sim itself spends between a packet and its reply (a first-use compile, a stall)
+        # is never charged to ArduPilot
+        self._quiet_since: float | None = None
         self._last_reply: bytes | None = None
         self._last_t_s = -math.inf
 
@@ -274,7 +280,7 @@ class ArduPilotJsonBridge:
             self.peer = addr
             self._own(addr)
         self.frame_rate = int(rate)
-        self._last_rx_wall = self.clock()
+        self._last_rx_wall = self._quiet_since = self.clock()
         if self._last_count is not None and count == self._last_count:
             c.rx_resends += 1
             self._resend = True
@@ -337,8 +343,8 @@ class ArduPilotJsonBridge:
         if self._resend and self._last_reply is not None and self.peer is not None:
             self._send(self._last_reply)
         self._resend = False
-        if self._lockstep and self._last_rx_wall is not None and not self._pending:
-            if self.clock() - self._last_rx_wall > self.lost_timeout_s:
+        if self._lockstep and self._quiet_since is not None and not self._pending:
+            if self.clock() - self._quiet_since > self.lost_timeout_s:
                 self._lockstep = False
                 c.lost += 1
 
@@ -397,6 +403,7 @@ class ArduPilotJsonBridge:
         self._last_t_s = frame.t_s
         self._last_reply = encode_state_json(frame.t_s, frame.state, frame.imu.accel_frd, frame.imu.gyro_frd)
         self._send(self._last_reply)
+        self._quiet_since = self.clock()
 
     def close(self) -> None:
         self._close_owner()

@@ -200,6 +200,37 @@ def test_lost_ardupilot_releases_the_clock():
         s.close()
 
 
+def test_a_slow_frame_of_the_sim_does_not_lose_its_ardupilot():
+    """The lost timeout counts ArduPilot's silence, not the sim's own time between a packet and its reply. A
+    frame that takes longer than lost_timeout_s (a kernel compiled on first use with a cold cache did this in CI:
+    the loop let go of the clock and stepped real-time frames) keeps the lockstep: one 1 ms frame per packet."""
+    t = [0.0]
+    s = ap_served()
+    br = s.extra["ardupilot"]
+    br.clock = lambda: t[0]
+    command, calls = br.command, [0]
+
+    def slow_command(t_s):
+        calls[0] += 1
+        if calls[0] in (20, 21, 40):
+            t[0] += 5.0             # this frame took 5 s of the bridge's clock, 5x lost_timeout_s
+        return command(t_s)
+
+    br.command = slow_command
+    rest = ArduPilotSwash("H3_120").delta_to_pwm(np.zeros(4), 0.0)
+    try:
+        ap = FakeArduPilot(br.local_port)
+        try:
+            replies = run_client(s, lambda: [ap.exchange(rest) for _ in range(60)])
+        finally:
+            ap.close()
+    finally:
+        s.close()
+    assert calls[0] > 40 and br.counters.lost == 0
+    ts = np.array([json.loads(r)["timestamp"] for r in replies])
+    assert np.allclose(np.diff(ts[5:]), 0.001)
+
+
 def test_a_second_local_socket_is_refused_while_the_owner_flies():
     """Only the ArduPilot peer steers the model: valid servo packets from another local socket neither step nor
     steer it and get no reply; they are counted. Once the owner is lost (a restarted ArduPilot sends from a new port) the next
