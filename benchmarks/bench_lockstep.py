@@ -16,7 +16,9 @@ state at the first measured frame with each frame's command, in one compiled loo
 (median of 5; it must end in the run's state bit for bit, which it prints). Target: frame <= 3x physics.
 Beside it: the share of frames the compiled loop ran, and the syscall floor: the sim's side of one frame's
 system calls (send the frame's bytes, recv the answer's, one poll) on a bare loopback TCP connection with no
-other work, in compiled code; the frame cost is printed with and without it.
+other work, in compiled code; the frame cost is printed with and without it. And the lockstep floor: the same
+round trip as the sim must make it, waiting in poll for a peer (compiled, in a thread of its own) that answers at
+once, the sim thread's CPU counted (the wait and the wake-up included; the bare floor never blocks).
 
     .venv/bin/python benchmarks/bench_lockstep.py [--repeats 3] [--hover-s 10] [--flybar rotating] [--cpu 1]
         [--python-frames] [--no-thread]
@@ -210,6 +212,70 @@ def bare_syscalls_us(ntx: int, nrx: int, n: int = 20000) -> tuple[float, float]:
     return statistics.median(r[0] for r in res) / n * 1e-3, statistics.median(r[1] for r in res) / n * 1e-3
 
 
+@njit(cache=True, nogil=True)
+def _echo(b, n, buf, ntx, nrx):
+    """The peer of _blocking_round_trips: n times, read ntx bytes on b and answer nrx."""
+    for _ in range(n):
+        got = 0
+        while got < ntx:
+            k = _recv(b, buf.ctypes.data, buf.size, 0)
+            if k <= 0:
+                return -1
+            got += k
+        _send(b, buf.ctypes.data, nrx, 0x4000)
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def _blocking_round_trips(a, n, tx, rx, ntx, nrx):
+    """n lockstep round trips as the sim makes them, with no other work: send ntx bytes on a, wait in poll for
+    the peer's answer (the peer runs in another thread), recv its nrx bytes."""
+    pfd = np.zeros(2, np.int32)
+    pfd[0] = a
+    for _ in range(n):
+        _send(a, tx.ctypes.data, ntx, 0x4000)
+        got = 0
+        while got < nrx:
+            pfd[1] = 1
+            _poll(pfd.ctypes.data, 1, 1000)
+            k = _recv(a, rx.ctypes.data, rx.size, 0x40)
+            if k == 0:
+                return -1
+            if k > 0:
+                got += k
+    return 0
+
+
+def blocking_round_trip_us(ntx: int, nrx: int, n: int = 20000) -> float:
+    """CPU of the sim's thread per lockstep round trip on a bare loopback TCP connection whose peer (compiled, in
+    a thread of its own) answers at once: the wait in poll and the wake-up included, which bare_syscalls_us never
+    pays (its peer runs in line, so nothing ever blocks). Median of 5."""
+    import socket
+    ls = socket.socket()
+    ls.bind(("127.0.0.1", 0))
+    ls.listen(1)
+    a = socket.create_connection(ls.getsockname())
+    b, _ = ls.accept()
+    for sk in (a, b):
+        sk.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    tx, rx, buf = np.zeros(4096, np.uint8), np.zeros(65536, np.uint8), np.zeros(65536, np.uint8)
+    warm, reps = 200, 5
+    peer = threading.Thread(target=_echo, args=(b.fileno(), warm + reps * n, buf, ntx, nrx), daemon=True)
+    res = []
+    try:
+        peer.start()
+        _blocking_round_trips(a.fileno(), warm, tx, rx, ntx, nrx)
+        for _ in range(reps):
+            c0 = time.thread_time_ns()
+            _blocking_round_trips(a.fileno(), n, tx, rx, ntx, nrx)
+            res.append((time.thread_time_ns() - c0) / n * 1e-3)
+        peer.join(30)
+    finally:
+        for sk in (a, b, ls):
+            sk.close()
+    return statistics.median(res)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -276,6 +342,10 @@ def main(argv=None) -> int:
                 floor = bare + bare_poll
                 print(f"  syscall floor (bare send + recv + poll) {floor:.1f} us = {floor / phys:.2f}x physics; frame "
                       f"cost without it: {cpu - floor:.1f} us = {(cpu - floor) / phys:.2f}x physics")
+                rt = blocking_round_trip_us(int(round(tx_b)), int(round(rx_b)))
+                print(f"  lockstep floor (send, wait in poll for a compiled peer that answers at once, recv; the sim "
+                      f"thread's CPU, nothing else): {rt:.1f} us = {rt / phys:.2f}x physics; frame cost without it: "
+                      f"{cpu - rt:.1f} us = {(cpu - rt) / phys:.2f}x physics")
     sched = "SCHED_FIFO 10" if a.fifo and os.sched_getscheduler(0) == os.SCHED_FIFO else "default scheduler"
     aff = sorted(os.sched_getaffinity(0))
     sched += f", CPUs {aff}" if len(aff) < (os.cpu_count() or 1) else ", any CPU"
