@@ -192,8 +192,8 @@ def _bare_round_trips(a, b, n, tx, rx, ntx, nrx, ts):
     return sr, pl
 
 
-def bare_syscalls_us(ntx: int, nrx: int, n: int = 20000) -> tuple[float, float]:
-    """(us per frame in the sim's send + recv, in its poll) on a bare loopback TCP connection (median of 5)."""
+def _tcp_pair():
+    """(listener, a, b): a loopback TCP connection a <-> b, Nagle off on both ends (as the PX4 link)."""
     import socket
     ls = socket.socket()
     ls.bind(("127.0.0.1", 0))
@@ -202,6 +202,12 @@ def bare_syscalls_us(ntx: int, nrx: int, n: int = 20000) -> tuple[float, float]:
     b, _ = ls.accept()
     for sk in (a, b):
         sk.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return ls, a, b
+
+
+def bare_syscalls_us(ntx: int, nrx: int, n: int = 20000) -> tuple[float, float]:
+    """(us per frame in the sim's send + recv, in its poll) on a bare loopback TCP connection (median of 5)."""
+    ls, a, b = _tcp_pair()
     tx, rx, ts = np.zeros(4096, np.uint8), np.zeros(65536, np.uint8), np.zeros(2, np.int64)
     try:
         _bare_round_trips(a.fileno(), b.fileno(), 200, tx, rx, ntx, nrx, ts)
@@ -250,14 +256,7 @@ def blocking_round_trip_us(ntx: int, nrx: int, n: int = 20000) -> float:
     """CPU of the sim's thread per lockstep round trip on a bare loopback TCP connection whose peer (compiled, in
     a thread of its own) answers at once: the wait in poll and the wake-up included, which bare_syscalls_us never
     pays (its peer runs in line, so nothing ever blocks). Median of 5."""
-    import socket
-    ls = socket.socket()
-    ls.bind(("127.0.0.1", 0))
-    ls.listen(1)
-    a = socket.create_connection(ls.getsockname())
-    b, _ = ls.accept()
-    for sk in (a, b):
-        sk.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    ls, a, b = _tcp_pair()
     tx, rx, buf = np.zeros(4096, np.uint8), np.zeros(65536, np.uint8), np.zeros(65536, np.uint8)
     warm, reps = 200, 5
     peer = threading.Thread(target=_echo, args=(b.fileno(), warm + reps * n, buf, ntx, nrx), daemon=True)
