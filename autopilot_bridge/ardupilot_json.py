@@ -205,7 +205,6 @@ class ArduPilotJsonBridge:
         self._delta = np.zeros(4)
         self._throttle = 0.0
         self._lockstep = False
-        self._last_rx_wall: float | None = None
         # the owner's turn began (its last packet, or our reply to it, whichever is later): the lost timeout counts
         # from here, so time the sim itself spends between a packet and its reply (a first-use compile, a stall)
         # is never charged to ArduPilot
@@ -280,7 +279,7 @@ class ArduPilotJsonBridge:
             self.peer = addr
             self._own(addr)
         self.frame_rate = int(rate)
-        self._last_rx_wall = self._quiet_since = self.clock()
+        self._quiet_since = self.clock()
         if self._last_count is not None and count == self._last_count:
             c.rx_resends += 1
             self._resend = True

@@ -430,11 +430,7 @@ class FrameKernel:
             lc.tx_bytes += end
         if ok and link.connected:
             c.sensors_sent += 1
-            h.last_sensor_usec = loop.t_us
-            h.n_sent += 1
-            if h.answer_in:
-                h.steps_on_answer += 1
-            h.answer_in = False
+            h.sensor_sent(loop.t_us)
         else:
             h.lockstep = False
         st_ = loop.stats

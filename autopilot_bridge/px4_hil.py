@@ -147,6 +147,16 @@ class HilState:
     next_state_us: int = 0
     msgs: list = field(default_factory=list)
 
+    def sensor_sent(self, time_usec: int) -> None:
+        """A HIL_SENSOR stamped time_usec went out whole on this connection: an answer from now on may step."""
+        self.last_sensor_usec = time_usec
+        if self.first_sensor_usec < 0:
+            self.first_sensor_usec = time_usec
+        self.n_sent += 1
+        if self.answer_in:
+            self.steps_on_answer += 1
+        self.answer_in = False
+
 
 class Px4HilBridge:
     """The PX4 HIL participant of the SITL loop (heli_sitl.loop.Participant).
@@ -462,12 +472,6 @@ class Px4HilBridge:
             link.send_values(_SENSOR, self.sensor_values(frame))
         if link.end_batch() and link.connected:
             self.counters.sensors_sent += 1
-            h.last_sensor_usec = frame.time_usec
-            if h.first_sensor_usec < 0:
-                h.first_sensor_usec = frame.time_usec
-            h.n_sent += 1
-            if h.answer_in:
-                h.steps_on_answer += 1
-            h.answer_in = False
+            h.sensor_sent(frame.time_usec)
         else:
             h.lockstep = False

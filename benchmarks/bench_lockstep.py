@@ -157,6 +157,18 @@ def one_run(hover_s: float, flybar: str, in_thread: bool, compiled: bool = True)
 
 
 @njit(cache=True, nogil=True)
+def _recv_at_least(fd, buf, n, flags):
+    """recv on fd into buf until n bytes have come; False on the end of the connection or an error."""
+    got = 0
+    while got < n:
+        k = _recv(fd, buf.ctypes.data, buf.size, flags)
+        if k <= 0:
+            return False
+        got += k
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _bare_round_trips(a, b, n, tx, rx, ntx, nrx, ts):
     """n frames' worth of the sim's system calls on a loopback TCP pair (a: the sim's end, b: the peer's),
     nothing else: send ntx bytes on a, the peer reads them and sends nrx bytes back, poll(a, 0), recv on a.
@@ -169,23 +181,15 @@ def _bare_round_trips(a, b, n, tx, rx, ntx, nrx, ts):
         t0 = _now(ts)
         _send(a, tx.ctypes.data, ntx, 0x4000)
         t1 = _now(ts)
-        got = 0
-        while got < ntx:
-            k = _recv(b, rx.ctypes.data, rx.size, 0)
-            if k <= 0:
-                return -1, -1
-            got += k
+        if not _recv_at_least(b, rx, ntx, 0):
+            return -1, -1
         _send(b, tx.ctypes.data, nrx, 0x4000)
         t2 = _now(ts)
         pfd[1] = 1
         _poll(pfd.ctypes.data, 1, 0)
         t3 = _now(ts)
-        got = 0
-        while got < nrx:
-            k = _recv(a, rx.ctypes.data, rx.size, 0x40)
-            if k <= 0:
-                return -1, -1
-            got += k
+        if not _recv_at_least(a, rx, nrx, 0x40):
+            return -1, -1
         t4 = _now(ts)
         sr += int(((t1 - t0) + (t4 - t3)) * 1e9)
         pl += int((t3 - t2) * 1e9)
@@ -222,12 +226,8 @@ def bare_syscalls_us(ntx: int, nrx: int, n: int = 20000) -> tuple[float, float]:
 def _echo(b, n, buf, ntx, nrx):
     """The peer of _blocking_round_trips: n times, read ntx bytes on b and answer nrx."""
     for _ in range(n):
-        got = 0
-        while got < ntx:
-            k = _recv(b, buf.ctypes.data, buf.size, 0)
-            if k <= 0:
-                return -1
-            got += k
+        if not _recv_at_least(b, buf, ntx, 0):
+            return -1
         _send(b, buf.ctypes.data, nrx, 0x4000)
     return 0
 
