@@ -1,24 +1,26 @@
 """The PX4 lockstep frame loop, compiled: whole steady-state frames (read the answer, mix, step, sense, encode,
-send) in one ``nogil`` numba call that makes its own system calls (libc ``recv``, ``send``, ``poll``), with the
-Python loop (heli_sitl.loop.SitlLoop with autopilot_bridge.px4_hil.Px4HilBridge) as the checked reference.
+send) in one ``nogil`` numba call that makes its own system calls (libc ``recv``, ``send``, ``poll``: a frame
+is one blocking ``recv`` for the wait and the answer, and one ``send``), with the Python loop (heli_sitl.loop.SitlLoop with autopilot_bridge.px4_hil.Px4HilBridge) as the checked reference.
 
 What runs here is the arithmetic of the per-frame kernels the Python path already uses (px4_kernels
-.scan_actuators, .mix_px4, .encode_gps, .encode_state_sensor; heli_sitl.loop._step_sense, heli_sitl.sensors
+.scan_actuators, .mix_px4, .encode_heartbeat, .encode_gps, .encode_state_sensor; heli_sitl.loop._step_sense, heli_sitl.sensors
 ._gps_kernel), in the order the Python path runs them, and the Python path's bookkeeping on plain integers:
 the bridge's answer rule (stale, unsolicited, the clamp count), its counters, the link's counters and MAVLink
-sequence, the loop's frame count, statistics and schedules, the GPS error walk, the random draws.
+sequence, the loop's frame count, statistics and schedules (the HEARTBEAT's included), the GPS error walk, the
+random draws.
 :class:`FrameKernel` hands every one of them back to the Python objects after each call, so
 the next Python frame starts from exactly the state the Python path would have left.
 
 It runs only frames the Python path would run the same way, and returns to Python for anything else, before
 that thing has changed any state:
 
-- a HEARTBEAT frame (once a second of sim time: the call ends before it);
+- the connection's first HEARTBEAT frame (Python starts the once-a-second schedule that the loop then keeps);
 - a read that is not only whole, valid, in-range HIL_ACTUATOR_CONTROLS frames (a reject, a clamp to NaN, any
   other message, a partial frame, a full receive buffer): the bytes stay in the link's receive buffer and the
   Python poll frames them (``link._rx_have``);
-- the end of the connection, a socket error, a client knocking on the listener, a wait longer than one wait
-  slice of the loop (its ``on_wait`` and ``stop()`` keep working), a send that did not take the whole frame
+- the end of the connection, a socket error, a client knocking on the listener (looked at as often as the
+  link's accept, transports.ACCEPT_PERIOD_S, and when a wait slice ends), a wait longer than one wait slice
+  of the loop (its ``on_wait`` and ``stop()`` keep working), a send that did not take the whole frame
   (the Python send path finishes it with its timeout and counts), a non-finite command.
 
 SitlLoop decides whether a frame may be compiled at all (SitlLoop.run: lockstep as fast as the autopilot
@@ -30,10 +32,14 @@ the states and every counter.
 """
 from __future__ import annotations
 
+import socket
+import struct
+
 import numpy as np
 from numba import types
 
 from autopilot_bridge import px4_kernels as K
+from autopilot_bridge.transports import ACCEPT_PERIOD_S
 from heli_sitl.jit import njit
 from heli_sitl.loop import Command, Frame, _step_sense
 from heli_sitl.sensors import N_GPS_OUT, N_IMU_OUT, _gps_kernel
@@ -53,11 +59,13 @@ POLLIN, POLLERR, POLLHUP, POLLNVAL = 0x1, 0x8, 0x10, 0x20
 (S_K, S_T0_US, S_FRAME_US, S_SEQ, S_ANSWER_IN, S_FIRST_US, S_LAST_US, S_MODE, S_NEXT_STATE_US, S_STATE_IV,
  S_ACT_MSGS, S_CLAMPED, S_STALE, S_UNSOL, S_N_ANSWERS, S_N_SENT, S_STEPS_ON_ANSWER, S_SENSORS_SENT, S_STATE_SENT,
  S_RX_BYTES, S_RX_MSGS, S_TX_MSGS, S_TX_BYTES, S_PKTS, S_PKT_BYTES, S_DONE, S_EVENT, S_HAVE, S_SENT, S_END,
- S_FD, S_LISTEN_FD, S_BUDGET, S_SLICE_MS, S_RECORDS, S_SYS_NS, S_SYSCALLS, S_NOISE, S_NEXT_GPS, S_GPS_US,
- S_GPS_SENT, S_LAST_GPS, S_EPOCH_US, S_SATS, S_NMSG, N_ST) = range(46)
+ S_FD, S_LISTEN_FD, S_BUDGET, S_RECORDS, S_SYSCALLS, S_NOISE, S_NEXT_GPS, S_GPS_US, S_GPS_SENT, S_LAST_GPS,
+ S_EPOCH_US, S_SATS, S_NMSG, N_ST) = range(44)
 # floats (float64 array fl)
-F_T, F_DT, F_WAIT, F_MAX_WAIT, F_GPS_T, F_EPH, F_EPV, N_FL = 0, 1, 2, 3, 4, 5, 6, 7
-TX_BYTES = K.GPS_BYTES + K.TX_BYTES     # one frame's write: HIL_GPS, HIL_STATE_QUATERNION, HIL_SENSOR
+F_T, F_DT, F_WAIT, F_MAX_WAIT, F_GPS_T, F_EPH, F_EPV, F_HB_NEXT, F_HB_PERIOD, F_LISTEN_NEXT, F_LISTEN_S, N_FL = \
+    range(12)
+# one frame's write: HEARTBEAT, HIL_GPS, HIL_STATE_QUATERNION, HIL_SENSOR
+TX_BYTES = K.HB_BYTES + K.GPS_BYTES + K.TX_BYTES
 # events (st[S_EVENT]): why the call returned to Python
 EV_DONE, EV_RX, EV_TIMEOUT, EV_LISTEN, EV_SOCKET, EV_SEND, EV_NONFINITE = 0, 1, 2, 3, 4, 5, 6
 EVENTS = ("done", "read for the Python framing", "wait slice over", "client knocking", "socket error or end",
@@ -71,16 +79,16 @@ def _now(ts) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _read(st, rx, rec_i, rec_ctrl, ctrl, ts) -> int:
-    """One non-blocking recv into rx and, when it brought only whole valid HIL_ACTUATOR_CONTROLS frames, the
-    bridge's rule on each (Px4HilBridge._on_actuators on the compiled scanner's records). -> 0 nothing read,
-    1 frames taken, -1 hand the read to Python (st[S_HAVE] = its length; nothing counted)."""
-    t0 = _now(ts)
-    n = _recv(st[S_FD], rx.ctypes.data, st[S_BUDGET], MSG_DONTWAIT)
-    st[S_SYS_NS] += int((_now(ts) - t0) * 1e9)
+def _read(st, rx, rec_i, rec_ctrl, ctrl) -> int:
+    """One recv into rx (blocking: FrameKernel.run makes the socket blocking with a receive timeout of one wait
+    slice for the call, so the wait for the answer and its read are one system call) and, when it brought only
+    whole valid HIL_ACTUATOR_CONTROLS frames, the bridge's rule on each (Px4HilBridge._on_actuators on the
+    compiled scanner's records). -> 0 nothing read (the slice is over, a signal, or an error: the caller's poll
+    tells which), 1 frames taken, -1 hand the read to Python (st[S_HAVE] = its length; nothing counted)."""
+    n = _recv(st[S_FD], rx.ctypes.data, st[S_BUDGET], 0)
     st[S_SYSCALLS] += 1
     if n < 0:
-        return 0                    # nothing there (or an error, which the next poll reports as POLLERR)
+        return 0
     if n == 0 or n >= st[S_BUDGET]:
         st[S_HAVE] = n              # the end of the stream, or more than one read's worth: the Python poll
         return -1
@@ -128,38 +136,45 @@ def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1,
     pfd[2] = st[S_LISTEN_FD]
     pfd[3] = POLLIN
     nfd = 2 if st[S_LISTEN_FD] >= 0 else 1
+    listen = pfd[2:]
     st[S_DONE] = 0
     st[S_EVENT] = EV_DONE
     for j in range(m):
-        # SitlLoop._poll then ._wait_answers: read until the answer to the newest sensor is in. The poll comes
-        # first: right after the last send the answer is seldom there yet, and poll + recv is one system call
-        # fewer than recv (nothing), poll, recv; when it is there, poll returns at once (the same bytes read)
+        # SitlLoop._poll then ._wait_answers: read until the answer to the newest sensor is in, in one blocking
+        # recv per read (it waits up to one wait slice). The listener is looked at as often as the link's
+        # accept (transports.ACCEPT_PERIOD_S of wall time) and when a wait slice ends.
         waited = False
         w0 = _now(ts)
-        while st[S_ANSWER_IN] == 0:
-            waited = True
-            pfd[1] = POLLIN
-            pfd[3] = POLLIN
-            k = _poll(pfd.ctypes.data, nfd, st[S_SLICE_MS])
-            w = _now(ts) - w0
-            if k == 0:
-                fl[F_WAIT] += w
-                fl[F_MAX_WAIT] = max(fl[F_MAX_WAIT], w)
-                st[S_EVENT] = EV_TIMEOUT
-                return
-            if k < 0 or (pfd[1] >> 16) & (POLLERR | POLLHUP | POLLNVAL):
-                fl[F_WAIT] += w
-                st[S_EVENT] = EV_SOCKET
-                return
-            if nfd == 2 and (pfd[3] >> 16) != 0:
-                fl[F_WAIT] += w
+        if nfd == 2 and w0 >= fl[F_LISTEN_NEXT]:
+            fl[F_LISTEN_NEXT] = w0 + fl[F_LISTEN_S]
+            listen[1] = POLLIN
+            st[S_SYSCALLS] += 1
+            if _poll(listen.ctypes.data, 1, 0) > 0:
                 st[S_EVENT] = EV_LISTEN
                 return
-            got = _read(st, rx, rec_i, rec_ctrl, ctrl, ts)
-            if got <= 0:
-                fl[F_WAIT] += _now(ts) - w0
-                st[S_EVENT] = EV_RX if got < 0 else EV_SOCKET
+        while st[S_ANSWER_IN] == 0:
+            waited = True
+            got = _read(st, rx, rec_i, rec_ctrl, ctrl)
+            if got > 0:
+                continue
+            w = _now(ts) - w0
+            fl[F_WAIT] += w
+            if got < 0:
+                st[S_EVENT] = EV_RX
                 return
+            # nothing came within the slice, or a signal or an error ended the recv: which one
+            pfd[1] = POLLIN
+            pfd[3] = POLLIN
+            k = _poll(pfd.ctypes.data, nfd, 0)
+            st[S_SYSCALLS] += 1
+            if k < 0 or (pfd[1] >> 16) & (POLLERR | POLLHUP | POLLNVAL):
+                st[S_EVENT] = EV_SOCKET
+            elif nfd == 2 and (pfd[3] >> 16) != 0:
+                st[S_EVENT] = EV_LISTEN
+            else:
+                fl[F_MAX_WAIT] = max(fl[F_MAX_WAIT], w)
+                st[S_EVENT] = EV_TIMEOUT
+            return
         if waited:
             w = _now(ts) - w0
             fl[F_WAIT] += w
@@ -181,9 +196,9 @@ def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1,
         _step_sense(u[:4], u[4], x, u1, d1, w1, pv, opt, aux, fl[F_DT], nsub, y, noise[i0:i0 + 10], cfg, r)
         st[S_NOISE] = i0 + 10
         fl[F_T] += nsub * fl[F_DT]
+        t_s = t_us * 1e-6               # frame.t_s
         gps = t_us >= st[S_NEXT_GPS]
         if gps:
-            t_s = t_us * 1e-6
             prev = fl[F_GPS_T]
             dt = 0.0 if prev != prev else max(t_s - prev, 0.0)
             fl[F_GPS_T] = t_s
@@ -193,15 +208,29 @@ def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1,
             while st[S_NEXT_GPS] <= t_us:
                 st[S_NEXT_GPS] += st[S_GPS_US]
         st[S_LAST_GPS] = 1 if gps else 0
-        # Px4HilBridge.publish: HIL_GPS on a GPS frame, HIL_STATE_QUATERNION when due, HIL_SENSOR; one write
+        # Px4HilBridge.publish: HEARTBEAT when due (its RateLimiter on frame.t_s), HIL_GPS on a GPS frame,
+        # HIL_STATE_QUATERNION when due, HIL_SENSOR; one write (Python writes the HEARTBEAT on its own: the same
+        # bytes in the stream)
         at = 0
         nmsg = 1
-        if gps:
-            at = K.encode_gps(tx, 0, st[S_SEQ], hdr[K.H_SYS], hdr[K.H_COMP], st[S_EPOCH_US] + t_us, 3, gout[0],
-                              gout[1], gout[2], fl[F_EPH], fl[F_EPV], gout[3], gout[4], gout[5], st[S_SATS])
+        if fl[F_HB_PERIOD] > 0 and t_s + 1e-9 >= fl[F_HB_NEXT]:
+            fl[F_HB_NEXT] += fl[F_HB_PERIOD]
+            if fl[F_HB_NEXT] <= t_s:
+                fl[F_HB_NEXT] = t_s + fl[F_HB_PERIOD]
+            hb = K.PX4_HEARTBEAT
+            at = K.encode_heartbeat(tx, 0, st[S_SEQ], hdr[K.H_SYS], hdr[K.H_COMP], hb[0], hb[1], hb[2], hb[3],
+                                    hb[4])
             st[S_SEQ] = (st[S_SEQ] + 1) % 256
             st[S_PKTS] += 1
             st[S_PKT_BYTES] += at
+            nmsg += 1
+        if gps:
+            a0 = at
+            at = K.encode_gps(tx, a0, st[S_SEQ], hdr[K.H_SYS], hdr[K.H_COMP], st[S_EPOCH_US] + t_us, 3, gout[0],
+                              gout[1], gout[2], fl[F_EPH], fl[F_EPV], gout[3], gout[4], gout[5], st[S_SATS])
+            st[S_SEQ] = (st[S_SEQ] + 1) % 256
+            st[S_PKTS] += 1
+            st[S_PKT_BYTES] += at - a0
             st[S_GPS_SENT] += 1
             nmsg += 1
         on = st[S_STATE_IV] > 0 and t_us >= st[S_NEXT_STATE_US]
@@ -218,9 +247,7 @@ def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1,
         st[S_PKT_BYTES] += end - at
         if on:
             st[S_STATE_SENT] += 1
-        t0 = _now(ts)
         sent = _send(st[S_FD], tx.ctypes.data, end, MSG_DONTWAIT | MSG_NOSIGNAL)
-        st[S_SYS_NS] += int((_now(ts) - t0) * 1e9)
         st[S_SYSCALLS] += 1
         if sent != end:
             st[S_SENT] = max(sent, 0)   # the Python send path finishes the write (FrameKernel._finish_send)
@@ -240,7 +267,14 @@ def run_frames(m, st, fl, rx, rec_i, rec_ctrl, ctrl, mi, mf, u, cmds, x, u1, d1,
         st[S_DONE] = j + 1
 
 
-MAX_FRAMES = 1000                       # frames one call runs at most (the heartbeat ends a call every second)
+MAX_FRAMES = 1000                       # frames one call runs at most (4 s of sim time at 250 Hz)
+_NO_TIMEOUT = struct.pack("@ll", 0, 0)  # struct timeval 0: SO_RCVTIMEO off
+
+
+def _timeval(s: float) -> bytes:
+    """struct timeval of s seconds (at least 1 us: 0 would mean no timeout) for SO_RCVTIMEO."""
+    us = max(1, int(round(s * 1e6)))
+    return struct.pack("@ll", us // 1_000_000, us % 1_000_000)
 
 
 class FrameKernel:
@@ -259,8 +293,8 @@ class FrameKernel:
         self.calls = 0
         self.frames = 0
         self.events = [0] * len(EVENTS)
-        self.syscall_ns = 0          # wall time inside the compiled loop's recv and send calls (not poll)
-        self.syscalls = 0
+        self.syscalls = 0            # the compiled loop's system calls (recv, send, poll; clock_gettime is none)
+        self._listen_next = 0.0      # when the compiled loop next looks at the listener (monotonic s)
 
     def ready(self, loop) -> bool:
         """The bridge's side of the conditions: lockstep held on an unsigned TCP link without a tap, the
@@ -276,21 +310,13 @@ class FrameKernel:
                 and h.first_sensor_usec >= 0 and h.generation == link.generation
                 and sens.delay_samples["gps"] == 0 and "gps" not in sens.__dict__)
 
-    def frames_before_heartbeat(self, loop, m: int) -> int:
-        """How many of the next m frames come before the one that sends HEARTBEAT (RateLimiter.due)."""
+    def frames_to_run(self, loop, m: int) -> int:
+        """How many of the next m frames a call may run: none before the connection's first HEARTBEAT (the
+        Python frame starts its schedule, RateLimiter.due), then up to MAX_FRAMES."""
         hb = self.bridge._hb
-        if hb.period_s <= 0:
-            return m
-        if hb.next_t < 0:
+        if hb.period_s > 0 and hb.next_t < 0:
             return 0
-        t_us, f_us = loop.t_us, loop.frame_us
-        # the first frame j with (t_us + j f_us) 1e-6 + 1e-9 >= next_t, found near its estimate, then checked
-        j = max(1, int((hb.next_t - 1e-9) * 1e6 - t_us) // f_us - 1)
-        while j > 1 and (t_us + (j - 1) * f_us) * 1e-6 + 1e-9 >= hb.next_t:
-            j -= 1
-        while j <= m and (t_us + j * f_us) * 1e-6 + 1e-9 < hb.next_t:
-            j += 1
-        return min(m, j - 1)
+        return min(m, MAX_FRAMES)
 
     def run(self, loop, m: int) -> int:
         """Up to m frames of loop (SitlLoop) compiled; returns the frames that stepped (their state handed
@@ -298,6 +324,7 @@ class FrameKernel:
         b = self.bridge
         link, h, mav, sim, sens = b.link, b.hil, b.link.mav, loop.sim, loop.sensors
         m = min(m, MAX_FRAMES)
+        hb = b._hb
         st, fl = self.st, self.fl
         st[:] = 0
         st[S_K], st[S_T0_US], st[S_FRAME_US] = loop.k, loop.t0_us, loop.frame_us
@@ -307,13 +334,14 @@ class FrameKernel:
         st[S_FD] = link._peer.sock.fileno()
         st[S_LISTEN_FD] = link._listen.fileno() if link._listen is not None else -1
         st[S_BUDGET] = min(link.max_rx_bytes, len(link._rx_view))
-        st[S_SLICE_MS] = max(1, int(np.ceil(loop.wait_slice_s * 1000.0)))
         st[S_NEXT_GPS], st[S_GPS_US], st[S_EPOCH_US] = loop._next_gps_us, loop.gps_us, b.unix_epoch_us
         p = sens.profile
         st[S_SATS] = p.gps_satellites
         fl[F_T], fl[F_DT], fl[F_WAIT], fl[F_MAX_WAIT] = sim._t, sim.dt, 0.0, loop.stats.max_wait_s
         fl[F_GPS_T] = np.nan if sens._gps_t is None else sens._gps_t
         fl[F_EPH], fl[F_EPV] = p.gps_eph_m, p.gps_epv_m
+        fl[F_HB_NEXT], fl[F_HB_PERIOD] = hb.next_t, hb.period_s
+        fl[F_LISTEN_NEXT], fl[F_LISTEN_S] = self._listen_next, ACCEPT_PERIOD_S
         self.ctrl[:] = h.controls
         hdr = b._tx_hdr
         hdr[K.H_SYS], hdr[K.H_COMP], hdr[K.H_FIELDS] = mav.srcSystem, mav.srcComponent, b.fields_updated
@@ -327,9 +355,19 @@ class FrameKernel:
         n_draws = 10 * m + 6 * n_gps
         noise = rng.standard_normal(n_draws)
         mi, mf = b._mix
-        run_frames(m, st, fl, link._rx_arr, b._rec_i, b._rec_ctrl, self.ctrl, mi, mf, b._u, self._cmds, sim._x,
-                   sim._u1, sim._d1, sim._w1, sim._pv, sim._opt, sim._aux, loop.substeps, noise, sens._imu_cfg,
-                   self.y, self.r, b._geo, hdr, self.tx, sens._gps_err, sens._gps_cfg, self.gout)
+        # the call's recv waits (one system call for the wait and the read): the socket blocking, with a receive
+        # timeout of one wait slice; as the link keeps it (non-blocking) again before anything else runs
+        sock = link._peer.sock
+        timeout = sock.gettimeout()
+        sock.setblocking(True)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(loop.wait_slice_s))
+            run_frames(m, st, fl, link._rx_arr, b._rec_i, b._rec_ctrl, self.ctrl, mi, mf, b._u, self._cmds,
+                       sim._x, sim._u1, sim._d1, sim._w1, sim._pv, sim._opt, sim._aux, loop.substeps, noise,
+                       sens._imu_cfg, self.y, self.r, b._geo, hdr, self.tx, sens._gps_err, sens._gps_cfg, self.gout)
+        finally:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _NO_TIMEOUT)
+            sock.settimeout(timeout)
         done, ev = int(st[S_DONE]), int(st[S_EVENT])
         stepped = done + (1 if ev == EV_SEND else 0)     # a frame whose send is left to Python has stepped
         used = int(st[S_NOISE])
@@ -340,8 +378,9 @@ class FrameKernel:
         self.calls += 1
         self.frames += done
         self.events[ev] += 1
-        self.syscall_ns += int(st[S_SYS_NS])
         self.syscalls += int(st[S_SYSCALLS])
+        hb.next_t = float(fl[F_HB_NEXT])
+        self._listen_next = float(fl[F_LISTEN_NEXT])
         self._hand_back(loop, stepped)
         if ev == EV_RX:
             link._rx_have = int(st[S_HAVE])

@@ -436,8 +436,7 @@ class Px4HilBridge:
             return
         h = self.hil
         if self._hb.due(frame.t_s):
-            link.heartbeat(mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_INVALID,
-                           system_status=mavlink2.MAV_STATE_ACTIVE)
+            link.heartbeat(*kernels.PX4_HEARTBEAT)     # the compiled frame loop sends the same
         if frame.time_usec <= h.last_sensor_usec:  # never: the loop's time is strictly increasing
             raise RuntimeError(f"HIL_SENSOR time_usec {frame.time_usec} not after {h.last_sensor_usec}")
         link.begin_batch()      # one write per frame: all of this frame's messages, HIL_SENSOR last

@@ -23,20 +23,27 @@ _ACT = mavlink2.MAVLink_hil_actuator_controls_message
 _SEN = mavlink2.MAVLink_hil_sensor_message
 _STA = mavlink2.MAVLink_hil_state_quaternion_message
 _GPS = mavlink2.MAVLink_hil_gps_message
+_HB = mavlink2.MAVLink_heartbeat_message
 for _cls, _fmt in ((_ACT, "<QQ16fB"), (_SEN, "<QfffffffffffffIB"), (_STA, "<Q4ffffiiihhhHHhhh"),
-                   (_GPS, "<QiiiHHHhhhHBBBH")):
+                   (_GPS, "<QiiiHHHhhhHBBBH"), (_HB, "<IBBBBB")):
     if _cls.unpacker.format != _fmt:        # pragma: no cover - a changed dialect
         raise ImportError(f"px4_kernels: {_cls.msgname} wire format {_cls.unpacker.format!r}, expected {_fmt!r}")
 ACT_ID, ACT_EXTRA, ACT_SIZE = int(_ACT.id), int(_ACT.crc_extra), int(_ACT.unpacker.size)
 SEN_ID, SEN_EXTRA, SEN_SIZE = int(_SEN.id), int(_SEN.crc_extra), int(_SEN.unpacker.size)
 STA_ID, STA_EXTRA, STA_SIZE = int(_STA.id), int(_STA.crc_extra), int(_STA.unpacker.size)
 GPS_ID, GPS_EXTRA, GPS_SIZE = int(_GPS.id), int(_GPS.crc_extra), int(_GPS.unpacker.size)
+HB_ID, HB_EXTRA, HB_SIZE = int(_HB.id), int(_HB.crc_extra), int(_HB.unpacker.size)
+MAVLINK_VERSION = 3                     # HEARTBEAT.mavlink_version, as pymavlink's heartbeat_encode fills it
+# the bridge's HEARTBEAT (link.heartbeat's arguments): type, autopilot, base_mode, custom_mode, system_status
+PX4_HEARTBEAT = (int(mavlink2.MAV_TYPE_HELICOPTER), int(mavlink2.MAV_AUTOPILOT_INVALID), 0, 0,
+                 int(mavlink2.MAV_STATE_ACTIVE))
 ACCEL_CLIP_M_S2 = 16 * 9.80665          # PX4 clips HIL_SENSOR accel at +-16 g and gyro at +-2000 deg/s
 GYRO_CLIP_RAD_S = math.radians(2000.0)
 _MG = 1000.0 / 9.80665
 MAX_RECORDS = 16                        # actuator frames one scan decodes (more: the rest goes the generic way)
 TX_BYTES = 2 * 280                      # HIL_STATE_QUATERNION + HIL_SENSOR, unsigned, at most
 GPS_BYTES = 12 + 39                     # HIL_GPS, unsigned, at most
+HB_BYTES = 12 + 9                       # HEARTBEAT, unsigned, at most
 UINT16_MAX = 65535
 
 
@@ -160,6 +167,21 @@ def encode_gps(tx, at: int, seq: int, sysid: int, compid: int, time_usec: int, f
     tx[p + 36] = 0
     _put_int(tx, p + 37, 0, 2)
     return _finish(tx, at, GPS_SIZE, seq, sysid, compid, GPS_ID, GPS_EXTRA)
+
+
+@njit(cache=True)
+def encode_heartbeat(tx, at: int, seq: int, sysid: int, compid: int, mav_type: int, autopilot: int,
+                     base_mode: int, custom_mode: int, system_status: int) -> int:
+    """HEARTBEAT at tx[at:], unsigned, as link.heartbeat's pymavlink message packs; returns the end of the
+    frame."""
+    p = at + 10
+    _put_int(tx, p, custom_mode, 4)
+    tx[p + 4] = mav_type
+    tx[p + 5] = autopilot
+    tx[p + 6] = base_mode
+    tx[p + 7] = system_status
+    tx[p + 8] = MAVLINK_VERSION
+    return _finish(tx, at, HB_SIZE, seq, sysid, compid, HB_ID, HB_EXTRA)
 
 
 # ------------------------------------------------------------------------------------ incoming frames
@@ -363,3 +385,4 @@ def _warm_up() -> None:
     encode_state_sensor(np.zeros(30), np.zeros(40), np.zeros(13), np.zeros(12), np.zeros(N_HDR, np.int64),
                         np.zeros(TX_BYTES, np.uint8))
     encode_gps(np.zeros(GPS_BYTES, np.uint8), 0, 0, 1, 1, 0, 3, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 10)
+    encode_heartbeat(np.zeros(HB_BYTES, np.uint8), 0, 0, 1, 1, 4, 8, 0, 0, 4)

@@ -10,6 +10,9 @@ from dataclasses import dataclass
 
 from autopilot_bridge.uri import is_loopback
 
+ACCEPT_PERIOD_S = 0.02      # a tcpin listener is looked at this often (wall time): accept() costs a syscall
+
+
 
 @dataclass
 class _Peer:
@@ -214,7 +217,7 @@ class SocketTransport:
         if ep.scheme == "tcpin":
             now = self.clock()
             if now >= self._next_accept_t:      # accept() costs a syscall and an exception when idle
-                self._next_accept_t = now + 0.02
+                self._next_accept_t = now + ACCEPT_PERIOD_S
                 self._accept()
         elif ep.scheme == "tcp" and self._peer.sock is None:
             self._try_connect()

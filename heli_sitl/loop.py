@@ -350,10 +350,10 @@ class SitlLoop:
         self.frame_hooks: list[Callable[[Frame], None]] = []   # recorders: called after on_frame, every frame
         # the command in force -> what the model gets, once a frame (serve --effect: servo delay, lag, ...)
         self.command_effects: Callable[[Command], Command] | None = None
-        # called after the frames Python runs: every frame on the checked path; with a participant's compiled
-        # frame loop (below) at least once a second of sim time (its HEARTBEAT frames) and after every wait
-        # slice. For callbacks that are rate-limited anyway (serve's status line and event log) and for
-        # stopping a run (stop()).
+        # called after every frame on the checked path, and after each call of a participant's compiled frame
+        # loop (below: at most its MAX_FRAMES frames, 4 s of sim time at 250 Hz; a wait slice ends a call too)
+        # with the last frame. For callbacks that are rate-limited anyway (serve's status line and event log)
+        # and for stopping a run (stop()).
         self.on_checkpoint: Callable[[Frame], None] | None = None
         # (delta, throttle) of every frame appended here when it is a list (benchmarks, tests); both paths
         self.command_log: list | None = None
@@ -548,7 +548,8 @@ class SitlLoop:
 
     def _compiled_frames(self, kernel, end_k: int | None, left: int | None) -> int:
         """Run the frames up to the next one Python must run (the run's end; the participant's kernel stops
-        before its own, e.g. a HEARTBEAT frame) in the participant's kernel; returns how many it ran (0: none)."""
+        before its own, e.g. the connection's first HEARTBEAT frame) in the participant's kernel; returns how many
+        it ran (0: none)."""
         if self.on_frame is not None or self.frame_hooks or self.command_effects is not None:
             return 0                # a callback set during the run takes every frame back to Python
         if not kernel.ready(self):
@@ -558,7 +559,7 @@ class SitlLoop:
             m = min(m, end_k - self.k)
         if left is not None:
             m = min(m, left)
-        m = kernel.frames_before_heartbeat(self, int(m))
+        m = kernel.frames_to_run(self, int(m))
         if m < 1:
             return 0
         return kernel.run(self, m)
@@ -587,6 +588,8 @@ class SitlLoop:
                 if kernel is not None and self._lockstep_active():
                     if self._compiled_frames(kernel, end_k, None if max_frames is None
                                              else max_frames - (self.k - n0)):
+                        if self.on_checkpoint is not None:
+                            self.on_checkpoint(self.last_frame)
                         continue
                 f = self.step_frame()
                 if f is None:

@@ -124,6 +124,11 @@ def test_compiled_frames_equal_the_python_loop_bit_for_bit():
     frames, events = a["kernel"]
     assert frames >= 0.9 * FRAMES, a["kernel"]             # on: most frames compiled (GPS ones too) ...
     assert events[F.EV_RX] >= 10                           # ... and the odd reads handed to the Python framing
+    # the HEARTBEAT frames too: a frame runs in Python only after a call that handed something back, and for the
+    # connection's first HEARTBEAT
+    assert FRAMES - frames <= sum(events) - events[F.EV_DONE] + 1, a["kernel"]
+    hb = b"\xfd\x09\x00\x00"                             # a HEARTBEAT frame starts so (9 bytes of payload) ...
+    assert a["bytes"].count(hb) >= FRAMES * 0.004          # ... once a second of sim time, in both runs' bytes
     # what the client got, byte for byte (HIL_SENSOR, HIL_STATE_QUATERNION, HIL_GPS, HEARTBEAT, COMMAND_ACK)
     assert len(a["bytes"]) > FRAMES * 60 and a["bytes"] == b["bytes"]
     for key in ("state", "t", "k", "rng", "bridge", "link", "seq", "hil", "stats", "cmds"):

@@ -184,9 +184,8 @@ def test_slow_autopilot_makes_the_sim_wait(compiled):
 
 def _fly_client(s, ap, wall_s: float = 15.0, sim_s: float = 60.0):
     """Serve ap (a Px4TestAutopilot) until it stops; a watchdog stops a deadlocked loop after wall_s. The stop
-    is checked at the loop's checkpoints (every frame on the Python path, every HEARTBEAT frame, once a sim
-    second, with the compiled frame loop), so the compiled frames run when the loop allows them (the
-    ``compiled`` fixture)."""
+    is checked at the loop's checkpoints (every frame on the Python path, after each call of the compiled frame
+    loop), so the compiled frames run when the loop allows them (the ``compiled`` fixture)."""
     th = ClientThread(lambda: ap.run(until_landed=False, timeout_s=wall_s + 5))
     th.start()
     dog = threading.Timer(wall_s, s.loop.stop)
@@ -290,7 +289,9 @@ def test_px4_restart_reconnects_without_restarting_the_sim(compiled):
 
 
 def _lost_mid_air(*extra):
-    """Fly the test autopilot into the hover (2 m, t = 12 s), drop its connection, run 2 s more."""
+    """Fly the test autopilot into the hover (2 m, t = 12 s), drop its connection, run 2 s more. -> (the frames
+    of the 2 s, the bridge's counters, its link status, the sim time of the frame where the bridge noticed the
+    loss: the flight stops when the client's thread has ended, which may be a few frames after it)."""
     s = px4_served(*extra)
     try:
         ap = Px4TestAutopilot(s.links[0].local_port, max_sensors=3000)
@@ -300,15 +301,14 @@ def _lost_mid_air(*extra):
         s.loop.on_frame = lambda f: rec.append((f.t_s, f.command.source, f.command.throttle, -f.state[S["z"]]))
         s.loop.run(duration_s=2.0)
         px4 = s.extra["px4"]
-        return rec, px4.counters, px4.status()["link"]
+        return rec, px4.counters, px4.status()["link"], px4._lost_t
     finally:
         s.close()
 
 
 def test_px4_lost_mid_air_holds_the_last_command_then_the_failsafe():
-    rec, c, _ = _lost_mid_air()
-    rec = [r for r in rec if r[1] != "px4"]         # from the frame where the loss is noticed
-    t0 = rec[0][0]
+    rec, c, _, t0 = _lost_mid_air()
+    rec = [r for r in rec if r[1] != "px4"]
     held = [r for r in rec if r[1] == "px4-hold"]
     after = [r for r in rec if r[1] == "default"]
     assert held and after and rec[0][1] == "px4-hold"
@@ -316,7 +316,7 @@ def test_px4_lost_mid_air_holds_the_last_command_then_the_failsafe():
     assert all(r[2] > 0.5 for r in held) and all(r[2] == 0.0 for r in after)   # motor on, then off
     assert held[-1][3] > 1.5                                      # still flying while held
     assert c.loss_holds == 1 and c.loss_failsafes == 1
-    rec0, c0, _ = _lost_mid_air("--px4-loss-hold", "0")
+    rec0, c0, _, _ = _lost_mid_air("--px4-loss-hold", "0")
     assert [r[1] for r in rec0 if r[1] != "px4"][0] == "default" and c0.loss_failsafes == 1   # the failsafe at once
 
 

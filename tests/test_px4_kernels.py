@@ -284,3 +284,18 @@ def test_compiled_hil_gps_equals_pymavlink():
         assert len(frames) > 60
     finally:
         s.close()
+
+
+def test_compiled_heartbeat_equals_pymavlink():
+    """px4_kernels.encode_heartbeat = link.heartbeat's message (pymavlink's heartbeat_encode + pack) for the
+    bridge's HEARTBEAT and for other field values, sequence numbers and ids."""
+    tx = np.zeros(K.HB_BYTES + 3, np.uint8)
+    cases = [(K.PX4_HEARTBEAT, 0, 1, 1), (K.PX4_HEARTBEAT, 255, 7, 200),
+             ((2, 12, 129, 0xDEADBEEF, 3), 17, 255, 0), ((0, 0, 0, 0, 0), 3, 1, 1)]
+    for (typ, ap, base, custom, status), seq, sysid, compid in cases:
+        ref = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        ref.seq = seq
+        want = ref.heartbeat_encode(typ, ap, base, custom, status).pack(ref)
+        for at in (0, 3):
+            end = K.encode_heartbeat(tx, at, seq, sysid, compid, typ, ap, base, custom, status)
+            assert bytes(tx[at:end]) == want, (typ, seq, at)
