@@ -41,7 +41,7 @@ from numba import types
 from autopilot_bridge import px4_kernels as K
 from autopilot_bridge.transports import ACCEPT_PERIOD_S
 from heli_sitl.jit import njit
-from heli_sitl.loop import Command, Frame, _step_sense
+from heli_sitl.loop import Command, CommandLog, Frame, _step_sense
 from heli_sitl.sensors import N_GPS_OUT, N_IMU_OUT, _gps_kernel
 from heli_sitl.sim import StepOutput
 from heli_sitl.state import N_OUT
@@ -433,19 +433,27 @@ class FrameKernel:
         t_s = t_us * 1e-6
         if done:
             stats.sim_t_s = t_s - loop.t0_us * 1e-6
-        tel = False                                      # the telemetry schedule over the frames passed
-        for tk in range(t_us - (stepped - 1) * loop.frame_us, t_us + 1, loop.frame_us):
-            tel = tk >= loop._next_tel_us
-            while loop._next_tel_us <= tk:
-                loop._next_tel_us += loop.tel_us
+        # the telemetry schedule over the frames passed (step_frame's while loop on each, in closed form)
+        nt, tel_us = loop._next_tel_us, loop.tel_us
+        before = t_us - loop.frame_us                    # the frames before the last
+        if stepped > 1 and before >= nt:
+            nt += ((before - nt) // tel_us + 1) * tel_us
+        tel = t_us >= nt
+        if tel:
+            nt += ((t_us - nt) // tel_us + 1) * tel_us
+        loop._next_tel_us = nt
         last = self._cmds[stepped - 1]
         armed = bool(h.mode & 128)
         cmd = Command(last[:4].copy(), float(last[4]), "px4", armed)
         b._last_cmd, b._lost_t = cmd, None
         loop.last_command = cmd
-        if loop.command_log is not None:
+        log = loop.command_log
+        if log is not None:
             cm = self._cmds[:stepped]
-            loop.command_log.extend((cm[j, :4].copy(), float(cm[j, 4])) for j in range(stepped))
+            if isinstance(log, CommandLog):
+                log.add_block(cm)
+            else:
+                log.extend((cm[j, :4].copy(), float(cm[j, 4])) for j in range(stepped))
         imu = sens.imu_sample(self.r.copy())
         gps = sens._delay["gps"].push(sens.gps_sample(self.gout.copy())) if st[S_LAST_GPS] else None
         step = StepOutput(sim._t, sim._x.copy(), self.y.copy())

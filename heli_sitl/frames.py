@@ -124,7 +124,10 @@ def geodetic_about(n: float, e: float, d: float, o, r) -> tuple:
         sl = math.sin(lat)
         nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
         alt = p / math.cos(lat) - nn
-        lat = math.atan2(z, p * (1 - WGS84_E2 * nn / (nn + alt)))
+        nxt = math.atan2(z, p * (1 - WGS84_E2 * nn / (nn + alt)))
+        if nxt == lat:
+            break               # a fixed point to the bit: the passes left would give the same bits
+        lat = nxt
     sl = math.sin(lat)
     nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
     alt = p / math.cos(lat) - nn

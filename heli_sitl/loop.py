@@ -204,6 +204,34 @@ class StreamingHistogram:
                 "mean_s": self.mean, "n": int(self.n)}
 
 
+class CommandLog:
+    """A SitlLoop.command_log that keeps its frames' (delta, throttle) in arrays: the Python frame appends one
+    (delta, throttle) pair, a compiled frame loop hands over a call's frames as one (n, 5) block (add_block), so
+    a benchmark's log costs no Python objects a frame. ``len`` = frames; ``array(a, b)`` = frames a:b as rows
+    (delta[4], throttle)."""
+
+    def __init__(self):
+        self._blocks: list[np.ndarray] = []
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, cmd) -> None:
+        delta, throttle = cmd
+        self._blocks.append(np.append(np.asarray(delta, dtype=float), float(throttle))[None, :])
+        self._n += 1
+
+    def add_block(self, rows: np.ndarray) -> None:
+        self._blocks.append(np.array(rows, dtype=float).reshape(-1, 5))
+        self._n += self._blocks[-1].shape[0]
+
+    def array(self, a: int = 0, b: int | None = None) -> np.ndarray:
+        if len(self._blocks) > 1:
+            self._blocks = [np.concatenate(self._blocks)]
+        return self._blocks[0][a:b] if self._blocks else np.zeros((0, 5))
+
+
 @dataclass
 class LoopStats:
     frames: int = 0
@@ -355,8 +383,9 @@ class SitlLoop:
         # with the last frame. For callbacks that are rate-limited anyway (serve's status line and event log)
         # and for stopping a run (stop()).
         self.on_checkpoint: Callable[[Frame], None] | None = None
-        # (delta, throttle) of every frame appended here when it is a list (benchmarks, tests); both paths
-        self.command_log: list | None = None
+        # (delta, throttle) of every frame appended here when it is a list or a CommandLog (benchmarks, tests);
+        # both paths
+        self.command_log: list | CommandLog | None = None
         # a participant's compiled frame loop may run the steady lockstep frames (see run()); False: never
         self.compiled_frames = True
 

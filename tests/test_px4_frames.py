@@ -15,7 +15,7 @@ import pytest
 
 from autopilot_bridge import px4_frames as F
 from heli_sitl import jit
-from heli_sitl.loop import MonotonicClock
+from heli_sitl.loop import CommandLog, MonotonicClock
 from px4_test_autopilot import pack_actuator_controls, read_plain_frames
 from pymavlink.dialects.v20 import common as mavlink2
 from sitl_helpers import build
@@ -84,11 +84,11 @@ def _client(sock: socket.socket, got: bytearray, ready: threading.Event) -> None
                     mav.seq = (mav.seq + 1) % 256
 
 
-def _session(compiled: bool):
+def _session(compiled: bool, array_log: bool = False):
     s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none")
     s.loop.compiled_frames = compiled
     px4 = s.extra["px4"]
-    log: list = []
+    log = CommandLog() if array_log else []
     s.loop.command_log = log
     c = socket.create_connection(("127.0.0.1", px4.link.local_port), timeout=10.0)
     c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -108,7 +108,8 @@ def _session(compiled: bool):
                    hil={k: (v.tobytes() if isinstance(v, np.ndarray) else v) for k, v in px4.hil.__dict__.items()
                         if k != "msgs"},
                    stats=(st.frames, st.lockstep_frames, st.sim_t_s), last=s.loop.last_command,
-                   frame=s.loop.last_frame, cmds=[(d.tobytes(), th_) for d, th_ in log],
+                   frame=s.loop.last_frame,
+                   cmds=log.array() if array_log else [(d.tobytes(), th_) for d, th_ in log],
                    kernel=(px4.frame_kernel.frames, list(px4.frame_kernel.events)))
     finally:
         s.close()
@@ -201,3 +202,13 @@ def test_a_send_the_socket_does_not_take_whole_is_finished_by_the_python_send_pa
         assert c.sensors_sent == px4.hil.n_sent < loop.stats.frames and lc.tx_msgs + lc.tx_dropped > c.sensors_sent
         if compiled:
             assert px4.frame_kernel.events[F.EV_SEND] == 1, px4.frame_kernel.events
+
+
+def test_command_log_arrays_hold_every_frame_of_both_paths():
+    """A CommandLog (the compiled loop hands it a call's commands as one block, the Python frame appends one
+    pair) holds the same rows as the list log, for the session with the compiled loop and without it."""
+    a, b = _session(True, array_log=True), _session(False, array_log=True)
+    ref = _session(False)["cmds"]
+    rows = np.array([np.append(np.frombuffer(d), t) for d, t in ref])
+    assert a["kernel"][0] >= 0.9 * FRAMES and b["kernel"][0] == 0
+    assert a["cmds"].shape == (FRAMES, 5) and a["cmds"].tobytes() == b["cmds"].tobytes() == rows.tobytes()

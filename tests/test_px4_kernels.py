@@ -16,7 +16,8 @@ from autopilot_bridge.link import Packer, mavlink2
 from autopilot_bridge.px4_hil import _SENSOR, _STATE
 from autopilot_bridge.testing import px4_encode_sensor, px4_encode_state
 from autopilot_bridge.swashplate import load_px4_mixer
-from heli_sitl.frames import ned_to_geodetic
+from heli_sitl.frames import WGS84_A, WGS84_E2, geodetic_about, home_ecef, ned_to_geodetic
+from heli_sitl.jit import njit
 from heli_sitl.state import N_STATE, POS, VEL
 from heli_sitl.limits import clamp_counted
 from heli_sitl.loop import Command, _fusable
@@ -299,3 +300,37 @@ def test_compiled_heartbeat_equals_pymavlink():
         for at in (0, 3):
             end = K.encode_heartbeat(tx, at, seq, sysid, compid, typ, ap, base, custom, status)
             assert bytes(tx[at:end]) == want, (typ, seq, at)
+
+
+def _six_passes(n, e, d, o, r):
+    """frames.geodetic_about as it was written first: always six passes of the latitude's fixed point."""
+    x = o[0] + (r[0] * n + r[3] * e + r[6] * d)
+    y = o[1] + (r[1] * n + r[4] * e + r[7] * d)
+    z = o[2] + (r[2] * n + r[5] * e + r[8] * d)
+    lon = math.atan2(y, x)
+    p = math.hypot(x, y)
+    lat = math.atan2(z, p * (1 - WGS84_E2))
+    for _ in range(6):
+        sl = math.sin(lat)
+        nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
+        alt = p / math.cos(lat) - nn
+        lat = math.atan2(z, p * (1 - WGS84_E2 * nn / (nn + alt)))
+    sl = math.sin(lat)
+    nn = WGS84_A / math.sqrt(1 - WGS84_E2 * sl * sl)
+    return math.degrees(lat), math.degrees(lon), p / math.cos(lat) - nn
+
+
+def test_geodetic_stops_at_its_fixed_point_with_the_six_passes_bits():
+    """frames.geodetic_about leaves the latitude's iteration once a pass gives the same bits (the passes left
+    would too): the same (lat, lon, alt) bit for bit as six passes, over homes from the equator to the poles
+    and points km around them (the reference compiled as well: the interpreter's math rounds differently)."""
+    six = njit(_six_passes)
+    rng = np.random.default_rng(7)
+    n_same = 0
+    for home in [(47.4, 8.5, 488.0), (0.0, 0.0, 0.0), (-33.9, 151.2, 50.0), (89.9, 10.0, 0.0),
+                 (-89.5, -120.0, 3000.0), (60.0, -150.0, 10000.0)]:
+        o, r = home_ecef(*home)
+        for n, e, d in rng.standard_normal((300, 3)) * [2000.0, 2000.0, 500.0]:
+            got = geodetic_about(float(n), float(e), float(d), o, r)
+            n_same += got == six(float(n), float(e), float(d), o, r)
+    assert n_same == 6 * 300
