@@ -12,8 +12,8 @@ the autopilot in a thread of this process (one core, GIL shared) for comparison.
 Frame cost: the sim process's CPU time (user + system: physics, sensors, encoding, the socket calls, Python) per
 lockstep frame, beside the physics of the same frames: after the run, in the same process, the ``substeps`` RK4
 steps (integrate.rk4_hold, what Simulator.step runs) of every measured frame again, from the state at the first
-measured frame with each frame's command, in one compiled loop timed with perf_counter (median of 5; it must end
-in the run's state bit for bit, which it prints). Target: frame <= 3x physics. Printed for two peers, each in a
+measured frame with each frame's command, in one compiled loop timed by the thread's CPU time (median of 5; it
+must end in the run's state bit for bit, which it prints). Target: frame <= 3x physics. Printed for two peers, each in a
 process of its own (on the sim's CPU with ``--cpu``):
 
 - the test autopilot (tests/px4_test_autopilot.py, Python): about 100 us of interpreter a frame between two sim
@@ -96,9 +96,9 @@ def physics_of(start, cmds: np.ndarray, loop) -> tuple[float, np.ndarray]:
     times = []
     for _ in range(5):
         x, aux = x0.copy(), aux0.copy()
-        t0 = time.perf_counter()
+        t0 = time.thread_time()     # CPU time, as the frame's: another process's slice on the CPU is not in it
         _replay_physics(x, deltas, thr, sim._pv, sim._opt, aux, sim.dt, loop.substeps, sim._d1.size)
-        times.append(time.perf_counter() - t0)
+        times.append(time.thread_time() - t0)
     return statistics.median(times) / len(cmds), x
 
 
