@@ -152,18 +152,25 @@ class Gcs:
             elif t == "LOCAL_POSITION_NED":
                 self.est.append((m.time_boot_ms * 1e-3, m.x, m.y, m.z))
 
-    def command(self, cmd: int, *params: float) -> None:
+    def command(self, cmd: int, *params: float, confirmation: int = 0) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         self.acks.pop(cmd, None)
-        self.conn.mav.command_long_send(self.sysid, 1, cmd, 0, *p)
+        self.conn.mav.command_long_send(self.sysid, 1, cmd, confirmation, *p)
 
-    def command_ack(self, cmd: int, *params: float, timeout_s: float = 5.0):
-        self.command(cmd, *params)
+    def command_ack(self, cmd: int, *params: float, timeout_s: float = 8.0, retry_s: float = 1.5):
+        """Send a COMMAND_LONG and wait for its COMMAND_ACK; without one after retry_s, send it again with the
+        next confirmation number, as ground stations do (MAVLink's command protocol): once in a while an ack
+        did not come within 5 s on this loaded machine. None if no ack came within timeout_s."""
         t_end = time.monotonic() + timeout_s
+        attempt = 0
         while time.monotonic() < t_end:
-            if cmd in self.acks:
-                return self.acks[cmd]
-            time.sleep(0.05)
+            self.command(cmd, *params, confirmation=attempt)
+            t_retry = min(t_end, time.monotonic() + retry_s)
+            while time.monotonic() < t_retry:
+                if cmd in self.acks:
+                    return self.acks[cmd]
+                time.sleep(0.05)
+            attempt = min(attempt + 1, 255)
         return None
 
     def close(self):
