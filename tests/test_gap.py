@@ -241,6 +241,32 @@ def test_fit_recovers_a_delay_with_its_interval(roll_log):
     assert res.cost < 0.5 * float(r0 @ r0)
 
 
+def test_the_noise_floor_is_the_noise_only_expectation():
+    """The floor ("no effect" level, gap-above-noise shrink) against a Monte Carlo case whose answer is known: one
+    noise-free effect-free free-flight trajectory of the replay's own model, R independent 2 deg noise draws on
+    it (the generator's sigmas x 2/0.3), and per draw the nominal model's real mean square over the scored rows.
+    Their mean is the noise-only expectation; the engine's estimate from each noisy log (re-drawn noise on top
+    of the noise the log already carries) must agree with it within 3 combined standard errors. Counting the
+    log's own noise twice would double the initial-state part (about 1.6 of the ~2.6 noise variances here)."""
+    from heli_sitl.testing.generator.fly import NOISE
+    g = generate([], stand="free", seed=400, duration_s=40.0, noise_scale=0.0)
+    rng = np.random.default_rng(7)
+    act, est = [], []
+    for k in range(16):
+        meas = {c: v + (2.0 / 0.3) * NOISE[c] * rng.standard_normal(len(v)) for c, v in g.meas.items()}
+        eng = Engine(GapData.from_arrays(g.t_s, g.delta, meas, stand="free"), P, dt=0.01)
+        eng.set_segments(2.0)                       # the ladder's choice on this flight
+        r = eng.residuals([Case()], np.nonzero(eng.seg_ok)[0])[0]
+        act.append(np.mean(r ** 2))
+        est.append(np.mean(eng.noise_expectation(np.random.default_rng(100 + k))))
+    act, est = np.array(act), np.array(est)
+    se = math.hypot(act.std(ddof=1), est.std(ddof=1)) / math.sqrt(len(act))
+    assert act.mean() > 1.8                         # the initial-state noise is a large part of the floor here
+    assert abs(est.mean() - act.mean()) < 3.0 * se, (est.mean(), act.mean(), se)
+    # the comparison has the power to see the twice-counted floor (1 + 2 x the initial-state part: ~60 % high)
+    assert 3.0 * se < 0.3 * act.mean()
+
+
 def test_segment_length_is_the_predictability_horizon():
     """Free flight (unstable hover, integrating position): long segments are refused because re-drawing the
     sensor noise moves the prediction by more than 3 sigma; the longest length under that is chosen."""
@@ -255,7 +281,7 @@ def test_segment_length_is_the_predictability_horizon():
     assert np.all(eng.chan_ms >= 1.0) and eng.chan_ms.max() > 1.2
     assert eng.noise_ms == pytest.approx(np.mean(eng.chan_ms), rel=1e-12) and eng.noise_ms > 1.0
     # optional whitening (not the default: see docs/gap.md): a perfect model then leaves unit mean square
-    eng.set_noise_weights(np.sqrt(eng.chan_ms - 1.0), whiten=True)
+    eng.set_noise_weights(eng.chan_ms, whiten=True)
     assert eng.noise_ms == pytest.approx(1.0, abs=1e-12)
     np.testing.assert_allclose(eng.chan_w, 1.0 / np.sqrt(eng.chan_ms))
 

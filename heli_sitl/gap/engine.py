@@ -39,6 +39,8 @@ Z_UNMEASURED = -10.0   # height used when the log has no z (out of ground effect
 SEG_LADDER_S = (20.0, 10.0, 5.0, 3.0, 2.0, 1.0)
 SKIP_S = 0.2         # rows of a segment's first 0.2 s are not scored (errors-in-variables bias of the initial state)
 LEAD_IN_S = 0.5      # history before the first segment (about six flybar time constants)
+NOISE_DRAWS = 8      # noise re-draws averaged for the noise-only expectation: its standard error 2-6 % of the floor
+                     # on the tuning half's 2 deg free-flight logs (one draw: 5-18 %); ~0.1 s a draw
 
 
 @dataclass
@@ -621,14 +623,16 @@ class Engine:
         return int(np.isfinite(self.meas[rows]).sum())
 
     # ------------------------------------------------------------------------------------------------
-    def noise_ratios(self, rng) -> np.ndarray:
-        """Per channel, the rms change (in sigmas) of the nominal prediction at the current segments when the
-        measurement noise is re-drawn: the noise's effect through the segments' initial states."""
+    def _redraw(self, rng):
+        """One re-draw of the measurement noise n (sigma per channel) on top of the log, at the current segments:
+        (n at the scored rows, the nominal prediction's change d, both in sigmas, angles of d wrapped; the
+        scored rows' finite-measurement mask). The initial states are refitted to the re-drawn data."""
         seg = np.arange(len(self.starts))
         meas0 = self.meas
-        _, pred0 = self.predict([Case()], seg)
+        rows, pred0 = self.predict([Case()], seg)
         fit0 = (self.init_coef, self.seg_ok, self.quiet, self._fit_version)   # restored below (the same fit)
-        self.meas = meas0 + rng.standard_normal(meas0.shape) * self.sigma
+        n = rng.standard_normal(meas0.shape) * self.sigma
+        self.meas = meas0 + n
         self._init_fit(self.t_grid[self.starts])
         self._fast_cache = {}
         try:
@@ -639,17 +643,48 @@ class Engine:
             self._fast_cache = {}
         d = pred1[0] - pred0[0]
         d[:, self.is_angle] = wrap(d[:, self.is_angle])
-        d = d / self.sigma
+        ok = np.isfinite(meas0[rows])
+        _, segk = self._rows(seg)
+        if self.seg_ok.any():
+            ok &= self.seg_ok[segk][:, None]       # segments without a trustworthy initial state are not scored
+        return n[rows] / self.sigma, d / self.sigma, ok
+
+    def noise_ratios(self, rng) -> np.ndarray:
+        """Per channel, the rms change (in sigmas) of the nominal prediction at the current segments when the
+        measurement noise is re-drawn: the noise's effect through the segments' initial states (one draw: the
+        segment-length ladder's predictability test)."""
+        _, d, _ = self._redraw(rng)
         ratio = np.sqrt(nanmean(d ** 2, axis=0))
         return np.where(np.isfinite(ratio), ratio, 0.0)
 
-    def set_noise_weights(self, ratio: np.ndarray, whiten: bool = False) -> None:
-        """Expected mean square of a perfect model per channel, chan_ms = 1 + ratio^2 (noise plus its effect
-        through the initial states). whiten: weight each channel by 1/sqrt(chan_ms), so that the residual of a
-        perfect model has unit mean square in every channel (generalised least squares, channel by channel):
-        free-flight position and velocity, whose residuals are mostly initial-state noise through an
+    def noise_expectation(self, rng, draws: int = NOISE_DRAWS) -> np.ndarray:
+        """Per channel, the expected mean square (in noise variances) that a perfect model leaves at the current
+        segments' scored rows: the Monte Carlo mean over `draws` re-draws n of the measurement noise of
+        (n - d)^2, d the nominal prediction's change under n (the noise through the refitted initial states; the
+        cross term counts the scored rows' own noise that the initial-state fit follows). For a model linear in
+        its initial state, pred(y + n) - pred(y) = G n whatever noise y already carries, so (n - G n)^2 has the
+        expectation of the real residual n0 - G n0 exactly (the data's own noise is not counted twice). One draw
+        is too few: one draw's mean square spreads by 5-18 % of the value on the tuning half's 2 deg free-flight
+        logs (heavy-tailed: a draw can give twice the mean in a channel), and with the fixed seed every log of
+        one shape drew the same noise, so its error did not average out over logs (docs/gap.md, section 1)."""
+        acc = np.zeros(len(self.channels))
+        cnt = np.zeros(len(self.channels))
+        for _ in range(max(1, int(draws))):
+            e, d, ok = self._redraw(rng)
+            r2 = (e - d) ** 2
+            ok = ok & np.isfinite(r2)
+            acc += np.where(ok, r2, 0.0).sum(axis=0)
+            cnt += ok.sum(axis=0)
+        ms = np.divide(acc, cnt, out=np.ones_like(acc), where=cnt > 0)
+        return np.where(np.isfinite(ms), ms, 1.0)
+
+    def set_noise_weights(self, chan_ms: np.ndarray, whiten: bool = False) -> None:
+        """The expected mean square of a perfect model per channel, chan_ms (noise plus its effect through the
+        initial states: `noise_expectation`). whiten: weight each channel by 1/sqrt(chan_ms), so that the
+        residual of a perfect model has unit mean square in every channel (generalised least squares, channel by
+        channel): free-flight position and velocity, whose residuals are mostly initial-state noise through an
         integrator, no longer outweigh the attitude and rate channels that carry the dynamics."""
-        self.chan_ms = 1.0 + np.asarray(ratio, dtype=float) ** 2
+        self.chan_ms = np.asarray(chan_ms, dtype=float).copy()
         self.chan_w = 1.0 / np.sqrt(self.chan_ms) if whiten else np.ones_like(self.chan_ms)
         self.noise_ms = float(np.mean(self.chan_ms * self.chan_w ** 2))
 
@@ -665,17 +700,16 @@ class Engine:
         cands = [L for L in ladder if self.data.duration_s / L >= min_segments]
         if not cands:
             cands = [self.data.duration_s / min_segments]
-        choice, ratio_chosen = None, None
+        choice = None
         for L in cands:
             self.set_segments(L)
-            ratio = self.noise_ratios(rng)
-            worst = float(np.max(ratio))
+            worst = float(np.max(self.noise_ratios(rng)))
             table.append((self.seg_len_s, worst))
             if worst < limit:
-                choice, ratio_chosen = L, ratio
+                choice = L
                 break
         if choice is None:
             choice = min(table, key=lambda lw: lw[1])[0]
         self.set_segments(choice)
-        self.set_noise_weights(ratio_chosen if ratio_chosen is not None else self.noise_ratios(rng), whiten=whiten)
+        self.set_noise_weights(self.noise_expectation(rng), whiten=whiten)
         return self.seg_len_s, table
