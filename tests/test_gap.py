@@ -277,8 +277,9 @@ def test_segment_length_is_the_predictability_horizon():
     assert L <= 3.0
     assert table[-1][0] == pytest.approx(L) and table[-1][1] < 3.0
     assert all(w >= 3.0 for _, w in table[:-1]) and len(table) >= 2
-    # the noise floor: per channel 1 + (noise through the initial states)^2, their mean the floor
-    assert np.all(eng.chan_ms >= 1.0) and eng.chan_ms.max() > 1.2
+    # the noise floor: per channel the noise's own unit variance plus its effect through the initial states (the
+    # cross term is below 0.5 %; 8 draws of ~1500 scored rows leave a sampling sd of ~1.3 %: 3 sd below 1 at most)
+    assert np.all(eng.chan_ms >= 0.96) and eng.chan_ms.max() > 1.2
     assert eng.noise_ms == pytest.approx(np.mean(eng.chan_ms), rel=1e-12) and eng.noise_ms > 1.0
     # optional whitening (not the default: see docs/gap.md): a perfect model then leaves unit mean square
     eng.set_noise_weights(eng.chan_ms, whiten=True)
