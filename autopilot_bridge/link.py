@@ -37,7 +37,7 @@ from autopilot_bridge.codec import (C_INCOMPAT, C_LENGTH, C_OK, C_SHORT, C_UNKNO
                                     classify_starts, crc_ok, frame_length, i16, i32, mavlink2, u16, warm_up)
 from autopilot_bridge.signing import (SIGNING_EPOCH_UNIX_S, SIGNING_FUTURE_LIMIT, SigningState,  # noqa: F401
                                       load_signing_key, signing_timestamp)
-from autopilot_bridge.transports import SocketTransport, _Peer
+from autopilot_bridge.transports import ACCEPT_NOW, SocketTransport, _Peer
 from autopilot_bridge.uri import SCHEMES, Endpoint, LinkError, is_loopback, parse_uri  # noqa: F401
 
 __all__ = ["LinkError", "Endpoint", "parse_uri", "load_signing_key", "MavLink", "LinkCounters", "Packer", "Unpacker",
@@ -149,7 +149,7 @@ class MavLink(SocketTransport):
         self._peer_t = -1e300           # last time the udpin peer sent a valid frame (clock)
         self._pending = b""              # TCP: the bytes of an incomplete frame, waiting for the rest
         self._batch: list | None = None
-        self._next_accept_t = -1e300
+        self._next_accept_t = ACCEPT_NOW
         self.clock = clock
         self.wall_clock = wall_clock
         self.counters = LinkCounters()

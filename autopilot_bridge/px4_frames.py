@@ -39,7 +39,7 @@ import numpy as np
 from numba import types
 
 from autopilot_bridge import px4_kernels as K
-from autopilot_bridge.transports import ACCEPT_PERIOD_S
+from autopilot_bridge.transports import ACCEPT_NOW, ACCEPT_PERIOD_S
 from heli_sitl.jit import njit
 from heli_sitl.loop import Command, CommandLog, Frame, _step_sense
 from heli_sitl.sensors import N_GPS_OUT, N_IMU_OUT, _gps_kernel
@@ -298,15 +298,18 @@ class FrameKernel:
 
     def ready(self, loop) -> bool:
         """The bridge's side of the conditions: lockstep held on an unsigned TCP link without a tap, the
-        compiled scanner and mixer, no RC source, controls in force, nothing pending in the framing; and the
-        sensors' GPS is the package's own without delay."""
+        compiled scanner and mixer, no RC source, controls in force, nothing pending in the framing, no client
+        knocking (the Python poll accepts or refuses it first); and the sensors' GPS is the package's own without
+        delay."""
         b = self.bridge
         link = b.link
         h = b.hil
         sens = loop.sensors
         return (b._mix is not None and b.rc_source is None and link.fast_scan == b._scan and link.signing is None
                 and link.tap is None and link._stream and not link._closed and link._peer.sock is not None
-                and not link._pending and not link._rx_have and h.lockstep and h.controls is not None
+                and not link._pending and not link._rx_have
+                and (link._listen is None or link._next_accept_t != ACCEPT_NOW)
+                and h.lockstep and h.controls is not None
                 and h.first_sensor_usec >= 0 and h.generation == link.generation
                 and sens.delay_samples["gps"] == 0 and "gps" not in sens.__dict__)
 
@@ -384,6 +387,8 @@ class FrameKernel:
         self._hand_back(loop, stepped)
         if ev == EV_RX:
             link._rx_have = int(st[S_HAVE])
+        elif ev == EV_LISTEN:
+            link._next_accept_t = ACCEPT_NOW    # a client is knocking: the next poll accepts (or refuses) it
         elif ev == EV_SEND:
             self._finish_send(loop)
         return stepped

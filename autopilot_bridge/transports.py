@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from autopilot_bridge.uri import is_loopback
 
 ACCEPT_PERIOD_S = 0.02      # a tcpin listener is looked at this often (wall time): accept() costs a syscall
+ACCEPT_NOW = -1e300         # _next_accept_t while a client knocks (or before the first poll): the next poll accepts
 
 
 
@@ -140,7 +141,7 @@ class SocketTransport:
         except (OSError, ValueError):
             return False
         if self._listen is not None and self._listen in r:
-            self._next_accept_t = -1e300           # a client is knocking: accept at the next poll
+            self._next_accept_t = ACCEPT_NOW       # a client is knocking: accept at the next poll
         return bool(r)
 
     # ----------------------------------------------------------------- public

@@ -212,3 +212,40 @@ def test_command_log_arrays_hold_every_frame_of_both_paths():
     rows = np.array([np.append(np.frombuffer(d), t) for d, t in ref])
     assert a["kernel"][0] >= 0.9 * FRAMES and b["kernel"][0] == 0
     assert a["cmds"].shape == (FRAMES, 5) and a["cmds"].tobytes() == b["cmds"].tobytes() == rows.tobytes()
+
+
+def test_a_second_client_while_the_compiled_loop_runs_is_refused_and_the_flight_goes_on():
+    """A client knocking while the compiled loop flies the PX4-faithful test autopilot: the loop looks at the
+    listener every transports.ACCEPT_PERIOD_S, hands the knock to Python (EV_LISTEN), the link refuses it
+    (counted, closed), and the flight carries on in the compiled loop with the same autopilot."""
+    from px4_test_autopilot import Px4TestAutopilot
+    s = build("--autopilot", "px4", "--px4", "tcpin:127.0.0.1:0", "--gcs", "none")
+    px4 = s.extra["px4"]
+    kern = px4.frame_kernel
+    port = px4.link.local_port
+    ap = Px4TestAutopilot(port, max_sensors=4000)
+    ap.connect()
+    th = threading.Thread(target=lambda: ap.run(until_landed=False, timeout_s=60), daemon=True)
+    th.start()
+    knock: list = []
+
+    def checkpoint(f):
+        if kern.frames > 500 and not knock:
+            knock.append((socket.create_connection(("127.0.0.1", port), timeout=5.0), kern.frames,
+                          kern.events[F.EV_LISTEN]))
+        if not th.is_alive() or f.t_s > 60:
+            s.loop.stop()
+    s.loop.on_checkpoint = checkpoint
+    try:
+        s.loop.run()
+        c, frames_at_knock, listen_before = knock[0]
+        try:
+            assert c.recv(1) == b""                               # closed by the sim
+        finally:
+            c.close()
+        assert px4.link.counters.refused_peers == 1 and px4.link.counters.connects == 1
+        assert kern.events[F.EV_LISTEN] > listen_before
+        assert kern.frames > frames_at_knock + 1000 and ap.log.answers > 3000      # the same flight goes on
+    finally:
+        th.join(10)
+        s.close()
