@@ -241,28 +241,92 @@ def test_fit_recovers_a_delay_with_its_interval(roll_log):
     assert res.cost < 0.5 * float(r0 @ r0)
 
 
-def test_the_noise_floor_is_the_noise_only_expectation():
+def _at_chosen_window(eng: Engine, seg_len_s: float, rng) -> Engine:
+    """Segments of seg_len_s, the floor, and the initial-state window chosen as the diagnosis chooses it (the
+    floor then taken again through the chosen window), with the segment length held."""
+    eng.set_segments(seg_len_s)
+    eng.set_noise_weights(eng.noise_expectation(rng))
+    if eng.choose_init_window(rng):
+        eng.set_noise_weights(eng.noise_expectation(rng))
+    return eng
+
+
+def _noise_free_replay(g, scale: float, seg_len_s: float = 2.0) -> Engine:
+    """The nominal replay of a noise-free log, weighted by the generator's sigmas x scale (so the noisy-channel
+    initial-state fit is used): its residual is the initial-state fit's bias alone."""
+    import dataclasses
+    from heli_sitl.testing.generator.fly import NOISE
+    data = GapData.from_arrays(g.t_s, g.delta, g.meas, stand="free")
+    data = dataclasses.replace(data, noise={c: scale * NOISE[c] for c in g.meas})
+    return _at_chosen_window(Engine(data, P, dt=0.01), seg_len_s, np.random.default_rng(3))
+
+
+def _nominal_ms(eng: Engine) -> float:
+    r = eng.residuals([Case()], np.nonzero(eng.seg_ok)[0])[0]
+    return float(np.mean(r ** 2))
+
+
+def test_the_initial_state_fit_bias_is_small_against_the_noise():
+    """Each segment starts from a local cubic fit of the measurements; a window the flight's curvature outruns
+    leaves a residual no noise explains. Known answer: a noise-free, effect-free free flight of the replay's own
+    model leaves only that bias. At the window the engine chooses it must stay below a quarter of the noise-only
+    floor (BIAS_SHARE: the "no effect" level is 1.5x the floor, the bias may use at most half of that margin,
+    the rest is the realised cost's own spread) and below one noise variance, at 0.3 and at 2 deg. At 0.3 deg
+    the long window's bias is 8.05 noise variances here (floor 3.0: the flight read "unexplained"), and the
+    short window is chosen; at 2 deg the bias is (2/0.3)^2 times smaller in noise variances and the long window
+    (less initial-state noise) is kept."""
+    from heli_sitl.gap.engine import BIAS_SHARE, INIT_WINDOWS_S
+    g = generate([], stand="free", seed=400, duration_s=40.0, noise_scale=0.0)
+    lo, hi = _noise_free_replay(g, 1.0), _noise_free_replay(g, 2.0 / 0.3)
+    assert lo.init_window == INIT_WINDOWS_S[1] and hi.init_window == INIT_WINDOWS_S[0]
+    for eng in (lo, hi):
+        bias = _nominal_ms(eng)
+        assert bias < 1.0 and bias < BIAS_SHARE * eng.noise_ms, (eng.init_window, bias, eng.noise_ms)
+    # the chosen long window's bias at 0.3 deg (not taken) is what the choice measured: well above its limit
+    long_lo = lo.window_choice
+    assert long_lo["extra_bias_long"] > 4.0 * BIAS_SHARE * long_lo["floor_long"]
+    # the bias scales as 1/sigma^2 (the same fit, the noise-free rows): the long window's at 2 deg is the 0.3 deg
+    # one x (0.3/2)^2
+    import dataclasses
+    from heli_sitl.testing.generator.fly import NOISE
+    data = GapData.from_arrays(g.t_s, g.delta, g.meas, stand="free")
+    e1 = Engine(dataclasses.replace(data, noise={c: NOISE[c] for c in g.meas}), P, dt=0.01)
+    e1.set_segments(2.0)
+    assert _nominal_ms(hi) == pytest.approx(_nominal_ms(e1) * (0.3 / 2.0) ** 2, rel=0.05)
+
+
+@pytest.mark.parametrize("scale", [2.0 / 0.3, 1.0])
+def test_the_noise_floor_is_the_noise_only_expectation(scale):
     """The floor ("no effect" level, gap-above-noise shrink) against a Monte Carlo case whose answer is known: one
-    noise-free effect-free free-flight trajectory of the replay's own model, R independent 2 deg noise draws on
-    it (the generator's sigmas x 2/0.3), and per draw the nominal model's real mean square over the scored rows.
-    Their mean is the noise-only expectation; the engine's estimate from each noisy log (re-drawn noise on top
-    of the noise the log already carries) must agree with it within 3 combined standard errors. Counting the
-    log's own noise twice would double the initial-state part (about 1.6 of the ~2.6 noise variances here)."""
+    noise-free effect-free free-flight trajectory of the replay's own model, R independent noise draws on it (the
+    generator's sigmas x scale: 2 deg and 0.3 deg), and per draw the nominal model's real mean square over the
+    scored rows, each log at the initial-state window the engine chooses for it. Their mean, less the chosen
+    window's bias (the noise-free replay's mean square: the cross term has zero mean, the model being nearly
+    linear in its initial state), is the noise-only expectation; the engine's estimate from each noisy log
+    (re-drawn noise on top of the noise the log already carries, through the same window and fit) must agree
+    with it within 3 combined standard errors. Counting the log's own noise twice would add the initial-state
+    part once more (about 60 % of the floor here)."""
+    import dataclasses
     from heli_sitl.testing.generator.fly import NOISE
     g = generate([], stand="free", seed=400, duration_s=40.0, noise_scale=0.0)
+    e0 = _noise_free_replay(g, scale)
+    bias = _nominal_ms(e0)
     rng = np.random.default_rng(7)
     act, est = [], []
     for k in range(16):
-        meas = {c: v + (2.0 / 0.3) * NOISE[c] * rng.standard_normal(len(v)) for c, v in g.meas.items()}
-        eng = Engine(GapData.from_arrays(g.t_s, g.delta, meas, stand="free"), P, dt=0.01)
-        eng.set_segments(2.0)                       # the ladder's choice on this flight
-        r = eng.residuals([Case()], np.nonzero(eng.seg_ok)[0])[0]
-        act.append(np.mean(r ** 2))
-        est.append(np.mean(eng.noise_expectation(np.random.default_rng(100 + k))))
-    act, est = np.array(act), np.array(est)
+        meas = {c: v + scale * NOISE[c] * rng.standard_normal(len(v)) for c, v in g.meas.items()}
+        data = GapData.from_arrays(g.t_s, g.delta, meas, stand="free")
+        # the sigmas the noise was drawn with: the floor is the expectation given sigma (the log's own estimate,
+        # from second differences, reads ~6 % high at 0.3 deg, where the flight's own curvature is in them)
+        data = dataclasses.replace(data, noise={c: scale * NOISE[c] for c in g.meas})
+        eng = _at_chosen_window(Engine(data, P, dt=0.01), 2.0, np.random.default_rng(100 + k))
+        assert eng.init_window == e0.init_window        # the noisy logs choose as the noise-free one
+        act.append(_nominal_ms(eng))
+        est.append(eng.noise_ms)
+    act, est = np.array(act) - bias, np.array(est)
     se = math.hypot(act.std(ddof=1), est.std(ddof=1)) / math.sqrt(len(act))
     assert act.mean() > 1.8                         # the initial-state noise is a large part of the floor here
-    assert abs(est.mean() - act.mean()) < 3.0 * se, (est.mean(), act.mean(), se)
+    assert abs(est.mean() - act.mean()) < 3.0 * se, (est.mean(), act.mean(), se, bias)
     # the comparison has the power to see the twice-counted floor (1 + 2 x the initial-state part: ~60 % high)
     assert 3.0 * se < 0.3 * act.mean()
 

@@ -283,7 +283,10 @@ class Diagnoser:
             self.seg_len_s, self.seg_table = self.engine.choose_segment_length()
         else:
             self.engine.set_segments(seg_len_s)
-            self.engine.set_noise_weights(self.engine.noise_expectation(np.random.default_rng(0)), whiten=False)
+            rng = np.random.default_rng(0)
+            self.engine.set_noise_weights(self.engine.noise_expectation(rng), whiten=False)
+            if self.engine.choose_init_window(rng):       # the initial-state window (the floor taken through it)
+                self.engine.set_noise_weights(self.engine.noise_expectation(rng), whiten=False)
             self.seg_len_s, self.seg_table = self.engine.seg_len_s, []
         self.train, self.test = self.engine.split(fit_budget_s)
         self.train_a = _thin(self.train, max(2, int(SCREEN_TRAIN_S / self.engine.seg_len_s)))

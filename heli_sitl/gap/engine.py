@@ -31,8 +31,12 @@ from heli_sitl.stands import STANDS
 from heli_sitl.state import N_STATE, S, zero_state
 from heli_sitl.submodels import body_rates, collective_discrete, collective_history, flybar_history, governor_history
 
-INIT_BEFORE_S = 0.15   # local fit window for a segment's initial state: [te - before, te + after] about the time
-INIT_AFTER_S = 0.30    # te it is evaluated at (t0; t0 + tau under a sensor latency tau: the same window, shifted)
+# local fit windows for a segment's initial state, [te - before, te + after] about the time te it is evaluated at
+# (t0; t0 + tau under a sensor latency tau: the same window, shifted): the long one (less noise through the initial
+# states, so longer segments) unless its bias is not negligible against the noise (choose_segment_length)
+INIT_WINDOWS_S = ((0.15, 0.30), (0.075, 0.15))
+BIAS_SHARE = 0.25      # the long window's extra bias may be at most this share of the noise floor (the "no effect"
+                       # level is 1.5x the floor: the bias may take half of that margin, the rest is the spread)
 QUIET_BEFORE_S = 0.03  # the same for a channel at its noise floor: a near-interpolating fit
 QUIET_AFTER_S = 0.18
 Z_UNMEASURED = -10.0   # height used when the log has no z (out of ground effect and contact)
@@ -153,6 +157,8 @@ class Engine:
         self._fit_version = -1           # a new id whenever the segments' initial-state fits change
         self._shift_fits: dict = {}      # (fit version, latency) -> initial-state fits about t0 + latency
         self.noise_ms = 1.0
+        self.init_window = INIT_WINDOWS_S[0]     # (before, after) of the initial-state fit (choose_segment_length)
+        self.window_choice: dict = {}
         # per channel: expected mean square of a perfect model, and a weight on top of 1/sigma (ones unless
         # set_noise_weights(whiten=True): the residual whitened by what noise alone leaves)
         self.chan_ms = np.ones(len(self.channels))
@@ -205,7 +211,7 @@ class Engine:
         self.quiet = np.array(quiet, dtype=bool)
         near = [1.5 * max(self.data.dt_row_s, d) for d in dt_ch]   # (dt_row_s is a median: computed once)
         for i, ts in enumerate(t0):
-            a, b = window_rows(t, ts - INIT_BEFORE_S, ts + INIT_AFTER_S)
+            a, b = window_rows(t, ts - self.init_window[0], ts + self.init_window[1])
             aq, bq = window_rows(t, ts - QUIET_BEFORE_S, ts + QUIET_AFTER_S)
             for j in range(nch):
                 # a noise-free channel: near-interpolating cubic on the closest rows; a noisy one: smoothing
@@ -250,7 +256,7 @@ class Engine:
         coef = np.zeros((nseg, nch, 4))
         noisy = np.nonzero(~self.quiet)[0]
         for i, te in enumerate(te_all):
-            a, b = window_rows(t, te - INIT_BEFORE_S, te + INIT_AFTER_S)
+            a, b = window_rows(t, te - self.init_window[0], te + self.init_window[1])
             tt = t[a:b] - te
             Y = self.meas[a:b][:, noisy]
             fin = np.isfinite(Y)
@@ -689,7 +695,7 @@ class Engine:
         self.noise_ms = float(np.mean(self.chan_ms * self.chan_w ** 2))
 
     def choose_segment_length(self, ladder=SEG_LADDER_S, min_segments: int = 8, limit: float = 3.0,
-                              seed: int = 0, whiten: bool = False):
+                              seed: int = 0, whiten: bool = False, choose_window: bool = True):
         """Multiple shooting: the longest segment length (s) over which the nominal model's prediction is still
         determined by the data, i.e. re-drawing the measurement noise (sigma per channel) changes the
         predictions, through the segments' initial states, by less than `limit` sigma rms in every channel (the
@@ -712,4 +718,56 @@ class Engine:
             choice = min(table, key=lambda lw: lw[1])[0]
         self.set_segments(choice)
         self.set_noise_weights(self.noise_expectation(rng), whiten=whiten)
+        if choose_window and self.init_window == INIT_WINDOWS_S[0] and self.choose_init_window(rng):
+            # the short window: more noise through the initial states, so the ladder is run again with it
+            choice = self.window_choice
+            L, table2 = self.choose_segment_length(ladder, min_segments, limit, seed + 1, whiten, choose_window=False)
+            self.window_choice = choice
+            return L, table + table2
         return self.seg_len_s, table
+
+    def _pred_diff_ms(self, p_long, p_short, ok, sigma=None) -> float:
+        """Mean square of p_long - p_short (angles wrapped) over the ok cells, in units of sigma (None: already
+        in sigmas)."""
+        d = p_long - p_short
+        d[:, self.is_angle] = wrap(d[:, self.is_angle])
+        d2 = (d if sigma is None else d / sigma) ** 2
+        ok = ok & np.isfinite(d2)
+        return float(np.sum(np.where(ok, d2, 0.0)) / max(1, int(ok.sum())))
+
+    def choose_init_window(self, rng, draws: int = 4) -> bool:
+        """The bias-variance choice of the initial-state fit's window, at the current segments. The nominal
+        predictions from the long and the short window differ by G (b_long - b_short) + G (w_long - w_short) n0
+        (b: a window's bias, w its noise weights, G the prediction's sensitivity to the initial state): their
+        mean square in noise variances, less the noise part's expectation (the same re-drawn noise through both
+        windows, as for the floor), is the long window's extra bias in the prediction, free of the scored rows'
+        own noise (which a comparison of the two nominal costs carried: it spread by a quarter of the floor on
+        one log). The long window is kept unless that extra bias exceeds BIAS_SHARE of its floor; then the short
+        one is taken (returns True, the segments at it; the caller sets its floor). Where the flight curves faster
+        than the long window follows (heli_sitl's 0.3 deg free flights: bias 8 noise variances against a floor of
+        3) the short one wins; at 2 deg the bias is (2/0.3)^2 times smaller in noise variances and the long one
+        stays (less initial-state noise, so longer segments). Recorded in window_choice."""
+        L = self.seg_len_s
+        seg = np.arange(len(self.starts))
+        long_w, short_w = INIT_WINDOWS_S[0], INIT_WINDOWS_S[1]
+        seeds = rng.integers(0, 2 ** 63, size=max(1, int(draws)))
+        out = {}
+        for w in (long_w, short_w):
+            self.init_window = w
+            self.set_segments(L)
+            rows, pred = self.predict([Case()], seg)
+            ds = [self._redraw(np.random.default_rng(int(k)))[1] for k in seeds]    # the same noise per draw
+            out[w] = (pred[0], ds, self.seg_ok.copy())
+        _, segk = self._rows(seg)
+        ok = np.isfinite(self.meas[rows]) & (out[long_w][2] & out[short_w][2])[segk][:, None]
+        total = self._pred_diff_ms(out[long_w][0], out[short_w][0], ok, self.sigma)
+        noise = float(np.mean([self._pred_diff_ms(dl, dsh, ok) for dl, dsh in zip(out[long_w][1], out[short_w][1])]))
+        extra = total - noise
+        # a window too short for some channel's samples (a slower sensor, a dropout) would lose segments: not taken
+        short = bool(extra > BIAS_SHARE * self.noise_ms) and bool(np.array_equal(out[long_w][2], out[short_w][2]))
+        self.window_choice = dict(window_s=short_w if short else long_w, seg_len_s=L, pred_diff_ms=total,
+                                  noise_part=noise, extra_bias_long=extra, floor_long=self.noise_ms)
+        if not short:
+            self.init_window = long_w
+            self.set_segments(L)
+        return short
