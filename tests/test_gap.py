@@ -140,7 +140,12 @@ def test_a_sensor_dropout_costs_its_segments_not_the_verdict():
     assert not np.isin(np.nonzero(~eng.seg_ok)[0], used).any()
     per_obs = lambda d, seg: d.cost([], seg) / d.engine.n_finite(seg)      # noqa: E731
     assert per_obs(drop, drop.test) < 1.25 * per_obs(full, drop.test)
-    # the failure it prevents: the same segments with the excluded ones put back
+    # the failure it prevents: the same segments with the excluded ones put back, at the long initial-state window
+    # (the short one, chosen for both logs here, extrapolates less wildly from one side: 1.06x, not >10x)
+    from heli_sitl.gap.engine import INIT_WINDOWS_S
+    for d in (full, drop):
+        d.engine.init_window = INIT_WINDOWS_S[0]
+        d.engine.set_segments(d.engine.seg_len_s)
     test_all = np.arange(1, len(eng.starts), 2)             # every held-out segment, the excluded ones too
     assert per_obs(drop, test_all) > 10 * per_obs(full, test_all)
 
@@ -309,8 +314,13 @@ def test_the_noise_floor_is_the_noise_only_expectation(scale):
     import dataclasses
     from heli_sitl.testing.generator.fly import NOISE
     g = generate([], stand="free", seed=400, duration_s=40.0, noise_scale=0.0)
-    e0 = _noise_free_replay(g, scale)
-    bias = _nominal_ms(e0)
+    from heli_sitl.gap.engine import INIT_WINDOWS_S
+    bias = {}
+    for w in INIT_WINDOWS_S:                          # each window's bias: the noise-free replay at that window
+        e0 = _noise_free_replay(g, scale)
+        e0.init_window = w
+        e0.set_segments(2.0)
+        bias[w] = _nominal_ms(e0)
     rng = np.random.default_rng(7)
     act, est = [], []
     for k in range(16):
@@ -320,11 +330,11 @@ def test_the_noise_floor_is_the_noise_only_expectation(scale):
         # from second differences, reads ~6 % high at 0.3 deg, where the flight's own curvature is in them)
         data = dataclasses.replace(data, noise={c: scale * NOISE[c] for c in g.meas})
         eng = _at_chosen_window(Engine(data, P, dt=0.01), 2.0, np.random.default_rng(100 + k))
-        assert eng.init_window == e0.init_window        # the noisy logs choose as the noise-free one
-        act.append(_nominal_ms(eng))
+        act.append(_nominal_ms(eng) - bias[eng.init_window])
         est.append(eng.noise_ms)
-    act, est = np.array(act) - bias, np.array(est)
-    se = math.hypot(act.std(ddof=1), est.std(ddof=1)) / math.sqrt(len(act))
+    act, est = np.array(act), np.array(est)
+    # paired over draws (a log and its own estimate share the window the log chose, which varies at 2 deg)
+    se = float(np.std(est - act, ddof=1)) / math.sqrt(len(act))
     assert act.mean() > 1.8                         # the initial-state noise is a large part of the floor here
     assert abs(est.mean() - act.mean()) < 3.0 * se, (est.mean(), act.mean(), se, bias)
     # the comparison has the power to see the twice-counted floor (1 + 2 x the initial-state part: ~60 % high)

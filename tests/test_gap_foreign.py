@@ -114,13 +114,16 @@ def test_first_order_servo_in_closed_loop_free_flight(tmp_path):
 
 @pytest.mark.slow
 def test_sensor_bias_beats_a_wind_with_fewer_parameters(tmp_path):
-    """A +3 deg phi sensor bias, seen by the loops too: a steady wind (3 parameters) explains most of it and
-    wins on the score's parameter penalty, but the bias (6 parameters) leaves a held-out cost 4x lower, a
-    significant difference: the bias is named first, the wind kept as its flagged tie, the bias value back
-    within 0.3 deg."""
+    """A +3 deg phi sensor bias, seen by the loops too: a steady wind (3 parameters) explains most of it (its
+    score within a few per cent of the bias's; with the long initial-state window it won on the score's
+    parameter penalty, the bias leaving a held-out cost 4x lower), but the bias (6 parameters) leaves a held-out
+    cost well below the wind's (0.59x at the short window this free flight takes): the bias is named first, its
+    value back within 0.3 deg."""
     dg = diagnose(GapData.from_log(read_flight_log(fly(tmp_path / "b.csv", seed=6, bias_phi_deg=3.0))), P)
     by_score = sorted([f for f in dg.rounds[0] if not f.screened], key=lambda f: -f.score)
-    assert by_score[0].effect == "wind"                   # the case the rule is for
+    fits = {f.effect: f for f in by_score}
+    assert fits["wind"].score > 0.8                       # the case the rule is for: the wind explains most of it
+    assert fits["sensor_bias"].test_cost < 0.75 * fits["wind"].test_cost
     assert dg.groups[0][0] == "sensor_bias"
     f = _fit(dg, ("sensor_bias",))
     assert abs(math.degrees(float(f.theta[list(f.param_names).index("bias_phi")])) - 3.0) < 0.3
