@@ -3,13 +3,15 @@
 `GapData.from_log(log)` turns a flight log v1 (heli_sitl.logs.flightlog) into
 - the command on a uniform grid of RK4 steps (zero-order hold of the rows: a row's inputs are in force until the next row),
 - the measured channels (state field names: "phi", "p", "z", ...) at the rows' own times,
-- per channel a noise estimate (robust, from second differences) used as the weight of the residual.
+- per channel a noise estimate (robust, from 4th differences between a channel's own samples) used as the
+  weight of the residual.
 
 Bad input raises GapInputError naming what is missing or wrong: no inputs, no output column, too short,
 a gap in time, a channel that is all NaN.
 """
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field
 
@@ -34,14 +36,51 @@ class GapInputError(ValueError):
     """A log the gap diagnosis cannot use; the message names the file and what is missing or wrong."""
 
 
+DIFF_ORDER = 4        # robust_noise: order of the differences (white noise: variance C(2k, k) sigma^2)
+TRIM_SCALES = 3.0     # robust_noise: differences beyond this many (robust) scales are left out of the variance
+# E[x^2 | |x| < c] for a unit normal x: the trimmed variance's correction (1 - 2 c phi(c) / (2 Phi(c) - 1))
+_TRIM_FACTOR = 1.0 - 2.0 * TRIM_SCALES * np.exp(-0.5 * TRIM_SCALES ** 2) / np.sqrt(2.0 * np.pi) / \
+    math.erf(TRIM_SCALES / np.sqrt(2.0))
+_MAD_TO_SIGMA = 1.482602218505602      # 1 / Phi^-1(3/4)
+
+
+def sample_differences(y: np.ndarray, k: int = DIFF_ORDER) -> np.ndarray:
+    """k-th differences of a channel between consecutive samples at its own rate: the finite cells are split into
+    runs at the channel's usual sample interval (in rows: 1 for a row-rate channel, 5 for 10 Hz in 50 Hz rows) and
+    differenced within each run, so no difference spans a dropout. A channel with no usual interval (irregular
+    sampling: runs hold under half its samples) is differenced over its samples in order."""
+    y = np.asarray(y, dtype=float)
+    idx = np.flatnonzero(np.isfinite(y))
+    if idx.size < k + 1:
+        return np.zeros(0)
+    step = np.diff(idx)
+    usual = int(np.median(step))
+    cut = np.flatnonzero(step != usual) + 1
+    runs = [r for r in np.split(idx, cut) if r.size > k]
+    if sum(r.size for r in runs) < idx.size / 2:
+        runs = [idx]
+    return np.concatenate([np.diff(y[r], k) for r in runs])
+
+
 def robust_noise(y: np.ndarray) -> float:
-    """Noise standard deviation of a sampled signal from its second differences (median absolute deviation):
-    for white noise sigma, d2 = y[k+1] - 2 y[k] + y[k-1] has std sigma sqrt(6)."""
-    y = y[np.isfinite(y)]
-    if y.size < 5:
+    """White-noise standard deviation of a sampled channel (NaN where it did not sample), from its 4th differences
+    between consecutive samples (`sample_differences`): for white noise sigma the k-th difference has variance
+    C(2k, k) sigma^2 (70 sigma^2 at k = 4), while a smooth flight's own part shrinks as (omega dt)^k, so the
+    flight's curvature, which lifted the 2nd-difference estimate 6-8 % at 0.3 deg, is mostly gone (docs/gap.md,
+    section 1, "The noise floor"). The scale is robust: a MAD start, then the variance of the differences within
+    TRIM_SCALES of it (twice), corrected for the normal's truncation, so a spike or a kink is left out while pure
+    white noise is read without bias and at near the variance's efficiency (2.3 % spread at 3000 rows against
+    2.6 % for the MAD alone). 0.0 when the channel has too few samples (the caller's floor applies)."""
+    d = sample_differences(y)
+    if d.size < 8:
         return 0.0
-    d2 = np.diff(y, 2)
-    return float(np.median(np.abs(d2 - np.median(d2))) / 0.6745 / np.sqrt(6.0))
+    s = float(np.median(np.abs(d - np.median(d)))) * _MAD_TO_SIGMA
+    for _ in range(2):
+        if s <= 0.0:
+            break
+        keep = np.abs(d) < TRIM_SCALES * s
+        s = float(np.sqrt(np.mean(d[keep] ** 2) / _TRIM_FACTOR))
+    return s / math.sqrt(math.comb(2 * DIFF_ORDER, DIFF_ORDER))
 
 
 @dataclass
