@@ -229,7 +229,8 @@ class CommandDeadband(Candidate):
 class LinkageCompliance(Candidate):
     name, effect = "linkage_compliance", "linkage_compliance"
     description = ("collective linkage compliance (eq. 19): static gain K4/K6, stiffness (K6 scaled by s^2, K5 "
-                   "by s: same damping ratio) and pitch relief under the blade load (theta_o settles k_r T lower)")
+                   "by s: same damping ratio) and pitch relief under the blade load (theta_o settles k_r T lower; "
+                   "the rotor torque of eq. 23 follows the relieved blade pitch)")
     params = (Param("static_gain", "-", 0.4, 1.4, (1.0, 0.9, 1.0)),
               Param("stiffness_scale", "-", 0.1, 2.0, (1.0, 0.5, 0.3)),
               Param("relief_mrad_per_n", "mrad/N", 0.0, 4.0, (1.0, 0.3, 3.0), "lo"))
@@ -240,11 +241,26 @@ class LinkageCompliance(Candidate):
     def relevant(self, ctx):
         return ctx.stand in ("free", "heave")
 
+    @staticmethod
+    def torque_scale(g: float, k_r: float, ctx) -> float:
+        """Blade pitch over collective command at the log's hover command d_h (its median): g - k_r m g / d_h.
+        Eq. 23 takes the rotor torque (and the governor its load) from the collective command, which stands for
+        the blade pitch (theta_o = delta_o at rest, K4/K6 = 1); with a compliant linkage the torque follows the
+        blade pitch the linkage lets through. Exact at the hover command for the static gain and the relief, to
+        first order in the thrust's departure from the weight for the relief elsewhere. 0 where the relief
+        would leave no blade pitch at the hover command (no flyable linkage)."""
+        d_h = max(float(ctx.u_median[0]), 0.01)
+        return max(g - k_r * ctx.params.m_kg * ctx.params.g_m_s2 / d_h, 0.0)
+
     def apply(self, case, theta, ctx):
-        g, s = float(theta[0]), float(theta[1])
+        g, s, k_r = float(theta[0]), float(theta[1]), 1e-3 * float(theta[2])
         k6 = ctx.params.k6_per_s2 * s * s
         case.overrides.update(k6_per_s2=k6, k4_per_s2=g * k6, k5_per_s=ctx.params.k5_per_s * s,
-                              pitch_relief_rad_per_n=1e-3 * float(theta[2]))
+                              pitch_relief_rad_per_n=k_r)
+        # without it a relief changed the thrust but left the yaw trim at the unrelieved torque: on a generator
+        # log whose relief takes the commanded collective back (everything downstream sees it) the compliance at
+        # the true relief left 9.8x the noise floor, mostly in psi and r (2.2x with the torque following)
+        case.scales["k_m_n_m_per_deg"] = case.scales.get("k_m_n_m_per_deg", 1.0) * self.torque_scale(g, k_r, ctx)
 
 
 class GroundEffect(Candidate):
