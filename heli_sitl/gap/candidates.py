@@ -238,6 +238,17 @@ class LinkageCompliance(Candidate):
     # relief bound: 4 mrad/N gives up ~60 % of the hover blade pitch at hover thrust, beyond a flyable linkage
     # (and a stiffer loop than RK4 at 10 ms can carry with the stiffness scale at its top)
 
+    # starts: the fit runs from the best of them, and the hover thrust sets a narrow valley in gain and relief
+    # (10 % of relief off multiplies the heave rig's cost by 70-300), so with one start per stiffness the
+    # relief nearest the valley chose the stiffness too: seed 100's heave log started at stiffness 0.5 and
+    # stopped at 0.46 (held-out 4161), while from the nominal linkage it ends at 0.90 (held-out 1886, below the
+    # re-fit's 2013). A ladder of reliefs at the nominal linkage (the model's own, the default hypothesis)
+    # puts a start on the valley at the nominal stiffness; the two softer starts stay. One batched replay.
+    RELIEF_LADDER = (0.1, 0.2, 0.3, 0.45, 0.7, 1.0, 1.5, 3.0)
+
+    def starts(self) -> np.ndarray:
+        return np.array([[1.0, 1.0, r] for r in self.RELIEF_LADDER] + [[0.9, 0.5, 0.3], [1.0, 0.3, 3.0]])
+
     def relevant(self, ctx):
         return ctx.stand in ("free", "heave")
 
