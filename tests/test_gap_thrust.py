@@ -41,3 +41,22 @@ def test_compliance_at_the_generators_relief_explains_its_free_flight_log(tmp_pa
     # rest is the forms' difference away from hover thrust: under 3x (an effect-free log reads ~1.4x)
     assert j_follow < 3.0 * floor, (j_follow / floor, j_held / floor)
     assert j_follow < 0.4 * j_held, (j_follow / floor, j_held / floor)
+
+
+def test_compliance_fit_finds_the_generators_relief_on_the_heave_rig(tmp_path):
+    """The hover thrust pins a narrow valley in static gain and relief; the fit must reach it at the linkage's
+    own stiffness (the generator does not change it), not stop at a softer one the held-out segments do not
+    share (before: stiffness 0.46, relief 0.50 mrad/N against the truth's 1 and 0.379)."""
+    p = load_params()
+    g = generate(["linkage_compliance"], stand="heave", seed=100, duration_s=30.0)   # bench_gap's tuning seed 0
+    d = Diagnoser(GapData.from_log(read_flight_log(g.write(tmp_path / "lc.csv"))), p)
+    d0 = hover_trim(p, SimOptions(flybar="averaged", stand="heave"), z=-0.6).delta[0]
+    k = 1e3 * g.truth["linkage_compliance"]["relief_at_hover"] * d0 / (p.m_kg * p.g_m_s2)   # mrad/N
+    lc = LinkageCompliance()
+    parts, _ = d.fit_candidate([], lc, d.train_a)                  # the screening, then the refit from it
+    parts, res = d.fit_candidate([], lc, d.train, warm=parts)
+    gain, stiff, relief = parts[-1][1]
+    assert abs(relief - k) < 0.15 * k, (relief, k)
+    assert 0.7 < stiff < 1.3, stiff
+    # and it explains the held-out segments as well as the candidate at the true values does
+    assert d.cost(parts, d.test) <= d.cost([(lc, np.array([1.0, 1.0, k]))], d.test)
