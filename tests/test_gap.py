@@ -290,6 +290,14 @@ def test_the_initial_state_fit_bias_is_small_against_the_noise():
     # the chosen long window's bias at 0.3 deg (not taken) is what the choice measured: well above its limit
     long_lo = lo.window_choice
     assert long_lo["extra_bias_long"] > 4.0 * BIAS_SHARE * long_lo["floor_long"]
+    # the report says so (the long-window case is read back in test_report_round_trip)
+    from heli_sitl.gap.report import init_window_dict, init_window_line
+    iw = init_window_dict(lo)
+    assert iw["taken"] == "short" and iw["window_s"] == [-INIT_WINDOWS_S[1][0], INIT_WINDOWS_S[1][1]]
+    assert iw["extra_bias_long_ms"] == long_lo["extra_bias_long"] and iw["floor_taken_ms"] == lo.noise_ms
+    assert iw["limit_ms"] == BIAS_SHARE * long_lo["floor_long"] and not iw["short_would_lose_segments"]
+    assert f"{long_lo['extra_bias_long']:.2f} noise variances" in init_window_line(iw) and "is above" in \
+        init_window_line(iw)
     # the bias scales as 1/sigma^2 (the same fit, the noise-free rows): the long window's at 2 deg is the 0.3 deg
     # one x (0.3/2)^2
     import dataclasses
@@ -398,6 +406,23 @@ def test_report_round_trip(tmp_path):
     assert summ["shrink_pct"] == pytest.approx(dg.shrink_pct)
     md = (tmp_path / "report.md").read_text()
     assert "servo_delay" in md and "overlay.svg" in md
+    # the replay's set-up read back: the initial-state window taken, what its choice measured, and the segment
+    # ladder at that window, each equal to the engine's
+    iw, wc = js["init_window"], d.engine.window_choice
+    assert iw["window_s"] == [-d.engine.init_window[0], d.engine.init_window[1]]
+    assert tuple(wc["window_s"]) == tuple(d.engine.init_window) and iw["taken"] == "long"
+    assert iw["extra_bias_long_ms"] == wc["extra_bias_long"] and iw["floor_long_ms"] == wc["floor_long"]
+    assert iw["pred_diff_ms"] == wc["pred_diff_ms"] and iw["noise_part_ms"] == wc["noise_part"]
+    assert iw["chosen_at_segment_s"] == wc["seg_len_s"] and iw["floor_taken_ms"] == d.engine.noise_ms
+    assert iw["extra_bias_long_ms"] == pytest.approx(iw["pred_diff_ms"] - iw["noise_part_ms"], rel=1e-12)
+    assert js["segment_choice"] == [list(r) for r in dg.seg_table] and dg.seg_table
+    assert js["segment_length_s"] == d.engine.seg_len_s
+    line = [ln for ln in md.splitlines() if ln.startswith("Initial-state fit window")]
+    assert len(line) == 1 and f"{wc['extra_bias_long']:.2f} noise variances" in line[0]
+    for L, worst in dg.seg_table:
+        assert f"| {L:.3g} | {worst:.2f} |" in md
+    ht = (tmp_path / "report.html").read_text()
+    assert f"{wc['extra_bias_long']:.2f} noise variances" in ht and f"<td>{dg.seg_table[-1][1]:.2f}</td>" in ht
     import xml.etree.ElementTree as ET
     assert ET.parse(tmp_path / "overlay.svg").getroot().tag.endswith("svg")
     assert (tmp_path / "overlay.svg").stat().st_size > 5000

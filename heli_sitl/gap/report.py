@@ -4,6 +4,10 @@ measured, nominal and corrected trajectories (heli_sitl.recording.Recorder).
 Files written into the report folder: report.md, report.html, diagnosis.json, gap.rrd, and SVGs:
 overlay.svg (measured / nominal / corrected), residuals.svg, spectra.svg, regimes.svg, freq_response.svg,
 xcorr.svg.
+
+The replay's set-up is reported with the answer: the initial-state fit window the engine took for this log, the
+long window's extra bias it measured against the floor (Engine.window_choice, docs/gap.md section 1), and the
+segment-length ladder at the window taken (diagnosis.json "init_window" and "segment_choice").
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ import numpy as np
 from heli_sitl.gap.candidates import build_case
 from heli_sitl.gap.data import STATE_TO_OUTPUT, nanmean
 from heli_sitl.gap.diagnose import Diagnosis
+from heli_sitl.gap.engine import BIAS_SHARE, INIT_WINDOWS_S
 from heli_sitl.gap.kinds import Verdict
 from heli_sitl.gap.residuals import WhereAnalysis
 from heli_sitl.gap.svgplot import Figure
@@ -27,7 +32,43 @@ def _fmt(v, d=4):
     return f"{v:.{d}g}"
 
 
-def summary_dict(dg: Diagnosis, where: WhereAnalysis | None = None, source: str = "") -> dict:
+def init_window_dict(engine) -> dict:
+    """The initial-state fit window the engine took and what its choice measured (Engine.window_choice; the
+    numbers are null where no choice was made, e.g. a window set by hand). Noise-variance units throughout."""
+    wc = engine.window_choice
+    w = tuple(float(x) for x in engine.init_window)
+    long_w = tuple(float(x) for x in INIT_WINDOWS_S[0])
+    out = {"window_s": [-w[0], w[1]], "taken": "long" if w == long_w else "short" if w == INIT_WINDOWS_S[1] else
+           "other", "floor_taken_ms": float(engine.noise_ms), "chosen_at_segment_s": None,
+           "extra_bias_long_ms": None, "floor_long_ms": None, "limit_ms": None, "pred_diff_ms": None,
+           "noise_part_ms": None, "short_would_lose_segments": None}
+    if wc:
+        limit = BIAS_SHARE * wc["floor_long"]
+        out.update(chosen_at_segment_s=float(wc["seg_len_s"]), extra_bias_long_ms=float(wc["extra_bias_long"]),
+                   floor_long_ms=float(wc["floor_long"]), limit_ms=float(limit),
+                   pred_diff_ms=float(wc["pred_diff_ms"]), noise_part_ms=float(wc["noise_part"]),
+                   # the bias asked for the short window but the long one was kept: the short one lost segments
+                   short_would_lose_segments=bool(wc["extra_bias_long"] > limit and out["taken"] == "long"))
+    return out
+
+
+def init_window_line(iw: dict) -> str:
+    """One line for report.md/html: the window taken and why."""
+    a, b = iw["window_s"]
+    head = f"Initial-state fit window **[{a:+.3g}, {b:+.3g}] s** ({iw['taken']})"
+    if iw["extra_bias_long_ms"] is None:
+        return head + f", not chosen by its bias here; floor {iw['floor_taken_ms']:.2f} noise variances."
+    why = ("above" if iw["extra_bias_long_ms"] > iw["limit_ms"] else "within")
+    tail = "; the short window would lose segments, so the long one is kept" if iw["short_would_lose_segments"] \
+        else ""
+    return (head + f": the long window's extra bias {iw['extra_bias_long_ms']:.2f} noise variances, measured at "
+            f"{iw['chosen_at_segment_s']:.1f} s segments, is {why} its limit {iw['limit_ms']:.2f} ({BIAS_SHARE:g} "
+            f"of the floor {iw['floor_long_ms']:.2f}){tail}; floor at the window taken "
+            f"{iw['floor_taken_ms']:.2f}.")
+
+
+def summary_dict(dg: Diagnosis, where: WhereAnalysis | None = None, source: str = "", engine=None) -> dict:
+    """The JSON summary; with the engine, also the initial-state window taken ("init_window")."""
     out = {
         "log": source, "verdict": str(dg.verdict), "named": dg.named, "groups": dg.groups,
         "ambiguous": [{"a": a, "b": b, "why": w} for a, b, w in dg.ambiguous],
@@ -45,6 +86,8 @@ def summary_dict(dg: Diagnosis, where: WhereAnalysis | None = None, source: str 
                            for f in (dg.rounds[0] if dg.rounds else [])],
         "timings_s": dg.timings,
     }
+    if engine is not None:
+        out["init_window"] = init_window_dict(engine)
     if where is not None:
         out["where"] = {"rms": where.rms, "rms_over_noise": where.rms_weighted, "band_power": where.band_power,
                         "bands_hz": [list(b) for b in where.bands_hz],
@@ -202,7 +245,7 @@ def write_report(diag, dg: Diagnosis, where: WhereAnalysis, folder, source: str 
     out.mkdir(parents=True, exist_ok=True)
     imgs, preds = _plots(diag, dg, where, out)
     rrd_note = _rrd(diag, dg, preds, out / "gap.rrd")
-    summ = summary_dict(dg, where, source)
+    summ = summary_dict(dg, where, source, diag.engine)
     summ["rrd"] = None if rrd_note else "gap.rrd"
     (out / "diagnosis.json").write_text(json.dumps(summ, indent=2) + "\n")
     blocks = []
@@ -214,6 +257,10 @@ def write_report(diag, dg: Diagnosis, where: WhereAnalysis, folder, source: str 
     P(f"Stand: **{eng.data.stand}**; {len(eng.data.t_s)} rows over {eng.data.duration_s:.1f} s; channels "
       f"{', '.join(eng.channels)}. Replay: averaged flybar, RK4 step {eng.h * 1000:.0f} ms, "
       f"multiple shooting in **{dg.seg_len_s:.1f} s** segments ({dg.n_train} used for fitting, {dg.n_test} held out).")
+    P(init_window_line(summ["init_window"]))
+    if dg.seg_table:
+        T(["segment length s", "worst prediction change / sigma", "taken"],
+          [[f"{L:.3g}", f"{r:.2f}", "yes" if abs(L - dg.seg_len_s) < 1e-9 else ""] for L, r in dg.seg_table])
     H(2, "Which effect")
     if dg.verdict == Verdict.EFFECT:
         P("Named: **" + "**, then **".join(" / ".join(g) for g in dg.groups) + "**.")
