@@ -38,9 +38,9 @@ the owner's packets out of a full receive buffer (a lost packet stalls ArduPilot
 listening socket keeps the strangers: while the owner flies, it is read at most every ``stranger_period_s`` for
 at most ``max_poll_s`` (20 ms and 0.1 ms: 0.5 % of the time at most, whatever comes; reading them only counts
 them), the datagrams read are counted, and the kernel drops what overflows its buffer (counted from the
-socket's SO_MEMINFO where Linux has it, ``rx_refused_dropped``). SO_REUSEADDR is set on the two sockets only while the owner's socket binds, so no
-other process can bind the port. Where the second bind fails, one socket serves all (the owner's packets
-then compete with a flood for the buffer).
+socket's SO_MEMINFO where Linux has it, ``rx_refused_dropped``). SO_REUSEADDR is set on the two sockets only
+while the owner's socket binds, so no other process can bind the port. Where the second bind fails, one socket
+serves all (the owner's packets then compete with a flood for the buffer).
 
 Servos (heli_sitl.swashplate.ArduPilotSwash, built from an ArduPilot .parm by ``serve --ardupilot-params``):
 swashplate servos 1-3, tail, rotor speed (RSC) on the outputs SERVOn_FUNCTION names. Pulses outside

@@ -121,9 +121,9 @@ C_OK, C_SHORT, C_UNKNOWN, C_LENGTH, C_INCOMPAT = 0, 1, 2, 3, 4   # codes of a fr
 
 @njit(cache=True)
 def _walk(a, maxlen, lo: int, hi: int, store: bool, pos, codes, rej) -> int:
-    """The classification, compiled, over the starts s in [lo, hi) of the read a: with ``store``, the starts worth a look
-    (C_OK, C_SHORT) into pos / codes (returns how many); always, the rejected ones counted per code into rej
-    (5,). Nothing is stored per rejected start, so a read full of 0xFD / 0xFE writes no more memory than one of
+    """The classification, compiled, over the starts s in [lo, hi) of the read a: with ``store``, the starts worth
+    a look (C_OK, C_SHORT) into pos / codes (returns how many); always, the rejected ones counted per code into
+    rej (5,). Nothing is stored per rejected start, so a read full of 0xFD / 0xFE writes no more memory than one of
     random bytes."""
     n = a.shape[0]
     k = 0

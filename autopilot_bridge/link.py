@@ -111,7 +111,8 @@ class MavLink(SocketTransport):
     than a ground station sends), and the rest of the queue is read and
     dropped (``rx_flood_dropped``, at most ``max_drain`` datagrams a poll); a UDP poll ends after
     ``max_poll_s`` of the link's clock whatever is left (the kernel drops what overflows its buffer), so the
-    caller's loop never falls behind. TCP is never dropped (the lockstep answers): what is over the budget waits in the kernel.
+    caller's loop never falls behind. TCP is never dropped (the lockstep answers): what is over the budget waits
+    in the kernel.
     With ``peer_sysids``, frames of other system ids are also refused before they are decoded (``rx_rejected``).
     """
 

@@ -720,9 +720,9 @@ class Engine:
         self.set_noise_weights(self.noise_expectation(rng), whiten=whiten)
         if choose_window and self.init_window == INIT_WINDOWS_S[0] and self.choose_init_window(rng):
             # the short window: more noise through the initial states, so the ladder is run again with it
-            choice = self.window_choice
-            L, table = self.choose_segment_length(ladder, min_segments, limit, seed + 1, whiten, choose_window=False)
-            self.window_choice = choice          # the table: the ladder at the window taken
+            window_choice = self.window_choice
+            table = self.choose_segment_length(ladder, min_segments, limit, seed + 1, whiten, choose_window=False)[1]
+            self.window_choice = window_choice   # the table: the ladder at the window taken
         return self.seg_len_s, table
 
     def _pred_diff_ms(self, p_long, p_short, ok, sigma=None) -> float:
