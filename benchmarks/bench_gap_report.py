@@ -1,9 +1,10 @@
 """What the gap report costs beside the diagnosis: `heli-sitl gap LOG --report DIR` as a user runs it.
 
-Makes a few logs (benchmark truth sources, report-half seeds: an effect-free stand log of each source, logs with
-an effect, free flight), then runs the real command in a fresh process per run, `--repeats` times per log,
-interleaved over the logs. Per run: the process's wall time, the command's own time ("time X s": read, diagnosis,
-where-analysis, report) and the report's time ("report: ... (X s)"; SVG plots, Markdown, HTML, JSON, .rrd).
+Makes a few logs (benchmark truth sources, the first report half's seeds: an effect-free stand log of each
+source, logs with an effect, free flight), then runs the real command in a fresh process per run, `--repeats`
+times per log, interleaved over the logs. Per run: the process's wall time, the command's own time ("time X s":
+read, diagnosis, where-analysis, report) and the report's time ("report: ... (X s)"; SVG plots, Markdown, HTML,
+JSON, .rrd).
 Prints per log the medians and the report's share of the run (target < 20 %), then the median share over all
 runs, with the load average before and after (this is a shared machine).
 
@@ -25,7 +26,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-# (source, effects, stand, seed, duration): the report half's seed range (bench_gap.HALF_SEED["report"])
+# (source, effects, stand, seed, duration): the first report half's seeds (1000-1004), kept so that the figures
+# compare across sessions (a timing, not a diagnosis result: which half they come from does not matter here)
 LOGS = (("truth2", (), "roll", 1000, 40.0), ("truth2", ("servo_delay",), "pitch", 1001, 40.0),
         ("truth2", ("servo_delay",), "free", 1002, 60.0), ("heli", (), "yaw", 1003, 40.0),
         ("heli", ("wind",), "free", 1004, 60.0))
