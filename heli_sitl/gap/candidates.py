@@ -49,6 +49,7 @@ class Case:
     latency_s: float = 0.0                             # sensor latency of all measured channels
     bias: dict = field(default_factory=dict)           # state field -> sensor bias (rad, rad/s)
     wind_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s
+    throttle_scale: float = 1.0                        # governor set point x this (a droop about the trim load)
 
 
 @dataclass(frozen=True)
@@ -300,6 +301,23 @@ class RotorDroop(Candidate):
         case.overrides.update(tau_spool_s=float(theta[0]), droop_rad_s_per_n_m=float(theta[1]))
 
 
+class RotorDroopTrim(RotorDroop):
+    """The governor's droop about the log's trim load instead of about no load. The model's rotor speed is the
+    one its parameters were identified at (the paper: at hover), and a governor with droop is set up to hold its
+    speed at the load it flies at; RotorDroop's set point droops from zero load, so fitting a droop there also
+    lowers the hover rotor speed (a thrust and tail-authority change the log may not hold) and the fit trades the
+    droop's dynamics against that static shift. Here the set point is raised by droop x the trim load (K_m times
+    the log's median delta_o, eq. 23's motor torque), so Omega = Omega_nom at trim and droops (or rises) only with
+    the load's change about it. Same class, same parameters and bounds."""
+    name = "rotor_droop_trim"
+    description = "governor droop about the log's trim load: spool time constant and droop per N m of load change"
+
+    def apply(self, case, theta, ctx):
+        super().apply(case, theta, ctx)
+        load = max(ctx.params.k_m_n_m_per_rad * float(ctx.u_median[0]), 0.0)
+        case.throttle_scale *= 1.0 + float(theta[1]) * load / ctx.params.omega_rad_s
+
+
 class InflowDynamics(Candidate):
     name, effect = "inflow_dynamics", "inflow_dynamics"
     description = "uniform momentum inflow with a first-order lag tau (SimOptions inflow='dynamic')"
@@ -455,6 +473,7 @@ class Pinned(Candidate):
 def library(stand: str, channels) -> list[Candidate]:
     """All candidates for a log on this stand with these measured channels."""
     return [ServoDelay(), ServoLag1(), ServoLag2(), ServoSlew(), LinkageCompliance(), GroundEffect(), RotorDroop(),
+            RotorDroopTrim(),
             InflowDynamics(), ProductOfInertia(), SwashPhase(), FuselageDrag(), SensorLatency(), InputOffset(),
             SensorBias(channels), SteadyWind(), NominalRefit(stand), CommandDeadband(),
             *[GroupDelay(g) for g in GROUPS], *[GroupLag1(g) for g in GROUPS], GroupSlew("cyclic")]

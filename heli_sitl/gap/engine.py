@@ -455,7 +455,7 @@ class Engine:
             x0[:, S["theta_o"]] -= pv[PV["relief"]] * pv[PV["m"]] * pv[PV["g"]]
         x0[:, S["theta_o_dot"]] = thd[self.starts[seg]]
         if opt.rotor == "governor":
-            x0[:, S["omega_rotor"]] = self._governor_history(u[:, 0], pv)[self.starts[seg]]
+            x0[:, S["omega_rotor"]] = self._governor_history(u[:, 0], pv, case.throttle_scale)[self.starts[seg]]
         # flybar tip-path plane: its averaged equation driven by the measured body rates
         if opt.flybar == "averaged":
             fb = self._flybar_history()
@@ -484,9 +484,16 @@ class Engine:
         self._coll_cache[key] = (th, thd)
         return th, thd
 
-    def _governor_history(self, d_o: np.ndarray, pv: np.ndarray) -> np.ndarray:
-        """Rotor speed at every grid step under the governor (heli_sitl.submodels.governor_history)."""
-        return governor_history(d_o, pv, self.h, self.thr_grid)
+    def _governor_history(self, d_o: np.ndarray, pv: np.ndarray, scale: float = 1.0) -> np.ndarray:
+        """Rotor speed at every grid step under the governor (heli_sitl.submodels.governor_history), its set
+        point (the log's throttle, or 1) times `scale`."""
+        return governor_history(d_o, pv, self.h, self._throttle(scale))
+
+    def _throttle(self, scale: float = 1.0):
+        """The throttle at every grid step a hypothesis sees: the log's (None: 1) times its throttle_scale."""
+        if scale == 1.0:
+            return self.thr_grid
+        return scale * (np.ones(len(self.u_grid)) if self.thr_grid is None else self.thr_grid)
 
     def _flybar_history(self) -> np.ndarray:
         """(nseg, 2) averaged flybar (A, C) at each segment start: heli_sitl.submodels.flybar_history (the
@@ -558,8 +565,10 @@ class Engine:
                 pv[a] = self.pvec(c)[None, :]
                 wind[a] = np.asarray(c.wind_ned, dtype=float)[None, None, :]
             thr = None
-            if self.thr_grid is not None:
-                thr = np.broadcast_to(self.thr_grid[win][None], (m, ns, lg)).reshape(m * ns, lg)
+            scales = [float(cases[i].throttle_scale) for i in members]
+            if self.thr_grid is not None or any(s_ != 1.0 for s_ in scales):
+                base = np.ones(len(self.u_grid)) if self.thr_grid is None else self.thr_grid
+                thr = np.stack([s_ * base[win] for s_ in scales]).reshape(m * ns, lg)
             pv_, x0_, d_ = pv.reshape(m * ns, -1), x0.reshape(m * ns, N_STATE), delta.reshape(m * ns, lg, 4)
             w_ = None if not np.any(wind) else wind.reshape(m * ns, 1, 3)
             xs, _ = simulate_batch(pv_, opt, x0_, d_, wind_ned=w_, throttle=thr, every=self.every)
