@@ -493,7 +493,7 @@ class Engine:
         """The throttle at every grid step a hypothesis sees: the log's (None: 1) times its throttle_scale."""
         if scale == 1.0:
             return self.thr_grid
-        return scale * (np.ones(len(self.u_grid)) if self.thr_grid is None else self.thr_grid)
+        return scale if self.thr_grid is None else scale * self.thr_grid
 
     def _flybar_history(self) -> np.ndarray:
         """(nseg, 2) averaged flybar (A, C) at each segment start: heli_sitl.submodels.flybar_history (the
