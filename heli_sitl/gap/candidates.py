@@ -448,6 +448,28 @@ class NominalRefit(Candidate):
             case.scales[f] = case.scales.get(f, 1.0) * float(s)
 
 
+class InertiaScale(Candidate):
+    """One inertia off (free flight): the scale of I_xx, I_yy or I_zz alone. The free-flight re-fit scales six
+    parameters at once and pays the complexity penalty of six; a vehicle with one wrong inertia (a battery moved,
+    a canopy added) is one parameter off, and like the per-group servo forms this hypothesis pays only by its
+    held-out fit. On a stand the re-fit already holds the stand's one inertia."""
+
+    effect = "param_off"
+
+    def __init__(self, field_name):
+        self.field = field_name
+        axis = field_name.split("_")[1]
+        self.name = f"inertia_{axis}"
+        self.description = f"one inertia off: {field_name} scaled"
+        self.params = (Param(f"scale_{field_name}", "-", 0.25, 4.0, (1.0, 1.4, 0.7), null=1.0),)
+
+    def relevant(self, ctx):
+        return _free(ctx)
+
+    def apply(self, case, theta, ctx):
+        case.scales[self.field] = case.scales.get(self.field, 1.0) * float(theta[0])
+
+
 class Pinned(Candidate):
     """A candidate with the parameters this log cannot see held at their null value (a sensor bias of
     a channel whose prediction the bias leaves unchanged, such as the roll angle on the roll stand, has no
@@ -476,6 +498,7 @@ def library(stand: str, channels) -> list[Candidate]:
             RotorDroopTrim(),
             InflowDynamics(), ProductOfInertia(), SwashPhase(), FuselageDrag(), SensorLatency(), InputOffset(),
             SensorBias(channels), SteadyWind(), NominalRefit(stand), CommandDeadband(),
+            *[InertiaScale(f) for f in ("i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2")],
             *[GroupDelay(g) for g in GROUPS], *[GroupLag1(g) for g in GROUPS], GroupSlew("cyclic")]
 
 
