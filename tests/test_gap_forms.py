@@ -1,5 +1,6 @@
-"""Rotor droop in the gap diagnosis: the governor's droop about the log's trim load (`rotor_droop_trim`) beside the
-model's droop about no load (`rotor_droop`). Seeds are from the tuning half."""
+"""Candidate forms of the gap diagnosis: the governor's droop about the log's trim load (`rotor_droop_trim`) beside
+the model's droop about no load (`rotor_droop`), and one inertia off (`inertia_xx` ...) beside the six-parameter
+re-fit. Seeds are from the tuning half."""
 from __future__ import annotations
 
 import sys
@@ -22,6 +23,7 @@ P = load_params()
 
 
 def _log(tmp_path, effects, seed, noise="low"):
+    """A free flight of the second truth source (benchmarks/truth2)."""
     g = generate2(list(effects), stand="free", seed=seed, noise=noise)
     return g, GapData.from_log(read_flight_log(g.write(tmp_path / f"free_{seed}_{noise}.csv")))
 
@@ -68,3 +70,17 @@ def test_a_droop_about_hover_is_named_rotor_droop(tmp_path):
     refit = {f.candidate: f for f in dg.rounds[0] if not f.screened}
     if "rotor_droop" in refit:
         assert refit["rotor_droop"].test_cost > 2.0 * fit.test_cost
+
+
+@pytest.mark.slow
+def test_one_inertia_off_is_named_with_its_scale(tmp_path):
+    """The second source with I_xx 1.30x (its own model: rotating flybar, its pilot) in free flight: named
+    param_off through the one-axis form, the scale recovered within 0.05 and within its 95 % interval."""
+    g, data = _log(tmp_path, ("inertia",), 3)
+    assert g.truth["inertia"]["which"] == "ixx"
+    dg = diagnose(data, P)
+    assert dg.verdict == "effect" and dg.groups[0][0] == "param_off", dg.answer
+    fit = dg.accepted[0]
+    assert fit.candidate == "inertia_xx"
+    s_true = g.truth["inertia"]["scale"]
+    assert abs(float(fit.theta[0]) - s_true) < min(0.05, float(fit.ci95[0]) + 1e-9), (fit.theta, fit.ci95, s_true)
