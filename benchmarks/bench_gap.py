@@ -10,8 +10,8 @@ files, diagnoses each with the effects withheld, and prints:
 A name counts as right when the true effect is in the first named group and, if that group holds more than one
 effect, the ambiguity is flagged (it always is: groups are built from flagged ties).
 
-    .venv/bin/python benchmarks/bench_gap.py [--half tuning|report|report2|report3] [--source heli|truth2|both]
-        [--noise low,high] [--seeds 5] [--jobs 2] [--scheduler tcp://HOST:8786] [--quick] [--out DIR]
+    .venv/bin/python benchmarks/bench_gap.py [--half tuning|report|report2|report3|report4]
+        [--source heli|truth2|both] [--noise low,high] [--seeds 5] [--jobs 2] [--scheduler tcp://HOST:8786] [--quick] [--out DIR]
         [--report-cost N] [--only EFFECTS] [--stand STANDS] [--seed K,...]
 
 Subsets: --source, --noise, --only (effect labels; 'none'), --stand and --seed (seed numbers within the half)
@@ -19,8 +19,8 @@ filter the jobs, so one kind of log can be re-run alone (e.g. --source heli --no
 
 Two truth sources: heli_sitl.testing.generator (heli_sitl's own model with withheld effects) and benchmarks.truth2
 (the paper written apart, other model forms and effect forms). Seeds are split: the tuning half (seeds 0..) is the
-only one thresholds may be tuned on; the fresh report half (seeds 3000.., --half report3) gives the quoted figures;
-the earlier report halves (1000.., 2000..) have been looked at and are kept for their history (docs/gap.md).
+only one thresholds may be tuned on; the fresh report half (seeds 4000.., --half report4) gives the quoted figures;
+the earlier report halves (1000.., 2000.., 3000..) have been looked at and are kept for their history (docs/gap.md).
 """
 from __future__ import annotations
 
@@ -43,9 +43,9 @@ PAIRS = ((("servo_bandwidth", "wind"), "free"), (("sensor_bias", "fuselage_drag"
 
 NOISE_SCALE = {"low": 1.0, "high": 2.0 / 0.3}   # heli_sitl generator: 0.3 deg -> the paper's 2 deg
 # disjoint seed ranges: tune on "tuning" only. "report" (1000..) was run twice and its misses are listed in
-# docs/gap.md, so it is no longer unseen; nor is "report2" (2000..), reported once; "report3" (3000..) is the fresh
-# report half (docs/gap.md, "The split")
-HALF_SEED = {"tuning": 0, "report": 1000, "report2": 2000, "report3": 3000}
+# docs/gap.md, so it is no longer unseen; nor are "report2" (2000..) and "report3" (3000..), reported once each;
+# "report4" (4000..) is the fresh report half (docs/gap.md, "The split")
+HALF_SEED = {"tuning": 0, "report": 1000, "report2": 2000, "report3": 3000, "report4": 4000}
 
 
 def one(job):
@@ -308,8 +308,9 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="LocalCluster worker processes")
     ap.add_argument("--scheduler", help="a running Dask scheduler (tcp://HOST:8786) instead of a LocalCluster")
     ap.add_argument("--half", choices=tuple(HALF_SEED), default="tuning",
-                    help="seed half: tune on 'tuning' only; 'report3' (seeds 3000..) is for the figures quoted, "
-                         "'report2' (2000..) and 'report' (1000..) earlier report halves, seen (docs/gap.md)")
+                    help="seed half: tune on 'tuning' only; 'report4' (seeds 4000..) is for the figures quoted, "
+                         "'report3' (3000..), 'report2' (2000..) and 'report' (1000..) earlier report halves, "
+                         "seen (docs/gap.md)")
     ap.add_argument("--source", choices=("heli", "truth2", "both"), default="both")
     ap.add_argument("--noise", default="low,high", help="comma-separated: low (0.3 deg), high (2 deg)")
     ap.add_argument("--quick", action="store_true", help="short logs, no pairs, no 10-minute timing")
