@@ -11,8 +11,8 @@ A name counts as right when the true effect is in the first named group and, if 
 effect, the ambiguity is flagged (it always is: groups are built from flagged ties).
 
     .venv/bin/python benchmarks/bench_gap.py [--half tuning|report|report2|report3|report4]
-        [--source heli|truth2|both] [--noise low,high] [--seeds 5] [--jobs 2] [--scheduler tcp://HOST:8786] [--quick] [--out DIR]
-        [--report-cost N] [--only EFFECTS] [--stand STANDS] [--seed K,...]
+        [--source heli|truth2|both] [--noise low,high] [--seeds 5] [--jobs 2] [--scheduler tcp://HOST:8786]
+        [--quick] [--out DIR] [--report-cost N] [--only EFFECTS] [--stand STANDS] [--seed K,...]
 
 Subsets: --source, --noise, --only (effect labels; 'none'), --stand and --seed (seed numbers within the half)
 filter the jobs, so one kind of log can be re-run alone (e.g. --source heli --noise high --stand free --seed 0).
