@@ -49,6 +49,7 @@ class Case:
     latency_s: float = 0.0                             # sensor latency of all measured channels
     bias: dict = field(default_factory=dict)           # state field -> sensor bias (rad, rad/s)
     wind_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s
+    throttle_scale: float = 1.0                        # governor set point x this (a droop about the trim load)
 
 
 @dataclass(frozen=True)
@@ -300,6 +301,23 @@ class RotorDroop(Candidate):
         case.overrides.update(tau_spool_s=float(theta[0]), droop_rad_s_per_n_m=float(theta[1]))
 
 
+class RotorDroopTrim(RotorDroop):
+    """The governor's droop about the log's trim load instead of about no load. The model's rotor speed is the
+    one its parameters were identified at (the paper: at hover), and a governor with droop is set up to hold its
+    speed at the load it flies at; RotorDroop's set point droops from zero load, so fitting a droop there also
+    lowers the hover rotor speed (a thrust and tail-authority change the log may not hold) and the fit trades the
+    droop's dynamics against that static shift. Here the set point is raised by droop x the trim load (K_m times
+    the log's median delta_o, eq. 23's motor torque), so Omega = Omega_nom at trim and droops (or rises) only with
+    the load's change about it. Same class, same parameters and bounds."""
+    name = "rotor_droop_trim"
+    description = "governor droop about the log's trim load: spool time constant and droop per N m of load change"
+
+    def apply(self, case, theta, ctx):
+        super().apply(case, theta, ctx)
+        load = max(ctx.params.k_m_n_m_per_rad * float(ctx.u_median[0]), 0.0)
+        case.throttle_scale *= 1.0 + float(theta[1]) * load / ctx.params.omega_rad_s
+
+
 class InflowDynamics(Candidate):
     name, effect = "inflow_dynamics", "inflow_dynamics"
     description = "uniform momentum inflow with a first-order lag tau (SimOptions inflow='dynamic')"
@@ -430,6 +448,28 @@ class NominalRefit(Candidate):
             case.scales[f] = case.scales.get(f, 1.0) * float(s)
 
 
+class InertiaScale(Candidate):
+    """One inertia off (free flight): the scale of I_xx, I_yy or I_zz alone. The free-flight re-fit scales six
+    parameters at once and pays the complexity penalty of six; a vehicle with one wrong inertia (a battery moved,
+    a canopy added) is one parameter off, and like the per-group servo forms this hypothesis pays only by its
+    held-out fit. On a stand the re-fit already holds the stand's one inertia."""
+
+    effect = "param_off"
+
+    def __init__(self, field_name):
+        self.field = field_name
+        axis = field_name.split("_")[1]
+        self.name = f"inertia_{axis}"
+        self.description = f"one inertia off: {field_name} scaled"
+        self.params = (Param(f"scale_{field_name}", "-", 0.25, 4.0, (1.0, 1.4, 0.7), null=1.0),)
+
+    def relevant(self, ctx):
+        return _free(ctx)
+
+    def apply(self, case, theta, ctx):
+        case.scales[self.field] = case.scales.get(self.field, 1.0) * float(theta[0])
+
+
 class Pinned(Candidate):
     """A candidate with the parameters this log cannot see held at their null value (a sensor bias of
     a channel whose prediction the bias leaves unchanged, such as the roll angle on the roll stand, has no
@@ -455,8 +495,10 @@ class Pinned(Candidate):
 def library(stand: str, channels) -> list[Candidate]:
     """All candidates for a log on this stand with these measured channels."""
     return [ServoDelay(), ServoLag1(), ServoLag2(), ServoSlew(), LinkageCompliance(), GroundEffect(), RotorDroop(),
+            RotorDroopTrim(),
             InflowDynamics(), ProductOfInertia(), SwashPhase(), FuselageDrag(), SensorLatency(), InputOffset(),
             SensorBias(channels), SteadyWind(), NominalRefit(stand), CommandDeadband(),
+            *[InertiaScale(f) for f in ("i_xx_kg_m2", "i_yy_kg_m2", "i_zz_kg_m2")],
             *[GroupDelay(g) for g in GROUPS], *[GroupLag1(g) for g in GROUPS], GroupSlew("cyclic")]
 
 
