@@ -459,6 +459,9 @@ def test_cli_end_to_end(tmp_path, capsys):
     assert "which: input_offset" in out
     js = json.loads((tmp_path / "rep" / "diagnosis.json").read_text())
     assert js["verdict"] == "effect" and js["named"][0] == "input_offset"
+    # the window taken, as the report has it
+    a, b = js["init_window"]["window_s"]
+    assert f"initial states: Initial-state fit window [{a:+.3g}, {b:+.3g}] s ({js['init_window']['taken']})" in out
     off = js["effects"][0]["params"]["d_delta_theta_m"]
     assert off["value"] == pytest.approx(g.truth["input_offset"]["offset"][2], rel=0.2)
 

@@ -48,6 +48,8 @@ def main(args) -> int:
     print(f"log {args.log}: stand {data.stand}, {len(data.t_s)} rows, {data.duration_s:.1f} s, "
           f"channels {', '.join(data.channels)}")
     print(f"multiple shooting: {dg.seg_len_s:.1f} s segments ({dg.n_train} fit, {dg.n_test} held out)")
+    from heli_sitl.gap.report import init_window_dict, init_window_line
+    print("initial states: " + init_window_line(init_window_dict(diag.engine)).replace("**", ""))
     worst = sorted(where.rms_weighted.items(), key=lambda kv: -kv[1])[:3]
     print("where: largest residual/noise " + ", ".join(f"{c} {v:.1f}" for c, v in worst))
     if where.xcorr:
