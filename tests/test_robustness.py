@@ -2,6 +2,7 @@
 UDP) during a lockstep flight. The flight completes; the counters show the rejects."""
 from __future__ import annotations
 
+import dataclasses
 import socket
 import struct
 import threading
@@ -207,10 +208,14 @@ def test_signed_link_accepts_signed_and_counts_unsigned_and_wrong_key():
             link.heartbeat(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID)
             time.sleep(0.01)
         got = []
-        for _ in range(20):
+        t_end = time.monotonic() + 1.0           # a loaded machine: poll until both came or 1 s passed
+        while len(got) < 2 and time.monotonic() < t_end:
             got += srv.poll()
             time.sleep(0.005)
-        assert [m.get_type() for m in got] == ["HEARTBEAT", "HEARTBEAT"]
+        got += srv.poll()                        # and once more: nothing else may follow
+        # the counters say where a missing frame went (seen once in ~100 runs: one HEARTBEAT; cause not found)
+        seen = {k: v for k, v in dataclasses.asdict(srv.counters).items() if v}
+        assert [m.get_type() for m in got] == ["HEARTBEAT", "HEARTBEAT"], seen
         assert all(m._signed for m in got)
         assert srv.counters.rx_bad_signature == 2 and srv.counters.rx_msgs == 2
         assert srv.counters.rx_foreign == 2 and srv.counters.connects == 1   # no valid frame, no peer
