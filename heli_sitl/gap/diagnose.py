@@ -275,7 +275,8 @@ class _Search:
 
 class Diagnoser:
     def __init__(self, data: GapData, params, options=None, seg_len_s: float | None = None,
-                 fit_budget_s: float = FIT_BUDGET_S, max_iter: int = 10, dt: float | None = DIAG_DT):
+                 fit_budget_s: float = FIT_BUDGET_S, max_iter: int = 10, dt: float | None = DIAG_DT,
+                 gls: bool = True):
         t0 = time.perf_counter()
         self.data = data
         self.engine = Engine(data, params, options, dt=dt)
@@ -288,6 +289,13 @@ class Diagnoser:
             if self.engine.choose_init_window(rng):       # the initial-state window (the floor taken through it)
                 self.engine.set_noise_weights(self.engine.noise_expectation(rng), whiten=False)
             self.seg_len_s, self.seg_table = self.engine.seg_len_s, []
+        self.gls = bool(gls)
+        if self.gls:
+            # every cost from here on is whitened for the initial states' noise (Engine.build_state_whitening),
+            # and so is the floor it is compared with
+            self.engine.noise_ms_raw = self.engine.noise_ms
+            self.engine.build_state_whitening()
+            self.engine.set_noise_weights(self.engine.noise_expectation(np.random.default_rng(1)), whiten=False)
         self.train, self.test = self.engine.split(fit_budget_s)
         self.train_a = _thin(self.train, max(2, int(SCREEN_TRAIN_S / self.engine.seg_len_s)))
         self.test_a = _thin(self.test, max(2, int(SCREEN_TEST_S / self.engine.seg_len_s)))

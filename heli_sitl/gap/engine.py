@@ -157,6 +157,8 @@ class Engine:
         self._fit_version = -1           # a new id whenever the segments' initial-state fits change
         self._shift_fits: dict = {}      # (fit version, latency) -> initial-state fits about t0 + latency
         self.noise_ms = 1.0
+        self.noise_ms_raw = 1.0          # the floor without the initial-state whitening (the window choice's scale)
+        self._white: dict | None = None  # segment -> (U, a): the initial-state whitening (build_state_whitening)
         self.init_window = INIT_WINDOWS_S[0]     # (before, after) of the initial-state fit (choose_segment_length)
         self.window_choice: dict = {}
         # per channel: expected mean square of a perfect model, and a weight on top of 1/sigma (ones unless
@@ -191,6 +193,7 @@ class Engine:
         r_lo, r_hi = window_rows(t, t0 + skip, t0 + lg * self.h, open_lo=True)
         seg_rows = [np.arange(a, b) for a, b in zip(r_lo, r_hi)]
         self.seg_rows = seg_rows
+        self._white = None               # laid out anew: the whitening belongs to the old segments
         self._init_fit(t0)
 
     def _init_fit(self, t0: np.ndarray) -> None:
@@ -624,7 +627,25 @@ class Engine:
         # the cap: before, a NaN prediction scored 0 (perfect) and a divergent hypothesis could win
         r = np.where(np.isfinite(r), np.clip(r, -RES_CAP, RES_CAP), RES_CAP)
         r = np.where(np.isfinite(meas), r, 0.0)
+        if self._white is not None:
+            r = self._whiten(r, seg)
         return r.reshape(len(cases), -1)
+
+    def _whiten(self, r: np.ndarray, seg) -> np.ndarray:
+        """r (P, R, nch) at the rows of segments seg (in order) -> C^-1/2 r segment by segment (see
+        build_state_whitening); cells without a measurement stay 0."""
+        out = r.copy()
+        P = r.shape[0]
+        off = 0
+        for i in seg:
+            n = len(self.seg_rows[i])
+            if n:
+                U, a = self._white[int(i)]
+                blk = out[:, off:off + n, :].reshape(P, -1)
+                blk -= ((blk @ U) * a) @ U.T
+                out[:, off:off + n, :] = blk.reshape(P, n, -1)
+            off += n
+        return out
 
     def residual_rows(self, case: Case, seg: np.ndarray):
         """(rows, residual (R, nch) unweighted, NaN kept, prediction (R, nch)) for the analysis and report."""
@@ -632,6 +653,97 @@ class Engine:
         r = self.meas[rows] - pred[0]
         r[:, self.is_angle] = wrap(r[:, self.is_angle])
         return rows, r, pred[0]
+
+    # ------------------------------------------------------------------------------------------------
+    # the initial states' noise: generalised least squares
+    # ------------------------------------------------------------------------------------------------
+    def _coef_noise_dirs(self) -> list:
+        """The noise of the segments' initial-state fits as perturbations of init_coef, one standard deviation
+        along independent directions: per noisy channel, its cubic's value (and slope, where the slope sets an
+        unmeasured rate or velocity) at every segment start, whose covariance is sigma^2 (V'V)^-1 for the
+        window's finite samples (V their cubic Vandermonde matrix); the factor L (L L' = that covariance) gives
+        one direction per column. Returns a list of (nseg, nch, 4) arrays; channels are independent."""
+        ch = {name: j for j, name in enumerate(self.channels)}
+        rates = all(r in ch for r in ("p", "q", "r"))
+        t = self.data.t_s
+        nseg, nch = len(self.starts), len(self.channels)
+        t0 = self.t_grid[self.starts]
+        dirs = []
+        for name, j in ch.items():
+            if self.quiet[j]:
+                continue
+            slope = ((name in ("x", "y", "z") and "v" + name not in ch)
+                     or (name in ("phi", "theta", "psi") and not rates))
+            k = 2 if slope else 1
+            D = np.zeros((k, nseg, nch, 4))
+            fin = np.isfinite(self.meas[:, j])
+            for i, ts in enumerate(t0):
+                a, b = window_rows(t, ts - self.init_window[0], ts + self.init_window[1])
+                tt = t[a:b][fin[a:b]] - ts
+                deg = min(3, len(tt) - 1)
+                if deg < k - 1 or deg < 0:
+                    continue
+                V = np.vander(tt, deg + 1, increasing=True)
+                try:
+                    cov = np.linalg.inv(V.T @ V)[:k, :k] * self.sigma[j] ** 2
+                    L = np.linalg.cholesky(cov)
+                except np.linalg.LinAlgError:
+                    continue
+                for c in range(k):
+                    D[c, i, j, :k] = L[:, c]
+            dirs.extend(D[c] for c in range(k))
+        return dirs
+
+    def build_state_whitening(self) -> None:
+        """Generalised least squares for the initial states' noise, at the current segments. A perfect model's
+        weighted residual on a segment is n - Q e (n the scored rows' noise, e the initial-state fit's noise in
+        units of its standard deviations, Q the prediction's sensitivity to it, found here by one simulated
+        perturbation per direction of `_coef_noise_dirs`), so its covariance is C = I + Q Q' and the residual
+        scored from now on is C^-1/2 r (thin SVD Q = U S V': C^-1/2 = I - U diag(1 - (1 + s^2)^-1/2) U'). The
+        same as minimising |r - Q e|^2 + |e|^2 over e: the initial state corrected within its own noise, not
+        freely (a free correction took the drifts the vertical effects live in). Where an unstable hover
+        grows the initial-state noise (free flight: 2.5-3.8 noise variances a row before), the noise-only
+        cost falls to about one noise variance a row, and an effect's residual outside those few directions
+        keeps its full weight. Q is taken for the nominal model and used for every hypothesis."""
+        self._white = None
+        seg = np.arange(len(self.starts))
+        case = Case()
+        opt = self.sim_options(case)
+        u = self.inputs(case)
+        coef0, fast0 = self.init_coef, self._fast_cache
+        x0s = [self.initial_states(case, seg, u, opt)]
+        try:
+            for D in self._coef_noise_dirs():
+                self.init_coef = coef0 + D
+                self._fast_cache = {}
+                x0s.append(self.initial_states(case, seg, u, opt))
+        finally:
+            self.init_coef, self._fast_cache = coef0, fast0
+        m, ns, lg = len(x0s), len(seg), self.lg
+        win = self.starts[seg][:, None] + np.arange(lg)[None, :]
+        delta = np.ascontiguousarray(np.broadcast_to(u[win], (m, ns, lg, 4)).reshape(m * ns, lg, 4))
+        pv = np.tile(self.pvec(case), (m * ns, 1))
+        thr = None if self.thr_grid is None else np.tile(self.thr_grid[win], (m, 1))
+        xs, _ = simulate_batch(pv, opt, np.stack(x0s).reshape(m * ns, N_STATE), delta, throttle=thr,
+                               every=self.every)
+        X = xs[:m * ns].reshape(m, ns, lg // self.every + 1, N_STATE)
+        rows, pred = self.predict([case] * m, seg, X=X)
+        G = pred[1:] - pred[0][None]
+        G[..., self.is_angle] = wrap(G[..., self.is_angle])
+        G = G * (self.chan_w / self.sigma)
+        G = np.where(np.isfinite(G) & np.isfinite(self.meas[rows])[None], G, 0.0)
+        white, off = {}, 0
+        for i in seg:
+            n = len(self.seg_rows[i])
+            Q = G[:, off:off + n, :].reshape(m - 1, -1).T
+            if Q.size:
+                U, sv, _ = np.linalg.svd(Q, full_matrices=False)
+                keep = sv > 1e-9
+                white[int(i)] = (np.ascontiguousarray(U[:, keep]), 1.0 - 1.0 / np.sqrt(1.0 + sv[keep] ** 2))
+            else:
+                white[int(i)] = (np.zeros((n * len(self.channels), 0)), np.zeros(0))
+            off += n
+        self._white = white
 
     def n_finite(self, seg) -> int:
         rows, _ = self._rows(seg)
@@ -688,6 +800,10 @@ class Engine:
             e, d, ok = self._redraw(rng)
             r2 = (e - d) ** 2
             ok = ok & np.isfinite(r2)
+            if self._white is not None:
+                # the scored residual is whitened: so is the noise-only one
+                r2 = self._whiten(np.where(ok, e - d, 0.0)[None] * self.chan_w,
+                                  np.arange(len(self.starts)))[0] ** 2 / self.chan_w ** 2
             acc += np.where(ok, r2, 0.0).sum(axis=0)
             cnt += ok.sum(axis=0)
         ms = np.divide(acc, cnt, out=np.ones_like(acc), where=cnt > 0)
