@@ -276,7 +276,7 @@ class _Search:
 class Diagnoser:
     def __init__(self, data: GapData, params, options=None, seg_len_s: float | None = None,
                  fit_budget_s: float = FIT_BUDGET_S, max_iter: int = 10, dt: float | None = DIAG_DT,
-                 gls: bool = True):
+                 gls: bool = False):
         t0 = time.perf_counter()
         self.data = data
         self.engine = Engine(data, params, options, dt=dt)
@@ -289,7 +289,7 @@ class Diagnoser:
             if self.engine.choose_init_window(rng):       # the initial-state window (the floor taken through it)
                 self.engine.set_noise_weights(self.engine.noise_expectation(rng), whiten=False)
             self.seg_len_s, self.seg_table = self.engine.seg_len_s, []
-        self.gls = bool(gls)
+        self.gls = bool(gls)   # generalised least squares for the initial states' noise: an option (docs/gap.md 1)
         if self.gls:
             # every cost from here on is whitened for the initial states' noise (Engine.build_state_whitening),
             # and so is the floor it is compared with
