@@ -109,9 +109,10 @@ class MavLink(SocketTransport):
     Floods: one poll parses at most ``max_rx_bytes``; over UDP also at most ``max_rx_msgs`` valid frames (a
     datagram full of valid frames costs ~10 us a frame to decode; 32 a poll is 8,000/s at 250 Hz, far more
     than a ground station sends), and the rest of the queue is read and
-    dropped (``rx_flood_dropped``, at most ``max_drain`` datagrams a poll); a UDP poll ends after
-    ``max_poll_s`` of the link's clock whatever is left (the kernel drops what overflows its buffer), so the
-    caller's loop never falls behind. TCP is never dropped (the lockstep answers): what is over the budget waits
+    dropped (``rx_flood_dropped``, at most ``max_drain`` datagrams a poll); a UDP poll reads no further
+    datagram once ``max_poll_s`` of the link's clock has passed: the rest waits in the kernel for the next poll
+    (which drops what overflows its buffer), so the caller's loop never falls behind. A datagram already read is
+    parsed whole (within the frame budget): a time cut there would lose frames a later poll could have taken. TCP is never dropped (the lockstep answers): what is over the budget waits
     in the kernel.
     With ``peer_sysids``, frames of other system ids are also refused before they are decoded (``rx_rejected``).
     """
@@ -141,7 +142,6 @@ class MavLink(SocketTransport):
         self.max_drain = int(max_drain)
         self.max_rx_msgs = int(max_rx_msgs)
         self.max_poll_s = float(max_poll_s)
-        self._poll_deadline = float("inf")
         self._msg_budget = self.max_rx_msgs
         self.send_timeout_s = float(send_timeout_s)
         self.peer_sysids = None if peer_sysids is None else frozenset(int(s) for s in peer_sysids)
@@ -308,7 +308,7 @@ class MavLink(SocketTransport):
                 c.rx_bad_crc += 1
                 continue
             if final:                              # UDP: a budget of frames a poll (see the class doc)
-                if self._msg_budget <= 0 or self.clock() > self._poll_deadline:
+                if self._msg_budget <= 0:
                     c.rx_flood_dropped += 1
                     cut = s
                     break

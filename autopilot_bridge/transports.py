@@ -153,7 +153,7 @@ class SocketTransport:
         drained = 0
         udpin = self.endpoint.scheme == "udpin"
         clock = self.clock
-        deadline = self._poll_deadline = clock() + self.max_poll_s
+        deadline = clock() + self.max_poll_s
         first = True
         while True:
             if not first and clock() > deadline:
@@ -204,7 +204,6 @@ class SocketTransport:
                 c.rx_msgs -= len(tmp)
         if budget <= 0:
             c.rx_truncated_polls += 1
-        self._poll_deadline = float("inf")      # a direct _parse (tests, benchmarks) has no deadline
 
     def _speaks(self, msgs: list, k: int) -> bool:
         ids = self.peer_sysids

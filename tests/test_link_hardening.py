@@ -8,6 +8,7 @@
    keeps up under a flood.
 4. Signing replay protection survives bad frames and new UDP peers; the 1-minute future limit holds.
 5. A keyless forged frame with timestamp 2^48-1 does not block correctly signed frames.
+6. A UDP poll preempted past its time limit leaves the rest of the queue for the next poll and loses no frame.
 7. The first PX4 TCP client keeps the port (``--px4-takeover`` lets the same host take it over).
 """
 from __future__ import annotations
@@ -415,6 +416,41 @@ def test_keyless_forged_max_timestamp_does_not_block_signed_rc():
     finally:
         srv.close()
         peer.close()
+
+
+# ------------------------------------------------------------------------------ 6. a preempted UDP poll
+def test_udp_poll_past_its_time_limit_defers_datagrams_and_drops_none():
+    """A link clock 5 ms on at every look (the process preempted between any two looks, as on a loaded
+    machine; the poll's limit is 1 ms): each poll reads one datagram and leaves the rest in the kernel, and every
+    frame read is checked. Main: the time limit was also checked inside a datagram already read, so its frame
+    was dropped as a flood (the signed-link test in test_robustness lost a HEARTBEAT or a stranger's reject
+    about 1 run in 100, 1 in 200 under load); here 0 of 5 frames were checked."""
+    t = [0.0]
+
+    def preempted() -> float:
+        t[0] += 0.005
+        return t[0]
+
+    srv = _signed_server(clock=preempted)
+    plain, wrong = UdpPeer(255), UdpPeer(255, bytes(32), signing_timestamp(WALL))
+    good = UdpPeer(255, KEY, signing_timestamp(WALL))
+    try:
+        addr = ("127.0.0.1", srv.local_port)
+        plain.sock.sendto(plain.heartbeat(), addr)
+        wrong.sock.sendto(wrong.heartbeat(), addr)
+        for _ in range(3):
+            good.sock.sendto(good.heartbeat(), addr)
+        time.sleep(0.05)                                   # all five in the server's receive queue
+        got = []
+        for _ in range(10):
+            got += srv.poll()
+        c = srv.counters
+        assert [m.get_type() for m in got] == ["HEARTBEAT"] * 3 and all(m._signed for m in got)
+        assert c.rx_bad_signature == 2 and c.rx_msgs == 3 and c.rx_flood_dropped == 0
+        assert c.rx_truncated_polls >= 4                   # the limit still ends each poll after one datagram
+    finally:
+        for link in (srv, plain, wrong, good):
+            link.close()
 
 
 # ------------------------------------------------------------------------------------- 7. TCP takeover

@@ -208,12 +208,13 @@ def test_signed_link_accepts_signed_and_counts_unsigned_and_wrong_key():
             link.heartbeat(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID)
             time.sleep(0.01)
         got = []
-        t_end = time.monotonic() + 1.0           # a loaded machine: poll until both came or 1 s passed
+        t_end = time.monotonic() + 5.0           # a loaded machine: poll until both came or 5 s passed
         while len(got) < 2 and time.monotonic() < t_end:
             got += srv.poll()
             time.sleep(0.005)
         got += srv.poll()                        # and once more: nothing else may follow
-        # the counters say where a missing frame went (seen once in ~100 runs: one HEARTBEAT; cause not found)
+        # the counters say where a missing frame went (a poll's time limit once dropped frames already read:
+        # test_link_hardening's preempted-poll test)
         seen = {k: v for k, v in dataclasses.asdict(srv.counters).items() if v}
         assert [m.get_type() for m in got] == ["HEARTBEAT", "HEARTBEAT"], seen
         assert all(m._signed for m in got)
@@ -221,9 +222,12 @@ def test_signed_link_accepts_signed_and_counts_unsigned_and_wrong_key():
         assert srv.counters.rx_foreign == 2 and srv.counters.connects == 1   # no valid frame, no peer
         # and what the signed server sends is signed: the plain client drops nothing, sees the signature flag
         srv.heartbeat(mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_GENERIC)
-        time.sleep(0.02)
-        back = good.poll()
-        assert back and back[0]._signed
+        back = []
+        t_end = time.monotonic() + 5.0
+        while not back and time.monotonic() < t_end:
+            good.wait_readable(0.05)
+            back += good.poll()
+        assert [m.get_type() for m in back] == ["HEARTBEAT"] and back[0]._signed
     finally:
         for link in (srv, good, plain, wrong):
             link.close()
