@@ -111,9 +111,9 @@ class MavLink(SocketTransport):
     than a ground station sends), and the rest of the queue is read and
     dropped (``rx_flood_dropped``, at most ``max_drain`` datagrams a poll); a UDP poll reads no further
     datagram once ``max_poll_s`` of the link's clock has passed: the rest waits in the kernel for the next poll
-    (which drops what overflows its buffer), so the caller's loop never falls behind. A datagram already read is
-    parsed whole (within the frame budget): a time cut there would lose frames a later poll could have taken. TCP is never dropped (the lockstep answers): what is over the budget waits
-    in the kernel.
+    (the kernel drops what overflows its buffer), so the caller's loop never falls behind. A datagram already read is
+    parsed whole (within the frame budget): a time cut there would lose frames a later poll could have taken.
+    TCP is never dropped (the lockstep answers): what is over the budget waits in the kernel.
     With ``peer_sysids``, frames of other system ids are also refused before they are decoded (``rx_rejected``).
     """
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import select
 import socket
 import subprocess
 import sys
@@ -34,6 +35,7 @@ class GcsClient:
         self.mav.robust_parsing = True
         self.sim_addr = None
         self.msgs: list = []
+        self.received = 0         # valid frames taken, whatever msgs.clear() removed since
 
     def drain(self):
         while True:
@@ -42,15 +44,29 @@ class GcsClient:
             except BlockingIOError:
                 return
             self.sim_addr = addr
-            self.msgs += [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+            got = [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+            self.received += len(got)
+            self.msgs += got
+
+    def sync(self, link, limit_s: float = 10.0):
+        """Drain until every frame the sim's link has sent (its own tx counter) has come, or limit_s of wall
+        time: loopback UDP loses nothing here, but a loaded kernel may hand a datagram over late."""
+        t_end = time.monotonic() + limit_s
+        while True:
+            self.drain()
+            if self.received >= link.counters.tx_msgs or time.monotonic() > t_end:
+                return
+            select.select([self.sock], [], [], 0.05)
 
     def send(self, msg):
         self.sock.sendto(msg.pack(self.mav), self.sim_addr)
         self.mav.seq = (self.mav.seq + 1) % 256
 
-    def override(self, roll=1500, pitch=1500, throttle=1500, yaw=1500, target=1):
-        self.send(self.mav.rc_channels_override_encode(target, 1, roll, pitch, throttle, yaw,
-                                                       65535, 65535, 65535, 65535))
+    def override_msg(self, roll=1500, pitch=1500, throttle=1500, yaw=1500, target=1):
+        return self.mav.rc_channels_override_encode(target, 1, roll, pitch, throttle, yaw, 65535, 65535, 65535, 65535)
+
+    def override(self, **sticks):
+        self.send(self.override_msg(**sticks))
 
     def of(self, t):
         return [m for m in self.msgs if m.get_type() == t]
@@ -62,6 +78,25 @@ class GcsClient:
 def gcs_served(client, *extra):
     return build("--gcs", f"udpout:127.0.0.1:{client.port}", "--pacing", "afap", "--sensor-profile", "ideal",
                  *extra)
+
+
+def start(s, c, run_s: float = 0.02):
+    """Run the sim run_s and take what it sent: the client learns the sim's address."""
+    s.loop.run(run_s)
+    c.sync(s.extra["gcs"].link)
+
+
+def exchange(s, c, msg, run_s: float = 0.1, limit_s: float = 10.0):
+    """Send msg to the sim; run its loop until its GCS link has read the datagram (at most limit_s of wall time:
+    an afap loop runs 0.1 s of sim time in a few ms, and a loaded kernel may hand the datagram over later), then
+    run_s more of sim time, and take every frame the sim sent."""
+    link = s.extra["gcs"].link
+    before = link.counters.rx_bytes
+    c.send(msg)
+    t_end = time.monotonic() + limit_s
+    s.loop.run(until=lambda f: link.counters.rx_bytes > before or time.monotonic() > t_end)
+    s.loop.run(run_s)
+    c.sync(link)
 
 
 def test_telemetry_messages_and_rates():
@@ -136,17 +171,13 @@ def test_rc_sender_check_target_check_and_expiry():
     s = gcs_served(c, "--rc-timeout", "0.5")
     gcs = s.extra["gcs"]
     try:
-        s.loop.run(0.02)
-        c.drain()
-        c.override(throttle=1800)
-        s.loop.run(0.1)
+        start(s, c)
+        exchange(s, c, c.override_msg(throttle=1800))
         assert gcs.counters.rc_wrong_sender == 1 and s.loop.last_command.source == "default"
         c.mav.srcSystem = 255
-        c.override(throttle=1800, target=7)             # addressed to another vehicle
-        s.loop.run(0.1)
+        exchange(s, c, c.override_msg(throttle=1800, target=7))             # addressed to another vehicle
         assert gcs.counters.rc_wrong_target == 1 and s.loop.last_command.source == "default"
-        c.override(throttle=1800)
-        s.loop.run(0.1)
+        exchange(s, c, c.override_msg(throttle=1800))
         assert s.loop.last_command.source == "gcs-rc" and s.loop.last_command.throttle == 1.0
         pwm = gcs.rc_pwm(s.loop.t_us * 1e-6)
         assert pwm[:4].tolist() == [1500, 1500, 1800, 1500]
@@ -154,8 +185,7 @@ def test_rc_sender_check_target_check_and_expiry():
         assert s.loop.last_command.source == "gcs-rc-failsafe" and s.loop.last_command.throttle == 0.0
         s.loop.run(2.5)                                   # channels expire 3 s after the last frame
         assert gcs.rc_pwm(s.loop.t_us * 1e-6) is None and gcs.counters.rc_expired == 1
-        c.send(c.mav.rc_channels_encode(0, 4, 1500, 1500, 1600, 1500, *([65535] * 14), 255))
-        s.loop.run(0.1)
+        exchange(s, c, c.mav.rc_channels_encode(0, 4, 1500, 1500, 1600, 1500, *([65535] * 14), 255))
         assert gcs.counters.rc_channels_msgs == 1 and s.loop.last_command.source == "gcs-rc"
         assert s.links[0].counters.rx_rejected == 2
     finally:

@@ -13,16 +13,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from heli_sitl.params import FIELDS, load_params  # noqa: E402
 from sitl_helpers import build, process_output, reap  # noqa: E402
-from test_gcs import GcsClient, _mavproxy, gcs_served, run_until_peer_speaks  # noqa: E402
+from test_gcs import GcsClient, _mavproxy, exchange, gcs_served, run_until_peer_speaks, start  # noqa: E402
 
 pytestmark = pytest.mark.network
-
-
-def _exchange(s, c, msg, run_s=0.1):
-    c.send(msg)
-    s.loop.run(run_s)
-    time.sleep(0.02)
-    c.drain()
 
 
 def test_sys_status_reports_every_subsystem_healthy_but_missing_rc():
@@ -31,9 +24,7 @@ def test_sys_status_reports_every_subsystem_healthy_but_missing_rc():
     c = GcsClient()
     s = gcs_served(c)
     try:
-        s.loop.run(1.1)
-        time.sleep(0.02)
-        c.drain()
+        start(s, c, 1.1)
         st = c.of("SYS_STATUS")[-1]
         for bit in (mavlink2.MAV_SYS_STATUS_GEOFENCE, mavlink2.MAV_SYS_STATUS_AHRS, mavlink2.MAV_SYS_STATUS_TERRAIN,
                     mavlink2.MAV_SYS_STATUS_LOGGING, mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO):
@@ -57,9 +48,8 @@ def test_param_request_list_read_and_set():
     c = GcsClient()
     s = gcs_served(c)
     try:
-        s.loop.run(0.02)
-        c.drain()
-        _exchange(s, c, c.mav.param_request_list_encode(1, 1), 0.2)
+        start(s, c)
+        exchange(s, c, c.mav.param_request_list_encode(1, 1), 0.2)
         got = c.of("PARAM_VALUE")
         assert sorted(m.param_index for m in got) == list(range(len(FIELDS)))
         assert all(m.param_count == len(FIELDS) for m in got)
@@ -67,11 +57,11 @@ def test_param_request_list_read_and_set():
         assert byname["M_KG"] == pytest.approx(p.m_kg, rel=1e-6)
         assert byname["K_G_NMS_PER_RAD"] == pytest.approx(p.k_g_n_m_s_per_rad, rel=1e-6)
         c.msgs.clear()
-        _exchange(s, c, c.mav.param_request_read_encode(1, 1, b"I_XX_KG_M2", -1))
-        _exchange(s, c, c.mav.param_request_read_encode(1, 1, b"", 3))
-        _exchange(s, c, c.mav.param_request_read_encode(1, 1, b"NO_SUCH_PARAM", -1))
-        _exchange(s, c, c.mav.param_set_encode(1, 1, b"M_KG", 99.0, mavlink2.MAV_PARAM_TYPE_REAL32))
-        _exchange(s, c, c.mav.param_request_list_encode(9, 1))          # another vehicle's
+        exchange(s, c, c.mav.param_request_read_encode(1, 1, b"I_XX_KG_M2", -1))
+        exchange(s, c, c.mav.param_request_read_encode(1, 1, b"", 3))
+        exchange(s, c, c.mav.param_request_read_encode(1, 1, b"NO_SUCH_PARAM", -1))
+        exchange(s, c, c.mav.param_set_encode(1, 1, b"M_KG", 99.0, mavlink2.MAV_PARAM_TYPE_REAL32))
+        exchange(s, c, c.mav.param_request_list_encode(9, 1))          # another vehicle's
         got = c.of("PARAM_VALUE")
         assert [(m.param_id, m.param_index) for m in got] == [("I_XX_KG_M2", 2), (FIELDS[3].upper(), 3),
                                                              ("M_KG", 0)]
@@ -103,9 +93,8 @@ def test_ftp_is_refused_with_the_protocols_nak(opcode, reply, error):
     c = GcsClient()
     s = gcs_served(c)
     try:
-        s.loop.run(0.02)
-        c.drain()
-        _exchange(s, c, _ftp(c, 41, 3, opcode, b"@PARAM/param.pck"))
+        start(s, c)
+        exchange(s, c, _ftp(c, 41, 3, opcode, b"@PARAM/param.pck"))
         r = c.of("FILE_TRANSFER_PROTOCOL")
         assert len(r) == 1
         r = r[0]
