@@ -504,7 +504,12 @@ def build(config, *, clock=None, wall_clock: Callable[[], float] = time.time) ->
             warm = Simulator(params, options)
             warm.reset()
             out = warm.step(np.zeros(4), n=1, throttle=0.0)
-            SensorSuite("ideal", rng=np.random.default_rng(0), home=cfg.home).imu(0.0, out.state, out)
+            warm_sensors = SensorSuite("ideal", rng=np.random.default_rng(0), home=cfg.home)
+            warm_sensors.imu(0.0, out.state, out)
+            warm_sensors.gps(0.0, out.state)      # the first GPS frame (0.1 s in) would compile it mid-flight
+            if gcs is not None:                   # and the first GLOBAL_POSITION_INT its geodetic position
+                from heli_sitl.frames import ned_to_geodetic
+                ned_to_geodetic(0.0, 0.0, 0.0, *cfg.home)
             if cfg.autopilot == "px4":
                 from autopilot_bridge.px4_hil import warm_up
                 warm_up()
