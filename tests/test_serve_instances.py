@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -71,7 +72,7 @@ def test_three_instances_fly_side_by_side_without_crossing():
     for n in insts:                                            # the ground station of each instance
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind(("127.0.0.1", 14550 + n))
-        s.settimeout(0.2)
+        s.setblocking(False)
         gcs[n] = s
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     procs = {n: subprocess.Popen([sys.executable, "-m", "heli_sitl.cli", "serve", "--autopilot", "px4",
@@ -88,22 +89,29 @@ def test_three_instances_fly_side_by_side_without_crossing():
             threads[n] = ClientThread(lambda p=p: p.run(timeout_s=150.0))
             threads[n].start()
         seen = {n: {} for n in insts}                           # GCS port -> {sysid: frames}
-        alt_gcs = {n: [] for n in insts}
+        alt_gcs = {n: {} for n in insts}                        # GCS port -> {sim time ms: height}
         mavs = {n: mavlink2.MAVLink(None) for n in insts}
         for m in mavs.values():
             m.robust_parsing = True
-        while any(t.is_alive() for t in threads.values()):
+
+        def read_gcs(timeout_s: float) -> None:
+            """Every datagram queued at the ground stations (a loaded reader that took one a turn fell behind)."""
+            ready, _, _ = select.select(list(gcs.values()), [], [], timeout_s)
             for n, s in gcs.items():
-                try:
-                    data = s.recv(65536)
-                except socket.timeout:
-                    continue
-                for msg in mavs[n].parse_buffer(data) or []:
-                    src = msg.get_srcSystem()
-                    seen[n][src] = seen[n].get(src, 0) + 1
-                    if msg.get_type() == "GLOBAL_POSITION_INT":
-                        alt_gcs[n].append(msg.relative_alt / 1000.0)
+                for _ in range(100_000 if s in ready else 0):
+                    try:
+                        data = s.recv(65536)
+                    except BlockingIOError:
+                        break
+                    for msg in mavs[n].parse_buffer(data) or []:
+                        src = msg.get_srcSystem()
+                        seen[n][src] = seen[n].get(src, 0) + 1
+                        if msg.get_type() == "GLOBAL_POSITION_INT":
+                            alt_gcs[n][msg.time_boot_ms] = msg.relative_alt / 1000.0
+        while any(t.is_alive() for t in threads.values()):
+            read_gcs(0.2)
         logs = {n: t.join_checked(timeout=5.0) for n, t in threads.items()}
+        read_gcs(0.0)
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -113,13 +121,22 @@ def test_three_instances_fly_side_by_side_without_crossing():
             s.close()
     for n in insts:
         lg = logs[n]
-        # the test autopilot boots like PX4: 45 sensors unanswered, then one answer per sensor (or batch)
-        assert lg.sensors == 3500 and lg.answers + lg.unanswered == 3500 and lg.answers >= 3400, errs[n]
+        # the test autopilot boots like PX4: 45 sensors unanswered, then one answer per sensor (or batch): the
+        # sensors the sim sent in real time before the first answer came are one batch (how many: how fast the
+        # autopilot's thread booted), and once lockstep holds every answer is to exactly one sensor (the last
+        # 3000 answers, 12 s of the 14 s flight)
+        assert lg.sensors == 3500 and lg.answers + lg.unanswered == 3500 and lg.boot_unanswered == 45, errs[n]
+        assert set(lg.per_answer[-3000:]) == {1}, (n, lg.answers, lg.per_answer[:10])
         assert lg.time_violations == 0 and lg.step_violations == 0
         # the autopilot's own state (HIL_STATE_QUATERNION) is at its own hover height
         assert abs(lg.samples[-1][1] - alts[n]) < 0.25, (n, lg.samples[-1])
         # its ground station hears only system id N + 1, and the height it hears is that autopilot's
         assert set(seen[n]) == {n + 1}, (n, seen[n])
         assert seen[n][n + 1] > 100
-        assert abs(alt_gcs[n][-1] - alts[n]) < 0.25, (n, alt_gcs[n][-5:])
+        # at the autopilot's last sample (the others may fly on: this instance's sim then runs without its
+        # autopilot, holds its last command 1 s and cuts the motor, and its ground station hears it descend)
+        t_ms = round(lg.samples[-1][0] * 1000)
+        t_gcs = min(alt_gcs[n], key=lambda t: abs(t - t_ms))
+        assert abs(t_gcs - t_ms) <= 50, (n, t_ms, t_gcs)            # GLOBAL_POSITION_INT at 20 Hz
+        assert abs(alt_gcs[n][t_gcs] - alts[n]) < 0.25, (n, t_gcs, alt_gcs[n][t_gcs])
         assert f"gcs=udpout:127.0.0.1:{14550 + n}" in errs[n]
