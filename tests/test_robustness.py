@@ -68,16 +68,41 @@ def junk_stream(rng: np.random.Generator) -> list[bytes]:
     return chunks
 
 
-def flood_udp(sock: socket.socket, addr, chunks: list[bytes], stop: threading.Event, pause_every=50):
+class Reader:
+    """The bytes the floods sent to one socket, and how many its reader has taken (``read_bytes()``, the
+    receiving side's own rx_bytes counter: every datagram it read, kept or rejected)."""
+
+    def __init__(self, read_bytes):
+        self.read_bytes = read_bytes
+        self.sent = 0
+        self.lock = threading.Lock()
+
+    def add(self, n: int) -> None:
+        with self.lock:
+            self.sent += n
+
+    def caught_up(self, stop: threading.Event, limit_s: float = 10.0) -> None:
+        t_end = time.monotonic() + limit_s
+        while self.read_bytes() < self.sent and not stop.is_set() and time.monotonic() < t_end:
+            time.sleep(0.001)
+
+
+def flood_udp(sock: socket.socket, addr, chunks: list[bytes], stop: threading.Event, reader: Reader,
+              window: int = 20):
+    """Send the chunks, ``window`` at a time, each window once the reader has taken what came before (at most
+    10 s): spread over the flight at the pace the sim reads, so the counters see every datagram; unpaced, the
+    kernel dropped most of them from the full buffer (7,127 of 11,000 at the ArduPilot port, fewer read the
+    more loaded the machine: the reject counts below fell with the load)."""
     for i, c in enumerate(chunks):
         if stop.is_set():
             return
+        if i % window == 0:
+            reader.caught_up(stop)
         try:
             sock.sendto(c, addr)
+            reader.add(len(c))
         except OSError:
             pass
-        if i % pause_every == 0:
-            time.sleep(0.002)      # spread over the flight (and let the receiver's buffer drain)
 
 
 @pytest.mark.slow
@@ -101,13 +126,15 @@ def test_garbage_into_every_port_during_a_lockstep_flight():
         th = ClientThread(lambda: pilot.run(timeout_s=240))
         th.start()
         s.loop.run(max_frames=3)                      # the GCS link learns nothing until the sim sends
-        time.sleep(0.05)
+        gcs_sock.settimeout(10.0)
         gcs_sock.recvfrom(65536)                      # the sim's telemetry source address
         sim_gcs_addr = ("127.0.0.1", gcs_link.local_port)
         # GCS port: from the GCS address itself (parsed) and from a stranger (refused)
         gcs_junk = [rng.bytes(1000) for _ in range(MB // 1000)] + malformed_mavlink(rng, N_BAD)
-        floods = [threading.Thread(target=flood_udp, args=(gcs_sock, sim_gcs_addr, gcs_junk, stop), daemon=True),
-                  threading.Thread(target=flood_udp, args=(stranger, sim_gcs_addr, gcs_junk[:200], stop),
+        gcs_reader = Reader(lambda: gcs_link.counters.rx_bytes)
+        floods = [threading.Thread(target=flood_udp, args=(gcs_sock, sim_gcs_addr, gcs_junk, stop, gcs_reader),
+                                   daemon=True),
+                  threading.Thread(target=flood_udp, args=(stranger, sim_gcs_addr, gcs_junk[:200], stop, gcs_reader),
                                    daemon=True)]
         # ArduPilot port: random datagrams and malformed servo packets (bad magic, bad size)
         bad_servo = []
@@ -117,8 +144,9 @@ def test_garbage_into_every_port_during_a_lockstep_flight():
             else:
                 bad_servo.append(rng.bytes(int(rng.integers(1, 120))))
         ap_junk = [rng.bytes(1000) for _ in range(MB // 1000)] + bad_servo
+        ap_reader = Reader(lambda: ap_bridge.counters.rx_bytes)
         floods.append(threading.Thread(target=flood_udp, args=(ap_sock, ("127.0.0.1", ap_bridge.local_port),
-                                                              ap_junk, stop), daemon=True))
+                                                              ap_junk, stop, ap_reader), daemon=True))
         for f in floods:
             f.start()
         s.loop.run(until=lambda f: not th.is_alive() or f.t_s > 60.0)
