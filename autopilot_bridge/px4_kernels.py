@@ -385,4 +385,5 @@ def _warm_up() -> None:
     encode_state_sensor(np.zeros(30), np.zeros(40), np.zeros(13), np.zeros(12), np.zeros(N_HDR, np.int64),
                         np.zeros(TX_BYTES, np.uint8))
     encode_gps(np.zeros(GPS_BYTES, np.uint8), 0, 0, 1, 1, 0, 3, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 10)
+    gps_speed_cog(0.0, 0.0)     # px4_hil's HIL_GPS calls it from Python: its first GPS frame compiled it
     encode_heartbeat(np.zeros(HB_BYTES, np.uint8), 0, 0, 1, 1, 4, 8, 0, 0, 4)

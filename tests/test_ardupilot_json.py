@@ -117,16 +117,17 @@ def test_replies_are_what_ardupilots_parser_accepts():
 
 
 # In a fresh process (the compiled functions a process has called know their signatures, loaded from the
-# cache or not): what numba dispatchers of the package gain a signature while ArduPilot flies 0.3 s after
-# serve.build, with a ground station listening (telemetry, GPS frames at 10 Hz).
+# cache or not): what numba dispatchers of the package gain a signature while ArduPilot (0.3 s) or the PX4 test
+# autopilot (1.2 s) flies after serve.build, with a ground station listening (telemetry, GPS frames at 10 Hz).
 _COMPILED_AFTER_BUILD = r"""
 import gc, json, socket, sys
 sys.path.insert(0, sys.argv[1])
 import numpy as np
 from numba.core.registry import CPUDispatcher
-from sitl_helpers import build
+from sitl_helpers import ClientThread, build
 from test_ardupilot_json import FakeArduPilot, run_client
 from autopilot_bridge.swashplate import ArduPilotSwash
+from px4_test_autopilot import Px4TestAutopilot
 
 def signatures():
     return {f"{d.py_func.__module__}.{d.py_func.__qualname__}": len(d.signatures) for d in gc.get_objects()
@@ -134,26 +135,38 @@ def signatures():
 
 gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 gcs.bind(("127.0.0.1", 0))
-s = build("--autopilot", "ardupilot", "--ardupilot-port", "0", "--gcs", f"udpout:127.0.0.1:{gcs.getsockname()[1]}")
+kind = sys.argv[2]
+s = build("--autopilot", kind, "--ardupilot-port", "0", "--px4", "tcpin:127.0.0.1:0",
+          "--gcs", f"udpout:127.0.0.1:{gcs.getsockname()[1]}")
 before = signatures()
-ap = FakeArduPilot(s.extra["ardupilot"].local_port)
-ap.sock.settimeout(600.0)                 # a compile here may take long: this says which, not how long
-pwm = ArduPilotSwash("H3_120").delta_to_pwm(np.zeros(4), 0.0)
-run_client(s, lambda: [ap.exchange(pwm) for _ in range(300)])
+if kind == "ardupilot":
+    ap = FakeArduPilot(s.extra["ardupilot"].local_port)
+    ap.sock.settimeout(600.0)                 # a compile here may take long: this says which, not how long
+    pwm = ArduPilotSwash("H3_120").delta_to_pwm(np.zeros(4), 0.0)
+    run_client(s, lambda: [ap.exchange(pwm) for _ in range(300)])
+else:                                         # 300 sensors at 250 Hz: 1.2 s, the boot, GPS frames, lockstep
+    pilot = Px4TestAutopilot(s.extra["px4"].link.local_port, max_sensors=300)
+    pilot.connect()
+    pilot.sock.settimeout(600.0)
+    th = ClientThread(lambda: pilot.run(timeout_s=600.0))
+    th.start()
+    s.loop.run(until=lambda f: not th.is_alive() or f.t_s > 60.0)
+    assert th.join_checked(10).sensors == 300
 after = signatures()
 s.close()
 print(json.dumps(sorted(k for k, n in after.items() if n > before.get(k, 0))))
 """
 
 
-def test_serve_compiles_nothing_once_it_serves():
+@pytest.mark.parametrize("kind", ["ardupilot", "px4"])
+def test_serve_compiles_nothing_once_it_serves(kind):
     """serve.build compiles (or loads) every kernel of the flight before it returns: a compile between a servo
     packet and its reply stalls ArduPilot (its 1 s resend) and, on a fresh checkout under load, outlasted this
     file's 5 s client timeout (main: the GPS kernel compiled at the first GPS frame, 0.1 s into the flight,
     1.4 s at load 8 with only it uncached)."""
     tests = Path(__file__).resolve().parent
-    r = subprocess.run([sys.executable, "-c", _COMPILED_AFTER_BUILD, str(tests)], capture_output=True, text=True,
-                       timeout=600, cwd=tests.parent)
+    r = subprocess.run([sys.executable, "-c", _COMPILED_AFTER_BUILD, str(tests), kind], capture_output=True,
+                       text=True, timeout=600, cwd=tests.parent)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout.splitlines()[-1]) == [], r.stdout
 
