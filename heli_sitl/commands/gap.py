@@ -41,7 +41,11 @@ def main(args) -> int:
     except (FlightLogError, GapInputError, ParamsError) as exc:
         print(f"heli-sitl gap: {exc}", file=sys.stderr)
         return 2
-    diag = Diagnoser(data, params, seg_len_s=args.segment)
+    try:
+        diag = Diagnoser(data, params, seg_len_s=args.segment)
+    except GapInputError as exc:       # e.g. a log on the ground throughout (nothing left to score)
+        print(f"heli-sitl gap: {exc}", file=sys.stderr)
+        return 2
     dg = diag.run()
     from heli_sitl.gap.residuals import analyse
     where = analyse(diag.engine)

@@ -17,7 +17,7 @@ import numpy as np
 
 from heli_sitl.gap.candidates import (PARTNERS, STRUCTURAL_PAIRS, Candidate, Case, NominalRefit, Pinned, build_case,
                                      library)
-from heli_sitl.gap.data import GapData, nanmean
+from heli_sitl.gap.data import GapData, GapInputError, nanmean
 from heli_sitl.gap.engine import RES_CAP as RES_CAP_D, Engine, wrap as wrap_angle
 from heli_sitl.gap.fit import fit
 from heli_sitl.gap.kinds import Lag1, Verdict
@@ -106,6 +106,7 @@ class Diagnosis:
     at_bound_best: str = ""          # the best candidate, rejected because a parameter sat at a search bound
     detectable: dict = field(default_factory=dict)   # smallest delay (s), lag (s), inertia change (fraction),
     #                                                  dead zone (m, rad), steady wind (m/s): detectable_forms
+    contact_t0_s: list = field(default_factory=list)  # start times of the segments not scored: ground contact
 
     @property
     def remaining_gap_pct(self) -> float:
@@ -296,6 +297,12 @@ class Diagnoser:
             self.engine.noise_ms_raw = self.engine.noise_ms
             self.engine.build_state_whitening()
             self.engine.set_noise_weights(self.engine.noise_expectation(np.random.default_rng(1)), whiten=False)
+        contact = self.engine.seg_contact
+        if contact.any() and int(np.sum(~contact)) < 2:
+            raise GapInputError(
+                f"{data.source or 'log'}: {int(contact.sum())} of {len(contact)} {self.engine.seg_len_s:.1f} s "
+                f"segments have the skids on the ground: ground contact is not scored (not in the paper's model), "
+                f"too little flight is left to diagnose")
         self.train, self.test = self.engine.split(fit_budget_s)
         self.train_a = _thin(self.train, max(2, int(SCREEN_TRAIN_S / self.engine.seg_len_s)))
         self.test_a = _thin(self.test, max(2, int(SCREEN_TEST_S / self.engine.seg_len_s)))
@@ -662,6 +669,9 @@ class Diagnoser:
                        timings=dict(self.timings), parts=st.accepted, noise_ms=eng.noise_ms,
                        n_test_obs=st.n_test_obs, notes=st.notes,
                        at_bound_best=st.at_bound_best if not st.acc_fits else "")
+        dg.contact_t0_s = [float(eng.t_grid[eng.starts[i]]) for i in np.nonzero(eng.seg_contact)[0]]
+        if dg.contact_t0_s:
+            dg.notes.append(contact_note(dg.contact_t0_s, len(eng.starts), dg.seg_len_s))
         if verdict == Verdict.EFFECT:
             dg.notes.append(f"left after the named effects: {dg.remaining_gap_pct:.0f}% of the nominal gap above "
                             f"noise (held-out mean square {st.j_cur / max(st.n_test_obs, 1) / eng.noise_ms:.2f} x "
@@ -751,6 +761,14 @@ class Diagnoser:
     def _rms(self, case) -> dict:
         _, r, _ = self.engine.residual_rows(case, self.test)
         return {c: float(np.sqrt(nanmean(r[:, j] ** 2))) for j, c in enumerate(self.engine.channels)}
+
+
+def contact_note(t0s: list, n_segments: int, seg_len_s: float) -> str:
+    """The line that says which segments ground contact took out of the scoring (Engine._contact_segments)."""
+    shown = ", ".join(f"{t:.1f}" for t in t0s[:12]) + (", ..." if len(t0s) > 12 else "")
+    return (f"ground contact: {len(t0s)} of {n_segments} segments not scored (starting at {shown} s, "
+            f"{seg_len_s:.1f} s each): the skids touch the ground in the data or in the nominal replay, and contact "
+            f"is not in the paper's model nor smooth in the initial state")
 
 
 def _fmt_det(k, v) -> str:

@@ -40,6 +40,8 @@ BIAS_SHARE = 0.25      # the long window's extra bias may be at most this share 
 QUIET_BEFORE_S = 0.03  # the same for a channel at its noise floor: a near-interpolating fit
 QUIET_AFTER_S = 0.18
 Z_UNMEASURED = -10.0   # height used when the log has no z (out of ground effect and contact)
+CONTACT_SMOOTH_S = 0.25  # the measured height and attitude are averaged over this long before the skids' clearance
+                         # is read (at 2 deg noise a 50 Hz height sample spreads by 7 cm, the average by 2)
 SEG_LADDER_S = (20.0, 10.0, 5.0, 3.0, 2.0, 1.0)
 SKIP_S = 0.2         # rows of a segment's first 0.2 s are not scored (errors-in-variables bias of the initial state)
 LEAD_IN_S = 0.5      # history before the first segment (about six flybar time constants)
@@ -194,7 +196,63 @@ class Engine:
         seg_rows = [np.arange(a, b) for a, b in zip(r_lo, r_hi)]
         self.seg_rows = seg_rows
         self._white = None               # laid out anew: the whitening belongs to the old segments
+        self.seg_contact = np.zeros(nseg, dtype=bool)
         self._init_fit(t0)
+        if seg_len_s is not None:
+            self.seg_contact = self._contact_segments()
+            self.seg_ok &= ~self.seg_contact
+
+    def _contact_segments(self) -> np.ndarray:
+        """Segments in which the skids touch the ground, in the data or in the nominal replay: not scored. Ground
+        contact is not in the paper's model (heli_sitl's spring-damper skids with Coulomb friction let a flight
+        start and end on the ground); its prediction is not a smooth function of the initial state (a skid
+        touches or not, sticks or slides), so the noise floor, which takes the initial states' noise through the
+        replay as a linear map, does not hold there, and the contact's stiffness and friction are no parameters
+        the paper identifies. Read from the measured height and attitude, each averaged over CONTACT_SMOOTH_S
+        (the lowest skid point at or below the ground at any row of the segment), and from the nominal
+        prediction (any contact point at or below the ground at any stored step). Free flight with the ground
+        on and a measured height only. On heli_sitl's own effect-free 60 s free flight of tuning seed 403 at
+        2 deg, the two touchdowns' four segments held 22.8, 6.4, 5.2 and 2.4 noise variances a cell against a
+        median 2.4 (docs/gap.md, section 1)."""
+        nseg = len(self.starts)
+        out = np.zeros(nseg, dtype=bool)
+        meas = self.data.meas
+        if (self.data.stand != "free" or not self.options.ground
+                or not all(c in meas for c in ("z", "phi", "theta"))):
+            return out
+        p = self.params
+        pts = np.array([[sx, sy, p.skid_z_m] for sx in (p.skid_x_m, -p.skid_x_m) for sy in (p.skid_y_m, -p.skid_y_m)])
+
+        def clearance(z, phi, th):      # height of the lowest skid point above the ground (z = 0, NED down)
+            down = (-np.sin(th)[..., None] * pts[:, 0] + (np.sin(phi) * np.cos(th))[..., None] * pts[:, 1]
+                    + (np.cos(phi) * np.cos(th))[..., None] * pts[:, 2])
+            return np.min(-z[..., None] - down, axis=-1)
+
+        k = max(1, int(round(CONTACT_SMOOTH_S / max(self.data.dt_row_s, 1e-9))))
+
+        def smooth(y):                  # centred moving mean over k rows, NaN rows left out (NaN where none)
+            y = np.asarray(y, dtype=float)
+            ok = np.isfinite(y)
+            c = np.concatenate(([0.0], np.cumsum(np.where(ok, y, 0.0))))
+            n = np.concatenate(([0], np.cumsum(ok)))
+            lo = np.clip(np.arange(len(y)) - k // 2, 0, len(y))
+            hi = np.clip(lo + k, 0, len(y))
+            cnt = n[hi] - n[lo]
+            return np.where(cnt > 0, (c[hi] - c[lo]) / np.maximum(cnt, 1), np.nan)
+
+        cm = clearance(smooth(meas["z"]), smooth(meas["phi"]), smooth(meas["theta"]))
+        t = self.data.t_s
+        t0 = self.t_grid[self.starts]
+        lo, hi = window_rows(t, t0, t0 + self.lg * self.h)
+        for i in range(nseg):
+            c = cm[lo[i]:hi[i]]
+            c = c[np.isfinite(c)]
+            out[i] = bool(c.size) and bool(np.min(c) <= 0.0)
+        X = self.simulate_cases([Case()], np.arange(nseg))[0]
+        cp = clearance(X[..., S["z"]], X[..., S["phi"]], X[..., S["theta"]])
+        with np.errstate(invalid="ignore"):
+            out |= np.any(cp <= 0.0, axis=1)  # a diverged (non-finite) replay is left to the residual's cap
+        return out
 
     def _init_fit(self, t0: np.ndarray) -> None:
         """Cubic fit per segment and channel of the rows around t0: coefficients (nseg, nch, 4), t from t0."""
@@ -238,6 +296,9 @@ class Engine:
                 c = np.polynomial.polynomial.polyfit(tt[ok], y[ok], deg)
                 coef[i, j, :deg + 1] = c
         self.init_coef = coef
+        contact = getattr(self, "seg_contact", None)
+        if contact is not None and len(contact) == nseg:
+            self.seg_ok &= ~contact          # the log's ground-contact segments (_contact_segments): not scored
 
     def _shifted_fit(self, tau: float) -> np.ndarray:
         """The initial-state fits of every segment about t0 + tau (a sensor-latency hypothesis: the state at t0

@@ -47,6 +47,8 @@ def _segments(eng: Engine, rows: np.ndarray):
 def analyse(eng: Engine, case: Case | None = None) -> WhereAnalysis:
     case = case or Case()
     seg = np.arange(len(eng.starts))
+    if eng.seg_ok.any():
+        seg = seg[eng.seg_ok]   # the segments the diagnosis scores (no dropout at the start, no ground contact)
     rows, r, pred = eng.residual_rows(case, seg)
     chans = eng.channels
     fs = 1.0 / eng.data.dt_row_s

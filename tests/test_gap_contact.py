@@ -1,0 +1,93 @@
+"""Ground contact is not scored by the gap diagnosis (heli_sitl.gap.engine.Engine._contact_segments).
+
+heli_sitl's own effect-free 60 s free flight of the tuning half's seed 403 at the paper's 2 deg noise touches down
+twice (the pilot's low waypoints, 0.4 m, and its noisy view of the height). Scored, the two touchdowns' segments
+carried most of the held-out cost above the floor, and a nominal re-fit (I_xx, I_yy at 2.3x) was named: a false
+claim on the source whose model is the replay's own. The skids' clearance is computed here a second way (scipy's
+rotation of the four skid points, a running median instead of a mean) to check which segments the engine flags.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.ndimage import median_filter
+from scipy.spatial.transform import Rotation
+
+from heli_sitl.gap.candidates import Case
+from heli_sitl.gap.data import GapData, GapInputError
+from heli_sitl.gap.diagnose import Diagnoser
+from heli_sitl.gap.engine import CONTACT_SMOOTH_S, Engine
+from heli_sitl.gap.kinds import Verdict
+from heli_sitl.params import load_params
+from heli_sitl.testing.generator import generate
+
+HIGH = 2.0 / 0.3          # the benchmark's 2 deg noise scale (benchmarks/bench_gap.py NOISE_SCALE)
+
+
+@pytest.fixture(scope="module")
+def touchdown_log():
+    g = generate([], stand="free", seed=403, duration_s=60.0, noise_scale=HIGH)
+    return GapData.from_arrays(g.t_s, g.delta, g.meas, stand="free", source="heli_none_free_high_403")
+
+
+def _clearance_scipy(p, z, phi, theta, psi):
+    """Lowest skid point's height above z = 0 (NED), by scipy's rotation (body -> NED, yaw-pitch-roll)."""
+    pts = np.array([[sx, sy, p.skid_z_m] for sx in (p.skid_x_m, -p.skid_x_m) for sy in (p.skid_y_m, -p.skid_y_m)])
+    rot = Rotation.from_euler("ZYX", np.column_stack([psi, theta, phi]))
+    down = np.stack([rot.apply(q)[:, 2] for q in pts], axis=1)
+    return np.min(-z[:, None] - down, axis=1)
+
+
+def test_touchdown_segments_are_not_scored(touchdown_log, monkeypatch):
+    p = load_params()
+    d = Diagnoser(touchdown_log, p)
+    eng = d.engine
+    flagged = np.nonzero(eng.seg_contact)[0]
+    assert len(flagged) >= 2, flagged
+    # a second reading of the data: the running median of the measured clearance over the same window
+    m = touchdown_log.meas
+    k = int(round(CONTACT_SMOOTH_S / touchdown_log.dt_row_s))
+    med = median_filter(_clearance_scipy(p, m["z"], m["phi"], m["theta"], m["psi"]), size=k, mode="nearest")
+    t = touchdown_log.t_s
+    t0 = eng.t_grid[eng.starts]
+    data_touch = np.array([np.min(med[(t >= a) & (t <= a + eng.seg_len_s)]) <= 0.005 for a in t0])
+    X = eng.simulate_cases([Case()], np.arange(len(t0)))[0]
+    from heli_sitl.state import S
+    pred_touch = np.array([np.min(_clearance_scipy(p, x[:, S["z"]], x[:, S["phi"]], x[:, S["theta"]],
+                                                   x[:, S["psi"]])) <= 0.0 for x in X])
+    np.testing.assert_array_equal(eng.seg_contact, data_touch | pred_touch)
+    # flagged segments are neither fitted nor held out, nor in the floor; the diagnosis says which they were
+    assert not set(flagged) & (set(d.train.tolist()) | set(d.test.tolist()))
+    dg = d.run()
+    assert dg.verdict in (Verdict.NO_EFFECT, Verdict.UNEXPLAINED) and not dg.named, dg.answer
+    assert np.allclose(dg.contact_t0_s, t0[flagged])
+    assert any(n.startswith(f"ground contact: {len(flagged)} of {len(t0)} segments not scored") for n in dg.notes)
+    # what the rule takes out: the touchdown segments' nominal cost a cell against the other segments'
+    cost = d.seg_costs([], np.arange(len(t0)))
+    _, segk = eng._rows(np.arange(len(t0)))
+    per_cell = cost / (np.bincount(segk, minlength=len(t0)) * len(eng.channels))
+    assert np.max(per_cell[flagged]) > 5.0 * np.median(per_cell[~eng.seg_contact]), per_cell
+
+    # the same log with the rule taken out: the touchdowns are scored and an effect is named (the false claim)
+    monkeypatch.setattr(Engine, "_contact_segments", lambda self: np.zeros(len(self.starts), dtype=bool))
+    dg0 = Diagnoser(touchdown_log, p).run()
+    assert dg0.verdict == Verdict.EFFECT and dg0.named, dg0.answer
+
+
+def test_a_log_on_the_ground_throughout_is_refused():
+    """Resting on the skids with the rotor idle: every segment is in contact, and the diagnosis says so."""
+    p = load_params()
+    n = 1500
+    t = np.arange(n) * 0.02
+    rng = np.random.default_rng(5)
+    z_rest = -p.skid_z_m + p.m_kg * p.g_m_s2 / (4.0 * p.k_n_per_m)
+    meas = {c: 0.005 * rng.standard_normal(n) for c in ("x", "y", "phi", "theta", "psi", "p", "q", "r",
+                                                        "vx", "vy", "vz")}
+    meas["z"] = z_rest + 0.005 * rng.standard_normal(n)
+    data = GapData.from_arrays(t, np.zeros((n, 4)), meas, stand="free", source="on_the_ground.csv")
+    with pytest.raises(GapInputError, match="on_the_ground.csv: .* segments have the skids on the ground"):
+        Diagnoser(data, p)
+    # a stand has no ground: the same numbers on the roll rig flag nothing
+    eng = Engine(GapData.from_arrays(t, np.zeros((n, 4)), {"phi": meas["phi"], "p": meas["p"]}, stand="roll"), p)
+    eng.set_segments(2.0)
+    assert not eng.seg_contact.any()
