@@ -213,7 +213,7 @@ class Engine:
         prediction (any contact point at or below the ground at any stored step). Free flight with the ground
         on and a measured height only. On heli_sitl's own effect-free 60 s free flight of tuning seed 403 at
         2 deg, the two touchdowns' four segments held 22.8, 6.4, 5.2 and 2.4 noise variances a cell against a
-        median 2.4 (docs/gap.md, section 1)."""
+        median 1.8 for the other 25 (docs/gap.md, section 1)."""
         nseg = len(self.starts)
         out = np.zeros(nseg, dtype=bool)
         meas = self.data.meas
