@@ -10,7 +10,7 @@ files, diagnoses each with the effects withheld, and prints:
 A name counts as right when the true effect is in the first named group and, if that group holds more than one
 effect, the ambiguity is flagged (it always is: groups are built from flagged ties).
 
-    .venv/bin/python benchmarks/bench_gap.py [--half tuning|report|report2|report3|report4]
+    .venv/bin/python benchmarks/bench_gap.py [--half tuning|report|report2|report3|report4|report5]
         [--source heli|truth2|both] [--noise low,high] [--seeds 5] [--jobs 2] [--scheduler tcp://HOST:8786]
         [--quick] [--out DIR] [--report-cost N] [--only EFFECTS] [--stand STANDS] [--seed K,...]
 
@@ -19,8 +19,9 @@ filter the jobs, so one kind of log can be re-run alone (e.g. --source heli --no
 
 Two truth sources: heli_sitl.testing.generator (heli_sitl's own model with withheld effects) and benchmarks.truth2
 (the paper written apart, other model forms and effect forms). Seeds are split: the tuning half (seeds 0..) is the
-only one thresholds may be tuned on; the fresh report half (seeds 4000.., --half report4) gives the quoted figures;
-the earlier report halves (1000.., 2000.., 3000..) have been looked at and are kept for their history (docs/gap.md).
+only one thresholds may be tuned on; the fresh report half (seeds 5000.., --half report5) gives the quoted figures;
+the earlier report halves (1000.., 2000.., 3000.., 4000..) have been looked at and are kept for their history
+(docs/gap.md).
 """
 from __future__ import annotations
 
@@ -44,12 +45,12 @@ PAIRS = ((("servo_bandwidth", "wind"), "free"), (("sensor_bias", "fuselage_drag"
 NOISE_SCALE = {"low": 1.0, "high": 2.0 / 0.3}   # heli_sitl generator: 0.3 deg -> the paper's 2 deg
 # disjoint seed ranges: tune on "tuning" only. "report" (1000..) was run twice and its misses are listed in
 # docs/gap.md, so it is no longer unseen; nor are "report2" (2000..) and "report3" (3000..), reported once each;
-# "report4" (4000..) is the fresh report half (docs/gap.md, "The split")
-HALF_SEED = {"tuning": 0, "report": 1000, "report2": 2000, "report3": 3000, "report4": 4000}
+# "report4" (4000..), reported once, neither; "report5" (5000..) is the fresh report half (docs/gap.md, "The split")
+HALF_SEED = {"tuning": 0, "report": 1000, "report2": 2000, "report3": 3000, "report4": 4000, "report5": 5000}
 
 
 def one(job):
-    from heli_sitl.gap.data import GapData
+    from heli_sitl.gap.data import GapData, GapInputError
     from heli_sitl.gap.diagnose import diagnose
     from heli_sitl.logs.flightlog import read_flight_log
     from heli_sitl.params import load_params
@@ -67,7 +68,15 @@ def one(job):
     log = read_flight_log(path)               # the diagnosis sees only the file
     data = GapData.from_log(log)
     t0 = time.perf_counter()
-    dg = diagnose(data, load_params())
+    try:
+        dg = diagnose(data, load_params())
+    except GapInputError as exc:              # e.g. a log on its skids throughout: refused, counted as a miss
+        return {"source": source, "labels": list(effects), "effects": classes, "stand": stand, "seed": seed,
+                "noise": noise, "verdict": "refused", "answer": f"refused: {exc}", "named": [], "groups": [],
+                "ambiguous": [], "shrink": 0.0, "gap_shrink": 0.0, "remaining_gap": 100.0, "seg": None,
+                "time_s": time.perf_counter() - t0, "fits": [], "named_at_bound": [], "detectable": {},
+                "nominal_over_floor": float("nan"), "contact_segments": 0,
+                "truth": json.loads(json.dumps(g.truth, default=float))}
     dt = time.perf_counter() - t0
     return {"source": source, "labels": list(effects), "effects": classes, "stand": stand, "seed": seed,
             "noise": noise, "verdict": str(Verdict(dg.verdict)), "answer": dg.answer, "named": dg.named,
@@ -76,6 +85,7 @@ def one(job):
             "time_s": dt, "fits": [(f.candidate, f.theta.tolist()) for f in dg.accepted],
             "named_at_bound": [f.candidate for f in dg.accepted if f.at_bound], "detectable": dg.detectable,
             "nominal_over_floor": dg.test_cost_nominal / max(dg.noise_ms * dg.n_test_obs, 1e-12),
+            "contact_segments": len(dg.contact_t0_s),
             "truth": json.loads(json.dumps(g.truth, default=float))}
 
 
@@ -235,6 +245,10 @@ def print_figures(results, noises) -> None:
             print(f"  median gap-above-noise shrink, effect present: {f['gap_shrink_median']:.1f}% "
                   f"(raw rms {f['shrink_median']:.1f}%)")
             print(f"  named effects with a parameter at a search bound: {f['named_at_bound']}")
+            touched = [r for r in rs if r.get("contact_segments", 0)]
+            if touched:
+                print(f"  logs with ground-contact segments left unscored: {len(touched)} "
+                      f"({sum(r['contact_segments'] for r in touched)} segments)")
             if f["both_named"]:
                 print(f"  two-effect logs, both named: {f['both_named']}")
             single = [r for r in rs if len(r["effects"]) == 1]
@@ -308,9 +322,9 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="LocalCluster worker processes")
     ap.add_argument("--scheduler", help="a running Dask scheduler (tcp://HOST:8786) instead of a LocalCluster")
     ap.add_argument("--half", choices=tuple(HALF_SEED), default="tuning",
-                    help="seed half: tune on 'tuning' only; 'report4' (seeds 4000..) is for the figures quoted, "
-                         "'report3' (3000..), 'report2' (2000..) and 'report' (1000..) earlier report halves, "
-                         "seen (docs/gap.md)")
+                    help="seed half: tune on 'tuning' only; 'report5' (seeds 5000..) is for the figures quoted, "
+                         "'report4' (4000..), 'report3' (3000..), 'report2' (2000..) and 'report' (1000..) earlier "
+                         "report halves, seen (docs/gap.md)")
     ap.add_argument("--source", choices=("heli", "truth2", "both"), default="both")
     ap.add_argument("--noise", default="low,high", help="comma-separated: low (0.3 deg), high (2 deg)")
     ap.add_argument("--quick", action="store_true", help="short logs, no pairs, no 10-minute timing")

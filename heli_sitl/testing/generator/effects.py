@@ -37,6 +37,10 @@ class TruthEffect:
     label = "none"
     stands = ("roll", "pitch", "yaw", "heave", "free")
 
+    def trim_options(self, opt):
+        """The model options whose hover trim is this truth's own (free flight starts from it)."""
+        return opt
+
     def __init__(self, rng):
         self.rng = rng
 
@@ -185,6 +189,12 @@ class ThrustDroop(TruthEffect):
 class InducedVelocityLag(TruthEffect):
     label = "inflow_dynamics"
     stands = ("heave", "free")
+
+    def trim_options(self, opt):
+        # momentum inflow takes most of the lambda = 0 thrust away (4x the collective to hover): a free flight
+        # started at the lambda = 0 trim fell to the ground in the warm-up and never left it (the pilot does not
+        # integrate near the ground): every 0.3 deg log of this class sat on its skids, CG 0.18-0.26 m up
+        return opt.replace(inflow="uniform")
 
     def __init__(self, rng):
         super().__init__(rng)

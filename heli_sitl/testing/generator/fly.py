@@ -152,7 +152,11 @@ def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float =
     n_sub = max(1, int(round(1.0 / (rate_hz * h))))
     dt_row = n_sub * h
     z0 = -1.5 if stand == "free" else -0.6
-    trim = hover_trim(p_true, opt, z=z0)
+    topt = opt
+    if stand == "free":          # the truth's own hover (on a rig the pilot finds it in the warm-up: no ground)
+        for e in effs:
+            topt = e.trim_options(topt)
+    trim = hover_trim(p_true, topt, z=z0)
     x = trim.state.copy()
     sim.reset(x)
     _, y = derivative(p_true, opt, x, trim.delta)
@@ -165,7 +169,7 @@ def generate(effects=(), stand: str = "free", seed: int = 0, duration_s: float =
     # inflow lag takes most of the thrust away: it needs 4x the trim collective, 24 m/s^2 of command)
     heave = {"alt_wn": 2.5, "max_climb_m_s": 3.0, "max_descent_m_s": 3.0, "max_accel_m_s2": 40.0,
              "alt_i_max": 10.0} if stand == "heave" else {}
-    pilot = Pilot(p_nom, opt, gains=design_gains(p_nom, opt, trim=trim, **heave),
+    pilot = Pilot(p_nom, opt, gains=design_gains(p_nom, topt, trim=trim, **heave),
                   stick_noise=0.05 if stand == "free" else 0.0, rng=np.random.default_rng(seed + 1000), trim=trim,
                   ground=stand == "free")
     if stand == "free":
