@@ -85,7 +85,7 @@ def one(job):
             "time_s": dt, "fits": [(f.candidate, f.theta.tolist()) for f in dg.accepted],
             "named_at_bound": [f.candidate for f in dg.accepted if f.at_bound], "detectable": dg.detectable,
             "nominal_over_floor": dg.test_cost_nominal / max(dg.noise_ms * dg.n_test_obs, 1e-12),
-            "contact_segments": len(dg.contact_t0_s),
+            "contact_segments": len(dg.contact_t0_s), "contact_rows": dg.contact_rows,
             "truth": json.loads(json.dumps(g.truth, default=float))}
 
 
@@ -247,8 +247,9 @@ def print_figures(results, noises) -> None:
             print(f"  named effects with a parameter at a search bound: {f['named_at_bound']}")
             touched = [r for r in rs if r.get("contact_segments", 0)]
             if touched:
-                print(f"  logs with ground-contact segments left unscored: {len(touched)} "
-                      f"({sum(r['contact_segments'] for r in touched)} segments)")
+                print(f"  logs with segments cut at a ground contact: {len(touched)} "
+                      f"({sum(r['contact_segments'] for r in touched)} segments, "
+                      f"{sum(r.get('contact_rows', 0) for r in touched)} scored rows left out)")
             if f["both_named"]:
                 print(f"  two-effect logs, both named: {f['both_named']}")
             single = [r for r in rs if len(r["effects"]) == 1]

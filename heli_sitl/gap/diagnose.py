@@ -106,7 +106,8 @@ class Diagnosis:
     at_bound_best: str = ""          # the best candidate, rejected because a parameter sat at a search bound
     detectable: dict = field(default_factory=dict)   # smallest delay (s), lag (s), inertia change (fraction),
     #                                                  dead zone (m, rad), steady wind (m/s): detectable_forms
-    contact_t0_s: list = field(default_factory=list)  # start times of the segments not scored: ground contact
+    contact_t0_s: list = field(default_factory=list)  # start times of the segments cut at a ground contact
+    contact_rows: int = 0                             # scored rows the cuts left out
 
     @property
     def remaining_gap_pct(self) -> float:
@@ -297,12 +298,12 @@ class Diagnoser:
             self.engine.noise_ms_raw = self.engine.noise_ms
             self.engine.build_state_whitening()
             self.engine.set_noise_weights(self.engine.noise_expectation(np.random.default_rng(1)), whiten=False)
-        contact = self.engine.seg_contact
-        if contact.any() and int(np.sum(~contact)) < 2:
+        empty = self.engine._seg_empty
+        if empty is not None and int(np.sum(~empty)) < 2:
             raise GapInputError(
-                f"{data.source or 'log'}: {int(contact.sum())} of {len(contact)} {self.engine.seg_len_s:.1f} s "
-                f"segments have the skids on the ground: ground contact is not scored (not in the paper's model), "
-                f"too little flight is left to diagnose")
+                f"{data.source or 'log'}: {int(empty.sum())} of {len(empty)} {self.engine.seg_len_s:.1f} s segments "
+                f"have the skids on the ground from their start: ground contact is not scored (not in the paper's "
+                f"model), too little flight is left to diagnose")
         self.train, self.test = self.engine.split(fit_budget_s)
         self.train_a = _thin(self.train, max(2, int(SCREEN_TRAIN_S / self.engine.seg_len_s)))
         self.test_a = _thin(self.test, max(2, int(SCREEN_TEST_S / self.engine.seg_len_s)))
@@ -670,8 +671,10 @@ class Diagnoser:
                        n_test_obs=st.n_test_obs, notes=st.notes,
                        at_bound_best=st.at_bound_best if not st.acc_fits else "")
         dg.contact_t0_s = [float(eng.t_grid[eng.starts[i]]) for i in np.nonzero(eng.seg_contact)[0]]
+        dg.contact_rows = int(eng.contact_rows)
         if dg.contact_t0_s:
-            dg.notes.append(contact_note(dg.contact_t0_s, len(eng.starts), dg.seg_len_s))
+            dg.notes.append(contact_note(dg.contact_t0_s, len(eng.starts), dg.seg_len_s, dg.contact_rows,
+                                         sum(len(r) for r in eng.seg_rows) + dg.contact_rows))
         if verdict == Verdict.EFFECT:
             dg.notes.append(f"left after the named effects: {dg.remaining_gap_pct:.0f}% of the nominal gap above "
                             f"noise (held-out mean square {st.j_cur / max(st.n_test_obs, 1) / eng.noise_ms:.2f} x "
@@ -763,12 +766,12 @@ class Diagnoser:
         return {c: float(np.sqrt(nanmean(r[:, j] ** 2))) for j, c in enumerate(self.engine.channels)}
 
 
-def contact_note(t0s: list, n_segments: int, seg_len_s: float) -> str:
-    """The line that says which segments ground contact took out of the scoring (Engine._contact_segments)."""
+def contact_note(t0s: list, n_segments: int, seg_len_s: float, rows_cut: int, rows_all: int) -> str:
+    """The line that says what ground contact took out of the scoring (Engine._contact_cut)."""
     shown = ", ".join(f"{t:.1f}" for t in t0s[:12]) + (", ..." if len(t0s) > 12 else "")
-    return (f"ground contact: {len(t0s)} of {n_segments} segments not scored (starting at {shown} s, "
-            f"{seg_len_s:.1f} s each): the skids touch the ground in the data or in the nominal replay, and contact "
-            f"is not in the paper's model nor smooth in the initial state")
+    return (f"ground contact: {len(t0s)} of {n_segments} segments cut at the skids' first touch in the data "
+            f"(starting at {shown} s, {seg_len_s:.1f} s each; {rows_cut} of {rows_all} scored rows left out): "
+            f"contact is not in the paper's model nor smooth in the initial state")
 
 
 def _fmt_det(k, v) -> str:

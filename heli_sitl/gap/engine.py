@@ -196,63 +196,75 @@ class Engine:
         seg_rows = [np.arange(a, b) for a, b in zip(r_lo, r_hi)]
         self.seg_rows = seg_rows
         self._white = None               # laid out anew: the whitening belongs to the old segments
-        self.seg_contact = np.zeros(nseg, dtype=bool)
+        self.seg_contact = np.zeros(nseg, dtype=bool)     # segments cut at a ground contact (_contact_cut)
+        self.contact_rows = 0                             # scored rows the cut took away
+        self._seg_empty = None
         self._init_fit(t0)
         if seg_len_s is not None:
-            self.seg_contact = self._contact_segments()
-            self.seg_ok &= ~self.seg_contact
+            self._contact_cut(t0)
 
-    def _contact_segments(self) -> np.ndarray:
-        """Segments in which the skids touch the ground, in the data or in the nominal replay: not scored. Ground
-        contact is not in the paper's model (heli_sitl's spring-damper skids with Coulomb friction let a flight
-        start and end on the ground); its prediction is not a smooth function of the initial state (a skid
-        touches or not, sticks or slides), so the noise floor, which takes the initial states' noise through the
-        replay as a linear map, does not hold there, and the contact's stiffness and friction are no parameters
-        the paper identifies. Read from the measured height and attitude, each averaged over CONTACT_SMOOTH_S
-        (the lowest skid point at or below the ground at any row of the segment), and from the nominal
-        prediction (any contact point at or below the ground at any stored step). Free flight with the ground
-        on and a measured height only. On heli_sitl's own effect-free 60 s free flight of tuning seed 403 at
-        2 deg, the two touchdowns' four segments held 22.8, 6.4, 5.2 and 2.4 noise variances a cell against a
-        median 1.8 for the other 25 (docs/gap.md, section 1)."""
-        nseg = len(self.starts)
-        out = np.zeros(nseg, dtype=bool)
-        meas = self.data.meas
-        if (self.data.stand != "free" or not self.options.ground
-                or not all(c in meas for c in ("z", "phi", "theta"))):
-            return out
+    def clearance(self, z, phi, theta):
+        """Height (m) of the lowest of the four skid points above the ground (z = 0, NED down), from the CG's
+        height and the attitude (any shape; yaw does not matter)."""
         p = self.params
         pts = np.array([[sx, sy, p.skid_z_m] for sx in (p.skid_x_m, -p.skid_x_m) for sy in (p.skid_y_m, -p.skid_y_m)])
+        down = (-np.sin(theta)[..., None] * pts[:, 0] + (np.sin(phi) * np.cos(theta))[..., None] * pts[:, 1]
+                + (np.cos(phi) * np.cos(theta))[..., None] * pts[:, 2])
+        return np.min(-np.asarray(z)[..., None] - down, axis=-1)
 
-        def clearance(z, phi, th):      # height of the lowest skid point above the ground (z = 0, NED down)
-            down = (-np.sin(th)[..., None] * pts[:, 0] + (np.sin(phi) * np.cos(th))[..., None] * pts[:, 1]
-                    + (np.cos(phi) * np.cos(th))[..., None] * pts[:, 2])
-            return np.min(-z[..., None] - down, axis=-1)
-
+    def contact_rows_mask(self) -> np.ndarray:
+        """Per log row: do the skids touch the ground in the data? The lowest skid point (`clearance`) of the
+        measured height and attitude, each averaged over CONTACT_SMOOTH_S, at or below the ground. All False
+        on a stand, with the ground off, or without a measured height and attitude."""
+        meas = self.data.meas
+        n = len(self.data.t_s)
+        if (self.data.stand != "free" or not self.options.ground
+                or not all(c in meas for c in ("z", "phi", "theta"))):
+            return np.zeros(n, dtype=bool)
         k = max(1, int(round(CONTACT_SMOOTH_S / max(self.data.dt_row_s, 1e-9))))
 
         def smooth(y):                  # centred moving mean over k rows, NaN rows left out (NaN where none)
             y = np.asarray(y, dtype=float)
             ok = np.isfinite(y)
             c = np.concatenate(([0.0], np.cumsum(np.where(ok, y, 0.0))))
-            n = np.concatenate(([0], np.cumsum(ok)))
+            m = np.concatenate(([0], np.cumsum(ok)))
             lo = np.clip(np.arange(len(y)) - k // 2, 0, len(y))
             hi = np.clip(lo + k, 0, len(y))
-            cnt = n[hi] - n[lo]
+            cnt = m[hi] - m[lo]
             return np.where(cnt > 0, (c[hi] - c[lo]) / np.maximum(cnt, 1), np.nan)
 
-        cm = clearance(smooth(meas["z"]), smooth(meas["phi"]), smooth(meas["theta"]))
-        t = self.data.t_s
-        t0 = self.t_grid[self.starts]
-        lo, hi = window_rows(t, t0, t0 + self.lg * self.h)
-        for i in range(nseg):
-            c = cm[lo[i]:hi[i]]
-            c = c[np.isfinite(c)]
-            out[i] = bool(c.size) and bool(np.min(c) <= 0.0)
-        X = self.simulate_cases([Case()], np.arange(nseg))[0]
-        cp = clearance(X[..., S["z"]], X[..., S["phi"]], X[..., S["theta"]])
         with np.errstate(invalid="ignore"):
-            out |= np.any(cp <= 0.0, axis=1)  # a diverged (non-finite) replay is left to the residual's cap
-        return out
+            return self.clearance(smooth(meas["z"]), smooth(meas["phi"]), smooth(meas["theta"])) <= 0.0
+
+    def _contact_cut(self, t0: np.ndarray) -> None:
+        """In each segment, the rows from the data's first ground contact on are not scored (nor fitted, nor in
+        the floor); a segment left without rows is not used at all. Ground contact is not in the paper's model
+        (heli_sitl's spring-damper skids with Coulomb friction let a flight start and end on the ground), its
+        stiffness and friction are no parameters the paper identifies, and the replay through a contact is not
+        a smooth function of its initial state (a skid touches or not, sticks or slides), so the noise floor,
+        which carries the initial states' noise through the replay as a linear map, does not hold after it. Up
+        to the contact the replay is smooth and keeps what it shows (a ground effect acts just there). The data's
+        contact only: where the nominal replay sinks to the ground and the data does not (a missing ground
+        effect, say), that is the model error to be found. On heli_sitl's own effect-free 60 s free flight of
+        tuning seed 403 at 2 deg, the segments of its two touchdowns held 22.8, 6.4, 5.2 and 2.4 noise variances
+        a cell against a median 1.8 for the other 25 (docs/gap.md, section 1)."""
+        touch = self.contact_rows_mask()
+        if not touch.any():
+            return
+        t = self.data.t_s
+        lo, hi = window_rows(t, t0, t0 + self.lg * self.h)     # the whole segment: the first 0.2 s included
+        for i in range(len(t0)):
+            hit = np.nonzero(touch[lo[i]:hi[i]])[0]
+            if not hit.size:
+                continue
+            first = lo[i] + hit[0]
+            rows = self.seg_rows[i]
+            keep = rows[rows < first]
+            self.contact_rows += len(rows) - len(keep)
+            self.seg_rows[i] = keep
+            self.seg_contact[i] = True
+        self._seg_empty = np.array([len(r) == 0 for r in self.seg_rows])
+        self.seg_ok &= ~self._seg_empty
 
     def _init_fit(self, t0: np.ndarray) -> None:
         """Cubic fit per segment and channel of the rows around t0: coefficients (nseg, nch, 4), t from t0."""
@@ -296,9 +308,9 @@ class Engine:
                 c = np.polynomial.polynomial.polyfit(tt[ok], y[ok], deg)
                 coef[i, j, :deg + 1] = c
         self.init_coef = coef
-        contact = getattr(self, "seg_contact", None)
-        if contact is not None and len(contact) == nseg:
-            self.seg_ok &= ~contact          # the log's ground-contact segments (_contact_segments): not scored
+        empty = getattr(self, "_seg_empty", None)
+        if empty is not None and len(empty) == nseg:
+            self.seg_ok &= ~empty            # segments a ground contact left without scored rows (_contact_cut)
 
     def _shifted_fit(self, tau: float) -> np.ndarray:
         """The initial-state fits of every segment about t0 + tau (a sensor-latency hypothesis: the state at t0

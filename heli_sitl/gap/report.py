@@ -85,7 +85,7 @@ def summary_dict(dg: Diagnosis, where: WhereAnalysis | None = None, source: str 
                             "score": f.score, "n_params": f.n_params, "stage": "screened" if f.screened else "refit"}
                            for f in (dg.rounds[0] if dg.rounds else [])],
         "timings_s": dg.timings,
-        "ground_contact_segments_t0_s": list(dg.contact_t0_s),
+        "ground_contact_segments_t0_s": list(dg.contact_t0_s), "ground_contact_rows_left_out": dg.contact_rows,
     }
     if engine is not None:
         out["init_window"] = init_window_dict(engine)
@@ -260,7 +260,8 @@ def write_report(diag, dg: Diagnosis, where: WhereAnalysis, folder, source: str 
       f"multiple shooting in **{dg.seg_len_s:.1f} s** segments ({dg.n_train} used for fitting, {dg.n_test} held out).")
     P(init_window_line(summ["init_window"]))
     if dg.contact_t0_s:
-        P(contact_note(dg.contact_t0_s, len(eng.starts), dg.seg_len_s).capitalize() + ".")
+        P(contact_note(dg.contact_t0_s, len(eng.starts), dg.seg_len_s, dg.contact_rows,
+                       sum(len(r) for r in eng.seg_rows) + dg.contact_rows).capitalize() + ".")
     if dg.seg_table:
         T(["segment length s", "worst prediction change / sigma", "taken"],
           [[f"{L:.3g}", f"{r:.2f}", "yes" if abs(L - dg.seg_len_s) < 1e-9 else ""] for L, r in dg.seg_table])
