@@ -1,10 +1,10 @@
-"""Ground contact is not scored by the gap diagnosis (heli_sitl.gap.engine.Engine._contact_segments).
+"""Ground contact is not scored by the gap diagnosis (heli_sitl.gap.engine.Engine._contact_cut).
 
 heli_sitl's own effect-free 60 s free flight of the tuning half's seed 403 at the paper's 2 deg noise touches down
 twice (the pilot's low waypoints, 0.4 m, and its noisy view of the height). Scored, the two touchdowns' segments
 carried most of the held-out cost above the floor, and a nominal re-fit (I_xx, I_yy at 2.3x) was named: a false
 claim on the source whose model is the replay's own. The skids' clearance is computed here a second way (scipy's
-rotation of the four skid points, a running median instead of a mean) to check which segments the engine flags.
+rotation of the four skid points, a running median instead of a mean) to check which segments the engine cuts.
 """
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ import pytest
 from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation
 
-from heli_sitl.gap.candidates import Case
 from heli_sitl.gap.data import GapData, GapInputError
 from heli_sitl.gap.diagnose import Diagnoser
 from heli_sitl.gap.engine import CONTACT_SMOOTH_S, Engine
@@ -38,39 +37,46 @@ def _clearance_scipy(p, z, phi, theta, psi):
     return np.min(-z[:, None] - down, axis=1)
 
 
-def test_touchdown_segments_are_not_scored(touchdown_log, monkeypatch):
+def test_touchdowns_are_cut_out_of_the_scoring(touchdown_log, monkeypatch):
     p = load_params()
     d = Diagnoser(touchdown_log, p)
     eng = d.engine
-    flagged = np.nonzero(eng.seg_contact)[0]
-    assert len(flagged) >= 2, flagged
-    # a second reading of the data: the running median of the measured clearance over the same window
+    cut = np.nonzero(eng.seg_contact)[0]
+    assert len(cut) >= 2, cut
+    # a second reading of the data: scipy's rotation of the skid points, a running median over the same window
     m = touchdown_log.meas
     k = int(round(CONTACT_SMOOTH_S / touchdown_log.dt_row_s))
     med = median_filter(_clearance_scipy(p, m["z"], m["phi"], m["theta"], m["psi"]), size=k, mode="nearest")
     t = touchdown_log.t_s
     t0 = eng.t_grid[eng.starts]
-    data_touch = np.array([np.min(med[(t >= a) & (t <= a + eng.seg_len_s)]) <= 0.005 for a in t0])
-    X = eng.simulate_cases([Case()], np.arange(len(t0)))[0]
-    from heli_sitl.state import S
-    pred_touch = np.array([np.min(_clearance_scipy(p, x[:, S["z"]], x[:, S["phi"]], x[:, S["theta"]],
-                                                   x[:, S["psi"]])) <= 0.0 for x in X])
-    np.testing.assert_array_equal(eng.seg_contact, data_touch | pred_touch)
-    # flagged segments are neither fitted nor held out, nor in the floor; the diagnosis says which they were
-    assert not set(flagged) & (set(d.train.tolist()) | set(d.test.tolist()))
+    in_seg = [(t >= a - 1e-9) & (t <= a + eng.seg_len_s + 1e-9) for a in t0]
+    lowest = np.array([np.min(med[w]) for w in in_seg])
+    assert np.all(lowest[cut] <= 0.01), lowest[cut]                 # cut: the data touch there
+    assert not np.any(lowest[~eng.seg_contact] <= -0.01), lowest     # kept whole: they do not
+    for i in cut:                        # a cut segment keeps rows up to its first touch, within the readings' 2 cm
+        ts, ms = t[in_seg[i]], med[in_seg[i]]
+        near, deep = ts[np.argmax(ms <= 0.01)], ts[np.argmax(ms <= -0.01)] if np.any(ms <= -0.01) else np.inf
+        rows = eng.seg_rows[i]
+        end = t[rows[-1]] if len(rows) else -np.inf
+        assert end < deep, (i, near, deep, end)                       # nothing kept deep in contact
+        assert len(rows) == 0 or end >= near - 0.2, (i, near, deep, end)  # nor cut while clearly in the air
+    assert eng.contact_rows > 0
     dg = d.run()
     assert dg.verdict in (Verdict.NO_EFFECT, Verdict.UNEXPLAINED) and not dg.named, dg.answer
-    assert np.allclose(dg.contact_t0_s, t0[flagged])
-    assert any(n.startswith(f"ground contact: {len(flagged)} of {len(t0)} segments not scored") for n in dg.notes)
-    # what the rule takes out: the touchdown segments' nominal cost a cell against the other segments'
-    cost = d.seg_costs([], np.arange(len(t0)))
-    _, segk = eng._rows(np.arange(len(t0)))
-    per_cell = cost / (np.bincount(segk, minlength=len(t0)) * len(eng.channels))
-    assert np.max(per_cell[flagged]) > 5.0 * np.median(per_cell[~eng.seg_contact]), per_cell
+    assert np.allclose(dg.contact_t0_s, t0[cut])
+    assert any(n.startswith(f"ground contact: {len(cut)} of {len(t0)} segments cut") for n in dg.notes), dg.notes
 
-    # the same log with the rule taken out: the touchdowns are scored and an effect is named (the false claim)
-    monkeypatch.setattr(Engine, "_contact_segments", lambda self: np.zeros(len(self.starts), dtype=bool))
-    dg0 = Diagnoser(touchdown_log, p).run()
+    # the same log with the rule taken out: the touchdowns are scored whole, they hold the heaviest segments,
+    # and an effect is named (the false claim)
+    monkeypatch.setattr(Engine, "_contact_cut", lambda self, t0: None)
+    d0 = Diagnoser(touchdown_log, p)
+    assert not d0.engine.seg_contact.any()
+    every = np.arange(len(d0.engine.starts))
+    cost = d0.seg_costs([], every)
+    _, segk = d0.engine._rows(every)
+    per_cell = cost / (np.bincount(segk, minlength=len(every)) * len(d0.engine.channels))
+    assert np.max(per_cell[cut]) > 5.0 * np.median(np.delete(per_cell, cut)), per_cell
+    dg0 = d0.run()
     assert dg0.verdict == Verdict.EFFECT and dg0.named, dg0.answer
 
 
@@ -85,7 +91,7 @@ def test_a_log_on_the_ground_throughout_is_refused():
                                                         "vx", "vy", "vz")}
     meas["z"] = z_rest + 0.005 * rng.standard_normal(n)
     data = GapData.from_arrays(t, np.zeros((n, 4)), meas, stand="free", source="on_the_ground.csv")
-    with pytest.raises(GapInputError, match="on_the_ground.csv: .* segments have the skids on the ground"):
+    with pytest.raises(GapInputError, match="on_the_ground.csv: .* segments have the skids on the ground from"):
         Diagnoser(data, p)
     # a stand has no ground: the same numbers on the roll rig flag nothing
     eng = Engine(GapData.from_arrays(t, np.zeros((n, 4)), {"phi": meas["phi"], "p": meas["p"]}, stand="roll"), p)
