@@ -37,7 +37,7 @@ def _clearance_scipy(p, z, phi, theta, psi):
     return np.min(-z[:, None] - down, axis=1)
 
 
-def test_touchdowns_are_cut_out_of_the_scoring(touchdown_log, monkeypatch):
+def test_touchdowns_are_cut_out_of_the_scoring(touchdown_log, monkeypatch, tmp_path):
     p = load_params()
     d = Diagnoser(touchdown_log, p)
     eng = d.engine
@@ -65,6 +65,15 @@ def test_touchdowns_are_cut_out_of_the_scoring(touchdown_log, monkeypatch):
     assert dg.verdict in (Verdict.NO_EFFECT, Verdict.UNEXPLAINED) and not dg.named, dg.answer
     assert np.allclose(dg.contact_t0_s, t0[cut])
     assert any(n.startswith(f"ground contact: {len(cut)} of {len(t0)} segments cut") for n in dg.notes), dg.notes
+    # the report says the same: diagnosis.json's fields and report.md's line
+    import json
+    from heli_sitl.gap.report import write_report
+    from heli_sitl.gap.residuals import analyse
+    write_report(d, dg, analyse(eng), tmp_path, source="heli_none_free_high_403")
+    js = json.loads((tmp_path / "diagnosis.json").read_text())
+    assert np.allclose(js["ground_contact_segments_t0_s"], t0[cut]) and js["ground_contact_rows_left_out"] == \
+        eng.contact_rows
+    assert f"Ground contact: {len(cut)} of {len(t0)} segments cut" in (tmp_path / "report.md").read_text()
 
     # the same log with the rule taken out: the touchdowns are scored whole, they hold the heaviest segments,
     # and an effect is named (the false claim)
