@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -71,6 +72,7 @@ def test_three_instances_fly_side_by_side_without_crossing():
     gcs = {}
     for n in insts:                                            # the ground station of each instance
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)   # a loaded reader drops less
         s.bind(("127.0.0.1", 14550 + n))
         s.setblocking(False)
         gcs[n] = s
@@ -135,8 +137,14 @@ def test_three_instances_fly_side_by_side_without_crossing():
         assert seen[n][n + 1] > 100
         # at the autopilot's last sample (the others may fly on: this instance's sim then runs without its
         # autopilot, holds its last command 1 s and cuts the motor, and its ground station hears it descend)
+        # the last 2 s of the autopilot's hover as the ground station heard them (GLOBAL_POSITION_INT at 20 Hz):
+        # a window, not the one nearest frame, since a ground station starved of CPU on a loaded machine loses
+        # datagrams in the kernel (seen once: none heard for 0.86 s about the last sample, load 8)
         t_ms = round(lg.samples[-1][0] * 1000)
-        t_gcs = min(alt_gcs[n], key=lambda t: abs(t - t_ms))
-        assert abs(t_gcs - t_ms) <= 50, (n, t_ms, t_gcs)            # GLOBAL_POSITION_INT at 20 Hz
-        assert abs(alt_gcs[n][t_gcs] - alts[n]) < 0.25, (n, t_gcs, alt_gcs[n][t_gcs])
+        heard = {t: a for t, a in alt_gcs[n].items() if t_ms - 2000 <= t <= t_ms}
+        assert len(heard) >= 10, (n, t_ms, sorted(alt_gcs[n])[-20:])
+        own_t = np.array([smp[0] for smp in lg.samples])
+        own_alt = np.array([smp[1] for smp in lg.samples])
+        for t, a in heard.items():      # the height this ground station heard is its autopilot's, at that time
+            assert abs(a - np.interp(t / 1000.0, own_t, own_alt)) < 0.1, (n, t, a)
         assert f"gcs=udpout:127.0.0.1:{14550 + n}" in errs[n]
