@@ -89,8 +89,9 @@ def test_touchdowns_are_cut_out_of_the_scoring(touchdown_log, monkeypatch, tmp_p
     assert dg0.verdict == Verdict.EFFECT and dg0.named, dg0.answer
 
 
-def test_a_log_on_the_ground_throughout_is_refused():
-    """Resting on the skids with the rotor idle: every segment is in contact, and the diagnosis says so."""
+def test_a_log_on_the_ground_throughout_is_refused(tmp_path, capsys):
+    """Resting on the skids with the rotor idle: every segment is in contact, and the diagnosis says so (the CLI:
+    one line naming the file, exit 2)."""
     p = load_params()
     n = 1500
     t = np.arange(n) * 0.02
@@ -102,6 +103,17 @@ def test_a_log_on_the_ground_throughout_is_refused():
     data = GapData.from_arrays(t, np.zeros((n, 4)), meas, stand="free", source="on_the_ground.csv")
     with pytest.raises(GapInputError, match="on_the_ground.csv: .* segments have the skids on the ground from"):
         Diagnoser(data, p)
+    from heli_sitl.cli import main
+    from heli_sitl.logs.flightlog import write_flight_log
+    from heli_sitl.gap.data import STATE_TO_OUTPUT
+    path = write_flight_log(tmp_path / "on_the_ground.csv", t,
+                            {n: np.zeros(n_rows) for n, n_rows in zip(("delta_o_rad", "delta_phi_m", "delta_theta_m",
+                                                                        "delta_psi_rad"), [n] * 4)},
+                            {STATE_TO_OUTPUT[c]: v for c, v in meas.items()}, {"stand": "free"})
+    capsys.readouterr()
+    rc = main(["gap", str(path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "on_the_ground.csv" in err[0] and "skids on the ground" in err[0], err
     # a stand has no ground: the same numbers on the roll rig flag nothing
     eng = Engine(GapData.from_arrays(t, np.zeros((n, 4)), {"phi": meas["phi"], "p": meas["p"]}, stand="roll"), p)
     eng.set_segments(2.0)
