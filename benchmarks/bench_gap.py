@@ -68,25 +68,23 @@ def one(job):
     log = read_flight_log(path)               # the diagnosis sees only the file
     data = GapData.from_log(log)
     t0 = time.perf_counter()
+    base = {"source": source, "labels": list(effects), "effects": classes, "stand": stand, "seed": seed,
+            "noise": noise, "truth": json.loads(json.dumps(g.truth, default=float))}
     try:
         dg = diagnose(data, load_params())
     except GapInputError as exc:              # e.g. a log on its skids throughout: refused, counted as a miss
-        return {"source": source, "labels": list(effects), "effects": classes, "stand": stand, "seed": seed,
-                "noise": noise, "verdict": "refused", "answer": f"refused: {exc}", "named": [], "groups": [],
+        return {**base, "verdict": "refused", "answer": f"refused: {exc}", "named": [], "groups": [],
                 "ambiguous": [], "shrink": 0.0, "gap_shrink": 0.0, "remaining_gap": 100.0, "seg": None,
                 "time_s": time.perf_counter() - t0, "fits": [], "named_at_bound": [], "detectable": {},
-                "nominal_over_floor": float("nan"), "contact_segments": 0,
-                "truth": json.loads(json.dumps(g.truth, default=float))}
+                "nominal_over_floor": float("nan"), "contact_segments": 0}
     dt = time.perf_counter() - t0
-    return {"source": source, "labels": list(effects), "effects": classes, "stand": stand, "seed": seed,
-            "noise": noise, "verdict": str(Verdict(dg.verdict)), "answer": dg.answer, "named": dg.named,
+    return {**base, "verdict": str(Verdict(dg.verdict)), "answer": dg.answer, "named": dg.named,
             "groups": dg.groups, "ambiguous": [[a, b] for a, b, _ in dg.ambiguous], "shrink": dg.shrink_pct,
             "gap_shrink": dg.gap_shrink_pct, "remaining_gap": dg.remaining_gap_pct, "seg": dg.seg_len_s,
             "time_s": dt, "fits": [(f.candidate, f.theta.tolist()) for f in dg.accepted],
             "named_at_bound": [f.candidate for f in dg.accepted if f.at_bound], "detectable": dg.detectable,
             "nominal_over_floor": dg.test_cost_nominal / max(dg.noise_ms * dg.n_test_obs, 1e-12),
-            "contact_segments": len(dg.contact_t0_s), "contact_rows": dg.contact_rows,
-            "truth": json.loads(json.dumps(g.truth, default=float))}
+            "contact_segments": len(dg.contact_t0_s), "contact_rows": dg.contact_rows}
 
 
 def log_name(r) -> str:

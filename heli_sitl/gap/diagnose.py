@@ -108,6 +108,7 @@ class Diagnosis:
     #                                                  dead zone (m, rad), steady wind (m/s): detectable_forms
     contact_t0_s: list = field(default_factory=list)  # start times of the segments cut at a ground contact
     contact_rows: int = 0                             # scored rows the cuts left out
+    contact_line: str = ""                            # the line saying so (notes, report): empty where none
 
     @property
     def remaining_gap_pct(self) -> float:
@@ -673,8 +674,9 @@ class Diagnoser:
         dg.contact_t0_s = [float(eng.t_grid[eng.starts[i]]) for i in np.nonzero(eng.seg_contact)[0]]
         dg.contact_rows = int(eng.contact_rows)
         if dg.contact_t0_s:
-            dg.notes.append(contact_note(dg.contact_t0_s, len(eng.starts), dg.seg_len_s, dg.contact_rows,
-                                         sum(len(r) for r in eng.seg_rows) + dg.contact_rows))
+            dg.contact_line = _contact_note(dg.contact_t0_s, len(eng.starts), dg.seg_len_s, dg.contact_rows,
+                                            sum(len(r) for r in eng.seg_rows) + dg.contact_rows)
+            dg.notes.append(dg.contact_line)
         if verdict == Verdict.EFFECT:
             dg.notes.append(f"left after the named effects: {dg.remaining_gap_pct:.0f}% of the nominal gap above "
                             f"noise (held-out mean square {st.j_cur / max(st.n_test_obs, 1) / eng.noise_ms:.2f} x "
@@ -766,7 +768,7 @@ class Diagnoser:
         return {c: float(np.sqrt(nanmean(r[:, j] ** 2))) for j, c in enumerate(self.engine.channels)}
 
 
-def contact_note(t0s: list, n_segments: int, seg_len_s: float, rows_cut: int, rows_all: int) -> str:
+def _contact_note(t0s: list, n_segments: int, seg_len_s: float, rows_cut: int, rows_all: int) -> str:
     """The line that says what ground contact took out of the scoring (Engine._contact_cut)."""
     shown = ", ".join(f"{t:.1f}" for t in t0s[:12]) + (", ..." if len(t0s) > 12 else "")
     return (f"ground contact: {len(t0s)} of {n_segments} segments cut at the skids' first touch in the data "

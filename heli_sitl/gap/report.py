@@ -19,7 +19,7 @@ import numpy as np
 
 from heli_sitl.gap.candidates import build_case
 from heli_sitl.gap.data import STATE_TO_OUTPUT, nanmean
-from heli_sitl.gap.diagnose import Diagnosis, contact_note
+from heli_sitl.gap.diagnose import Diagnosis
 from heli_sitl.gap.engine import BIAS_SHARE, INIT_WINDOWS_S
 from heli_sitl.gap.kinds import Verdict
 from heli_sitl.gap.residuals import WhereAnalysis
@@ -259,9 +259,8 @@ def write_report(diag, dg: Diagnosis, where: WhereAnalysis, folder, source: str 
       f"{', '.join(eng.channels)}. Replay: averaged flybar, RK4 step {eng.h * 1000:.0f} ms, "
       f"multiple shooting in **{dg.seg_len_s:.1f} s** segments ({dg.n_train} used for fitting, {dg.n_test} held out).")
     P(init_window_line(summ["init_window"]))
-    if dg.contact_t0_s:
-        P(contact_note(dg.contact_t0_s, len(eng.starts), dg.seg_len_s, dg.contact_rows,
-                       sum(len(r) for r in eng.seg_rows) + dg.contact_rows).capitalize() + ".")
+    if dg.contact_line:
+        P(dg.contact_line.capitalize() + ".")
     if dg.seg_table:
         T(["segment length s", "worst prediction change / sigma", "taken"],
           [[f"{L:.3g}", f"{r:.2f}", "yes" if abs(L - dg.seg_len_s) < 1e-9 else ""] for L, r in dg.seg_table])
